@@ -1,0 +1,150 @@
+"""Quaternion algebra: the one home for rotations in eigenquad.
+
+Conventions (DESIGN.md): Hamilton unit quaternions, scalar first ``(w, x, y, z)``, rotating body FRD
+vectors into NED: ``v_ned = q ⊗ v_body ⊗ q*``.  Euler angles are ZYX (yaw, pitch, roll), radians.
+
+Quaternions and vectors are plain tuples of floats: these functions run in the physics step and the
+control tick, where a 4-element numpy array costs microseconds per operation and a tuple does not.
+"""
+
+from __future__ import annotations
+
+import math
+
+Quat = tuple[float, float, float, float]
+Vec3 = tuple[float, float, float]
+
+IDENTITY: Quat = (1.0, 0.0, 0.0, 0.0)
+
+
+def mul(a: Quat, b: Quat) -> Quat:
+    """Hamilton product ``a ⊗ b`` (paper's ``×``)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    )
+
+
+def conj(q: Quat) -> Quat:
+    """Conjugate, the inverse of a unit quaternion (paper's ``Q^-1``)."""
+    return (q[0], -q[1], -q[2], -q[3])
+
+
+def normalize(q: Quat) -> Quat:
+    """Scale to unit norm; the identity for a zero or non-finite quaternion."""
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if not n > 0.0 or not math.isfinite(n):
+        return IDENTITY
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def rotate(q: Quat, v: Vec3) -> Vec3:
+    """Rotate a body vector into NED: ``q ⊗ v ⊗ q*``."""
+    w, x, y, z = q
+    vx, vy, vz = v
+    # t = 2 (q_vec × v); v' = v + w t + q_vec × t
+    tx = 2.0 * (y * vz - z * vy)
+    ty = 2.0 * (z * vx - x * vz)
+    tz = 2.0 * (x * vy - y * vx)
+    return (
+        vx + w * tx + y * tz - z * ty,
+        vy + w * ty + z * tx - x * tz,
+        vz + w * tz + x * ty - y * tx,
+    )
+
+
+def rotate_inverse(q: Quat, v: Vec3) -> Vec3:
+    """Rotate an NED vector into body axes: ``q* ⊗ v ⊗ q``."""
+    return rotate((q[0], -q[1], -q[2], -q[3]), v)
+
+
+def derivative(q: Quat, omega: Vec3) -> Quat:
+    """Quaternion kinematics ``q̇ = ½ q ⊗ (0, ω)``, paper (28)-(29), ω body rates in rad/s."""
+    w, x, y, z = q
+    p, qq, r = omega
+    return (
+        0.5 * (-x * p - y * qq - z * r),
+        0.5 * (w * p + y * r - z * qq),
+        0.5 * (w * qq + z * p - x * r),
+        0.5 * (w * r + x * qq - y * p),
+    )
+
+
+def from_rotation_vector(rv: Vec3) -> Quat:
+    """Exponential map: rotation by ``|rv|`` rad about ``rv/|rv|``, paper (19)."""
+    angle = math.sqrt(rv[0] * rv[0] + rv[1] * rv[1] + rv[2] * rv[2])
+    if angle < 1e-12:
+        return normalize((1.0, 0.5 * rv[0], 0.5 * rv[1], 0.5 * rv[2]))
+    s = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), rv[0] * s, rv[1] * s, rv[2] * s)
+
+
+def as_rotation_vector(q: Quat) -> Vec3:
+    """Logarithm map ``2 ln q = r·α``, paper (20), for the rotation q itself (α in [0, 2π)).
+
+    The sign of ``w`` is kept: a quaternion with ``w < 0`` maps to an angle above π.  Choosing the
+    shorter of ``±q`` is the caller's decision (see :func:`companion.eigenaxis.eigenaxis_error`).
+    """
+    w, x, y, z = q
+    s = math.sqrt(x * x + y * y + z * z)
+    if s < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)
+    k = 2.0 * math.atan2(s, w) / s
+    return (k * x, k * y, k * z)
+
+
+def from_euler(roll: float, pitch: float, yaw: float) -> Quat:
+    """ZYX Euler angles (rad) to a quaternion: ``q = q_z(yaw) ⊗ q_y(pitch) ⊗ q_x(roll)``."""
+    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
+    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
+    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    return (
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    )
+
+
+def as_euler(q: Quat) -> Vec3:
+    """Quaternion to ZYX Euler angles ``(roll, pitch, yaw)`` in rad."""
+    w, x, y, z = q
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return (roll, pitch, yaw)
+
+
+def as_matrix(q: Quat) -> list[list[float]]:
+    """Rotation matrix R (body to NED), rows as lists: ``v_ned = R v_body``."""
+    w, x, y, z = q
+    return [
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ]
+
+
+def angle_between(a: Quat, b: Quat) -> float:
+    """Shortest rotation angle (rad, 0..π) taking attitude a to attitude b."""
+    d = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
+    return 2.0 * math.acos(min(1.0, d))
+
+
+def from_two_vectors(u: Vec3, v: Vec3) -> Quat:
+    """Shortest rotation taking direction u onto direction v (both non-zero)."""
+    nu = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
+    nv = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    ux, uy, uz = u[0] / nu, u[1] / nu, u[2] / nu
+    vx, vy, vz = v[0] / nv, v[1] / nv, v[2] / nv
+    d = ux * vx + uy * vy + uz * vz
+    if d < -1.0 + 1e-12:
+        # Opposite: any axis perpendicular to u serves; pick the one least aligned with u.
+        ax = (0.0, -uz, uy) if abs(ux) < 0.9 else (-uz, 0.0, ux)
+        return normalize((0.0, ax[0], ax[1], ax[2]))
+    cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    return normalize((1.0 + d, cx, cy, cz))

@@ -1,0 +1,167 @@
+"""Airframe descriptions: the one file both the plant and the companion read.
+
+An airframe TOML file holds the mass, inertia, motor and rotor data of one vehicle, plus optional
+sensor settings.  :func:`load_airframe` reads and checks it; everything else takes the frozen
+:class:`Airframe` it returns.  See ``mixer/airframes/default.toml`` for every key with its unit.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from eigenquad.config import ConfigError, Table, read_toml, resolve
+
+STANDARD_GRAVITY = 9.80665  # m/s^2
+COMMAND_KINDS = ("duty", "speed", "thrust")
+
+
+@dataclass(frozen=True)
+class MotorParams:
+    """ESC + motor + propeller data of one rotor (paper section II-B)."""
+
+    thrust_coefficient: float  # N/(rad/s)^2, T = kT ω² (f3)
+    drag_coefficient: float  # N m/(rad/s)^2, δ = kQ ω² (f4)
+    time_constant_up: float  # s, small-signal spin-up time constant at hover (G1)
+    time_constant_down: float  # s, small-signal spin-down time constant at hover (G2)
+    max_speed: float  # rad/s, steady speed at command 1.0
+    rotor_inertia: float  # kg m^2, rotor + propeller about the spin axis (I_r)
+    command: str  # "duty", "speed" or "thrust": what a 0..1 command means
+
+    @property
+    def max_thrust(self) -> float:
+        """Thrust at max_speed, N."""
+        return self.thrust_coefficient * self.max_speed**2
+
+
+@dataclass(frozen=True)
+class Rotor:
+    """One rotor: where it is and which way it turns."""
+
+    position: tuple[float, float, float]  # m, body FRD, from the centre of mass
+    spin: int  # +1: clockwise seen from above (spin vector along +z body, down); -1: counter-clockwise
+    motor: MotorParams
+
+
+@dataclass(frozen=True)
+class ImuParams:
+    """Gyro, accelerometer and magnetometer noise (continuous-time densities)."""
+
+    rate: float = 1000.0  # Hz
+    gyro_noise_density: float = 8.7e-5  # rad/s/√Hz (0.005 °/s/√Hz)
+    gyro_bias_random_walk: float = 4.0e-6  # rad/s²/√Hz
+    gyro_turn_on_bias: float = 0.005  # rad/s, standard deviation per axis
+    accel_noise_density: float = 1.5e-3  # m/s²/√Hz (150 µg/√Hz)
+    accel_bias_random_walk: float = 6.0e-5  # m/s³/√Hz
+    accel_turn_on_bias: float = 0.05  # m/s², standard deviation per axis
+    mag_noise: float = 0.003  # gauss, standard deviation per sample
+    baro_noise: float = 0.1  # m, standard deviation per sample
+
+
+@dataclass(frozen=True)
+class PositionSensorParams:
+    """A mocap- or GPS-like position and velocity sensor."""
+
+    rate: float = 50.0  # Hz
+    position_noise: float = 0.02  # m, standard deviation per axis per sample
+    velocity_noise: float = 0.03  # m/s, standard deviation per axis per sample
+
+
+@dataclass(frozen=True)
+class Airframe:
+    """One vehicle, as read from its TOML file."""
+
+    name: str
+    mass: float  # kg
+    inertia: tuple[float, float, float]  # kg m^2, principal moments about body x, y, z (FRD)
+    rotors: tuple[Rotor, ...]
+    gravity: float = STANDARD_GRAVITY  # m/s^2
+    imu: ImuParams = field(default_factory=ImuParams)
+    position_sensor: PositionSensorParams = field(default_factory=PositionSensorParams)
+    source: str = ""  # the file it was read from
+
+    @property
+    def hover_thrust(self) -> float:
+        """Total thrust that balances weight, N."""
+        return self.mass * self.gravity
+
+
+_MOTOR_KEYS = ("thrust_coefficient", "drag_coefficient", "time_constant_up", "time_constant_down",
+               "max_speed", "rotor_inertia")
+
+
+def _motor(table: Table, base: dict | None) -> MotorParams:
+    """Read a [motor] table, or a rotor's overrides of it (base holds the shared values)."""
+    values = {}
+    for key in _MOTOR_KEYS:
+        default = base[key] if base else ...
+        values[key] = (table.number(key, positive=True) if default is ...
+                       else table.number(key, default, positive=True))
+    command_default = base["command"] if base else "duty"
+    values["command"] = table.string("command", command_default, choices=COMMAND_KINDS)
+    return MotorParams(**values)
+
+
+def _sensor_table(top: Table, key: str, cls):
+    table = top.table(key, {})
+    defaults = cls()
+    values = {name: table.number(name, getattr(defaults, name), positive=name == "rate",
+                                 minimum=0.0)
+              for name in cls.__dataclass_fields__}
+    table.done()
+    return cls(**values)
+
+
+def load_airframe(name_or_path: str) -> Airframe:
+    """Read and check an airframe by shipped name or by path.
+
+    Raises
+    ------
+    ConfigError
+        Naming the file, the key and the problem, for a missing, mistyped, out-of-range or unknown
+        key, and for a rotor layout that cannot produce thrust, roll, pitch and yaw independently.
+    """
+    path = resolve(name_or_path, "mixer", "airframes", "airframe")
+    top = Table(read_toml(path), str(path))
+    name = top.string("name")
+    mass = top.number("mass", positive=True)
+    inertia = top.vector("inertia", 3, positive=True)
+    gravity = top.number("gravity", STANDARD_GRAVITY, positive=True)
+    motor_table = top.table("motor")
+    shared = _motor(motor_table, None)
+    motor_table.done()
+    rotors = []
+    for table in top.tables("rotor"):
+        position = table.vector("position", 3)
+        spin = table.string("spin", choices=("cw", "ccw"))
+        motor = _motor(table, shared.__dict__)
+        table.done()
+        rotors.append(Rotor(position, 1 if spin == "cw" else -1, motor))
+    imu = _sensor_table(top, "imu", ImuParams)
+    position_sensor = _sensor_table(top, "position_sensor", PositionSensorParams)
+    top.done()
+    airframe = Airframe(name, mass, inertia, tuple(rotors), gravity, imu, position_sensor,
+                        str(path))
+    _check_authority(airframe)
+    return airframe
+
+
+def _check_authority(airframe: Airframe) -> None:
+    # Imported here: allocation depends on this module's dataclasses.
+    from mixer.allocation import Allocation, AllocationError
+    from mixer.motor import MotorModel
+
+    where = airframe.source
+    max_total = sum(r.motor.max_thrust for r in airframe.rotors)
+    if max_total <= airframe.hover_thrust:
+        raise ConfigError(where, "motor.max_speed",
+                          f"full thrust {max_total:.2f} N cannot lift the weight "
+                          f"{airframe.hover_thrust:.2f} N")
+    try:
+        Allocation.from_airframe(airframe)
+    except AllocationError as exc:
+        raise ConfigError(where, "rotor", str(exc)) from None
+    for i, rotor in enumerate(airframe.rotors):
+        try:
+            MotorModel.from_airframe(airframe, i)
+        except ValueError as exc:
+            raise ConfigError(where, f"rotor[{i}]", str(exc)) from None

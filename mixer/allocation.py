@@ -1,0 +1,140 @@
+"""Control allocation: rotor thrusts to collective thrust and body moments, and back.
+
+The general form of the paper's (16), derived from rotor positions and spin directions (erratum 1:
+the page's row 3 has the wrong sign).  Rotor i at ``r_i`` (body FRD) with thrust ``T_i`` along
+``−z`` exerts the moment ``r_i × (0, 0, −T_i) = (−y_i T_i, x_i T_i, 0)``; its propeller drag
+``δ_i = c_i T_i`` (``c_i = kQ/kT``, m) reacts on the body about ``z`` opposite to its spin ``s_i``
+(+1 clockwise seen from above, i.e. spin vector along +z)::
+
+    [T ]   [   1        1      ...]   [T_1]
+    [Mx] = [ −y_1     −y_2     ...] · [T_2]
+    [My]   [  x_1      x_2     ...]   [...]
+    [Mz]   [−s_1 c_1 −s_2 c_2  ...]
+
+For the paper's "+" layout (1 front, 2 right, 3 back, 4 left, 1 and 3 counter-clockwise) this gives
+``Mx = la (T4 − T2)``, ``My = la (T1 − T3)`` and ``Mz = c (T1 − T2 + T3 − T4)``, as (15) states.
+
+Saturation (:meth:`Allocation.thrusts`): roll and pitch are kept first, then collective thrust,
+then yaw.  When roll and pitch alone cannot fit inside ``0..T_max`` per rotor they are scaled down
+together (direction kept); the collective is then moved as little as possible to fit them; yaw gets
+what room is left, scaled down (never reversed).  The result is always finite and inside the limits.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from mixer.airframe import Airframe
+
+
+class AllocationError(ValueError):
+    """A rotor layout that cannot produce thrust, roll, pitch and yaw independently."""
+
+
+@dataclass(frozen=True)
+class Allocation:
+    """Allocation matrix and its inverse for one airframe.
+
+    Attributes
+    ----------
+    matrix : ndarray, shape (4, n)
+        Thrusts (N) to ``[T (N), Mx, My, Mz (N m)]``.
+    inverse : ndarray, shape (n, 4)
+        Moore-Penrose inverse (exact for four rotors).
+    max_thrust : tuple of float, length n
+        Per-rotor thrust limit, N.
+    """
+
+    matrix: np.ndarray
+    inverse: np.ndarray
+    max_thrust: tuple[float, ...]
+
+    @classmethod
+    def from_airframe(cls, airframe: Airframe) -> Allocation:
+        """Build the allocation from rotor positions, spins and coefficients."""
+        cols = []
+        for rotor in airframe.rotors:
+            x, y, _ = rotor.position
+            c = rotor.motor.drag_coefficient / rotor.motor.thrust_coefficient
+            cols.append([1.0, -y, x, -rotor.spin * c])
+        matrix = np.array(cols, dtype=float).T
+        if np.linalg.matrix_rank(matrix, tol=1e-9) < 4:
+            raise AllocationError(
+                "rotor layout cannot produce thrust, roll, pitch and yaw independently "
+                f"(allocation rank {np.linalg.matrix_rank(matrix, tol=1e-9)} < 4)")
+        inverse = np.linalg.pinv(matrix)
+        if np.any(inverse[:, 0] <= 0.0):
+            raise AllocationError("rotor layout cannot share the collective thrust among all "
+                                  "rotors with positive thrust")
+        return cls(matrix, inverse, tuple(r.motor.max_thrust for r in airframe.rotors))
+
+    def __post_init__(self):
+        # Plain-float copies of the inverse's columns for the hot loop.
+        inv = self.inverse
+        object.__setattr__(self, "_cols", tuple(tuple(float(v) for v in inv[:, k])
+                                                for k in range(4)))
+
+    @property
+    def n(self) -> int:
+        return self.matrix.shape[1]
+
+    def forward(self, thrusts) -> tuple[float, float, float, float]:
+        """Rotor thrusts (N) to ``(T, Mx, My, Mz)``: (16), general form."""
+        w = self.matrix @ np.asarray(thrusts, dtype=float)
+        return (float(w[0]), float(w[1]), float(w[2]), float(w[3]))
+
+    def thrusts(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
+        """Rotor thrusts (N) for a wrench request, with saturation (see module docstring).
+
+        Non-finite requests count as zero.  Every output lies in ``0..max_thrust``.
+        """
+        thrust, mx, my, mz = (v if math.isfinite(v) else 0.0 for v in (thrust, mx, my, mz))
+        d, cx, cy, cz = self._cols
+        tmax = self.max_thrust
+        n = len(d)
+        rp = [cx[i] * mx + cy[i] * my for i in range(n)]
+        # Largest scale of roll/pitch for which some collective fits all rotors.
+        ratio = [rp[i] / d[i] for i in range(n)]
+        scale = 1.0
+        for i in range(n):
+            for j in range(n):
+                spread = ratio[j] - ratio[i]
+                if spread > 0.0:
+                    scale = min(scale, tmax[j] / d[j] / spread)
+        lo = max(-scale * ratio[i] for i in range(n))
+        hi = min((tmax[i] - scale * rp[i]) / d[i] for i in range(n))
+        collective = min(max(thrust, lo), max(lo, hi))
+        base = [collective * d[i] + scale * rp[i] for i in range(n)]
+        # Yaw: the largest fraction in 0..1 that keeps every rotor inside its limits.
+        yaw = [cz[i] * mz for i in range(n)]
+        fraction = 1.0
+        for i in range(n):
+            if yaw[i] > 0.0:
+                fraction = min(fraction, (tmax[i] - base[i]) / yaw[i])
+            elif yaw[i] < 0.0:
+                fraction = min(fraction, -base[i] / yaw[i])
+        fraction = max(fraction, 0.0)
+        return [min(max(base[i] + fraction * yaw[i], 0.0), tmax[i]) for i in range(n)]
+
+
+class Mixer:
+    """The companion's mixer: wrench request to motor commands in 0..1.
+
+    Allocation (with saturation) gives rotor thrusts; the motor model's static inverse turns each
+    thrust into the command that holds it.
+    """
+
+    def __init__(self, airframe: Airframe):
+        from mixer.motor import MotorModel
+
+        self.allocation = Allocation.from_airframe(airframe)
+        self.motors = tuple(MotorModel.from_airframe(airframe, i)
+                            for i in range(len(airframe.rotors)))
+
+    def commands(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
+        """Motor commands in 0..1 for collective thrust (N) and body moments (N m)."""
+        t = self.allocation.thrusts(thrust, mx, my, mz)
+        return [min(max(m.command_for_thrust(ti), 0.0), 1.0) for m, ti in zip(self.motors, t)]
