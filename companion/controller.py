@@ -1,0 +1,143 @@
+"""The flight controller: set-point and estimate in, motor commands out (paper Fig. 5).
+
+One tick: position loop → desired acceleration → desired attitude and thrust (21)-(26) → attitude
+controller (eigenaxis slew + per-axis LQR, or the Euler baseline) → body moments with gyroscopic
+feed-forward → mixer (allocation with saturation, motor-model inverse) → commands in 0..1.
+
+Everything about the vehicle comes from the airframe file: gains are designed at start-up.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+
+from companion.attitude import AttitudeController, SlewLimits
+from companion.eigenaxis import COMPOSITIONS, THRUST_LAWS, desired_attitude, desired_thrust
+from companion.lqr_axis import AxisWeights, design_attitude
+from companion.position import PositionController, PositionLimits
+from mixer.airframe import Airframe
+from mixer.allocation import Mixer
+
+CONTROLLERS = ("eigenaxis", "euler")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Everything tunable about the controller (gains are derived from it and the airframe)."""
+
+    kind: str = "eigenaxis"  # "eigenaxis" or "euler"
+    composition: str = "tilt_yaw"  # (24): "tilt_yaw" (Q_t ⊗ Q_y) or "yaw_tilt" (Q_y ⊗ Q_t)
+    thrust_law: str = "norm"  # (25) "norm" or (26) "vertical"
+    axis: AxisWeights = field(default_factory=AxisWeights)
+    slew: SlewLimits = field(default_factory=SlewLimits)
+    position: PositionLimits = field(default_factory=PositionLimits)
+
+    def __post_init__(self):
+        for name, value, allowed in (("kind", self.kind, CONTROLLERS),
+                                     ("composition", self.composition, COMPOSITIONS),
+                                     ("thrust_law", self.thrust_law, THRUST_LAWS)):
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, not {value!r}")
+
+
+@dataclass(frozen=True)
+class Target:
+    """What the controller is asked to do this tick."""
+
+    position: tuple[float, float, float] | None = None  # m NED (position mode)
+    yaw: float = 0.0  # rad (position mode)
+    attitude: tuple[float, float, float, float] | None = None  # (w,x,y,z) (attitude mode)
+    thrust: float | None = None  # N (attitude mode); None = hover
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s NED feed-forward
+
+
+class FlightController:
+    """Eigenaxis (or Euler baseline) flight controller for one airframe.
+
+    Parameters
+    ----------
+    airframe : Airframe
+    dt : float
+        Control period, s.
+    config : ControllerConfig
+    """
+
+    def __init__(self, airframe: Airframe, dt: float, config: ControllerConfig = ControllerConfig()):
+        self.airframe, self.dt = airframe, dt
+        self.mixer = Mixer(airframe)
+        self.inertia = airframe.inertia
+        self._hover_thrusts = self.mixer.allocation.thrusts(airframe.hover_thrust, 0.0, 0.0, 0.0)
+        self._spin_inertia = [r.spin * r.motor.rotor_inertia for r in airframe.rotors]
+        self._kt = [r.motor.thrust_coefficient for r in airframe.rotors]
+        self.thrusts = list(self._hover_thrusts)
+        self.configure(config)
+
+    def configure(self, config: ControllerConfig) -> None:
+        """Apply a new configuration (gains re-designed); takes effect on the next tick."""
+        self.config = config
+        self.axis_gains = design_attitude(self.airframe, self.dt, config.axis)
+        old = getattr(self, "attitude", None)
+        self.attitude = AttitudeController(self.axis_gains, self.dt, self.authority, config.slew,
+                                           euler=config.kind == "euler")
+        if old is not None and old.reference is not None:
+            self.attitude.reset(old.reference, old.reference_rate)
+        old_pos = getattr(self, "position", None)
+        self.position = PositionController(self.dt, self.airframe.gravity, config.position)
+        if old_pos is not None:
+            self.position.integral = old_pos.integral
+
+    def reconfigured(self, **changes) -> None:
+        """configure(replace(config, **changes))."""
+        self.configure(replace(self.config, **changes))
+
+    def authority(self, axis) -> float:
+        """Largest angular acceleration (rad/s²) about a unit body axis, from hover thrust."""
+        ix, iy, iz = self.inertia
+        moment = (axis[0] * ix, axis[1] * iy, axis[2] * iz)
+        inv = self.mixer.allocation.inverse
+        best = math.inf
+        for j, (base, tmax) in enumerate(zip(self._hover_thrusts, self.mixer.allocation.max_thrust)):
+            d = inv[j, 1] * moment[0] + inv[j, 2] * moment[1] + inv[j, 3] * moment[2]
+            if d > 1e-12:
+                best = min(best, (tmax - base) / d)
+            elif d < -1e-12:
+                best = min(best, base / -d)
+        return best
+
+    def reset(self, estimate) -> None:
+        """Start from the vehicle's current state (no jump in the references)."""
+        self.attitude.reset(estimate.attitude, estimate.rates)
+        self.position.reset()
+
+    def update(self, estimate, target: Target) -> list[float]:
+        """Motor commands (0..1 each) for one tick."""
+        af = self.airframe
+        if target.attitude is None:
+            accel = self.position.update(estimate.position, estimate.velocity, target.position,
+                                         target.velocity)
+            q_d = desired_attitude(accel, target.yaw, af.gravity, self.config.composition)
+            thrust = desired_thrust(accel, af.gravity, af.mass, estimate.attitude,
+                                    self.config.thrust_law)
+        else:
+            q_d = target.attitude
+            thrust = af.hover_thrust if target.thrust is None else target.thrust
+        v = self.attitude.update(estimate.attitude, estimate.rates, q_d)
+        moment = self._moment(v, estimate.rates)
+        self.thrusts = self.mixer.allocation.thrusts(thrust, *moment)
+        achieved = self.mixer.allocation.forward(self.thrusts)
+        self.attitude.achieved(tuple((achieved[k + 1] - self._ff[k]) / self.inertia[k]
+                                     for k in range(3)))
+        return [min(max(m.command_for_thrust(t), 0.0), 1.0)
+                for m, t in zip(self.mixer.motors, self.thrusts)]
+
+    def _moment(self, accel, rates) -> tuple[float, float, float]:
+        """Body moment: I v plus feed-forward of ω × (I ω + h), the gyroscopic moments (12)."""
+        ix, iy, iz = self.inertia
+        p, q, r = rates
+        h = sum(si * math.sqrt(max(t, 0.0) / kt)
+                for si, t, kt in zip(self._spin_inertia, self.thrusts, self._kt))
+        hx, hy, hz = ix * p, iy * q, iz * r + h
+        self._ff = (q * hz - r * hy, r * hx - p * hz, p * hy - q * hx)
+        return (ix * accel[0] + self._ff[0], iy * accel[1] + self._ff[1],
+                iz * accel[2] + self._ff[2])

@@ -1,0 +1,101 @@
+"""Desired attitude and thrust from a desired acceleration, and the eigenaxis attitude error.
+
+Paper section III-C/D, re-derived in NED/FRD (errata 3-5).
+
+Desired thrust direction (21)-(22): the rotor thrust ``−T z_b`` must supply the specific force
+``a_des − g e3``, so body +z must point along ``g e3 − a_des``.  The tilt ``Q_t`` is the shortest
+rotation taking ``e3`` onto that direction (axis ``e3 × z_des``, angle ``acos(e3 · z_des)``); the
+yaw ``Q_y`` (23) is a rotation by ψ about NED down.  The two compositions of (24):
+
+``"tilt_yaw"``  ``Q_d = Q_t ⊗ Q_y``
+    yaw first in body axes, then the tilt in NED: the thrust direction is exactly the commanded
+    NED one, and ψ is the heading the body would have if it were levelled along the tilt axis.
+``"yaw_tilt"``  ``Q_d = Q_y ⊗ Q_t'``
+    the tilt is computed for the acceleration expressed in the heading frame (a helicopter pilot's
+    forward/right) and then turned to heading ψ; the body's yaw Euler angle is exactly ψ.
+
+Both give the same thrust direction for the same NED acceleration; they differ in the yaw about it.
+
+Thrust (25)-(26), in newtons (erratum 4): ``T = m |g e3 − a_des|`` ("norm"), or ``T = m (g − a_z) /
+cos β`` ("vertical") with β the current angle between body z and NED down, which keeps the vertical
+thrust during a correction manoeuvre.
+
+Eigenaxis error (27), (32) with erratum 5: ``Q_e = Q^-1 ⊗ Q_d`` (body frame) and ``r α = 2 ln(±Q_e)``
+for the shorter of ``±Q_e``; the sign is kept until the angle passes 180° by a hysteresis band, so
+a target near 180° away does not make the vehicle chatter between turning left and right.
+"""
+
+from __future__ import annotations
+
+import math
+
+from eigenquad import quaternion as quat
+
+COMPOSITIONS = ("tilt_yaw", "yaw_tilt")
+THRUST_LAWS = ("norm", "vertical")
+_E3 = (0.0, 0.0, 1.0)
+
+
+def desired_attitude(accel, yaw: float, gravity: float,
+                     composition: str = "tilt_yaw") -> quat.Quat:
+    """Attitude ``Q_d`` (w, x, y, z) that points the thrust for NED acceleration accel (m/s²).
+
+    Parameters
+    ----------
+    accel : sequence of 3 float
+        Desired acceleration, NED, m/s².
+    yaw : float
+        Desired heading ψ, rad.
+    gravity : float
+        g, m/s².
+    composition : {"tilt_yaw", "yaw_tilt"}
+        Which product of (24); see the module docstring.
+    """
+    z_des = (-accel[0], -accel[1], gravity - accel[2])
+    if z_des[0] ** 2 + z_des[1] ** 2 + z_des[2] ** 2 < 1e-12:
+        z_des = _E3  # free fall commanded: any direction serves, keep level
+    q_yaw = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+    if composition == "tilt_yaw":
+        return quat.mul(quat.from_two_vectors(_E3, z_des), q_yaw)
+    z_heading = quat.rotate_inverse(q_yaw, z_des)
+    return quat.mul(q_yaw, quat.from_two_vectors(_E3, z_heading))
+
+
+def desired_thrust(accel, gravity: float, mass: float, attitude: quat.Quat,
+                   law: str = "norm", min_cos: float = 0.3) -> float:
+    """Collective thrust (N) for NED acceleration accel: (25) "norm" or (26) "vertical"."""
+    if law == "norm":
+        return mass * math.sqrt(accel[0] ** 2 + accel[1] ** 2 + (gravity - accel[2]) ** 2)
+    w, x, y, _ = attitude
+    cos_beta = 1.0 - 2.0 * (x * x + y * y)  # body z · NED down
+    return mass * max(gravity - accel[2], 0.0) / max(cos_beta, min_cos)
+
+
+class EigenaxisError:
+    """The eigenaxis error ``r α`` of (32), with hysteresis on the choice of ``±Q_e``.
+
+    Parameters
+    ----------
+    hysteresis : float
+        Band beyond 180° (rad) the error angle may reach before the other way round is taken.
+    """
+
+    def __init__(self, hysteresis: float = math.radians(10.0)):
+        self._w_switch = -math.sin(0.5 * hysteresis)  # w of the error at 180° + band
+        self.sign = 1.0
+
+    def __call__(self, attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
+        """Rotation vector (body FRD, rad) that takes attitude to target about the eigenaxis."""
+        qe = quat.mul(quat.conj(attitude), target)
+        if self.sign * qe[0] < self._w_switch:
+            self.sign = -self.sign
+        s = self.sign
+        return quat.as_rotation_vector((s * qe[0], s * qe[1], s * qe[2], s * qe[3]))
+
+
+def shortest_error(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
+    """Eigenaxis error without memory: always the shorter of ``±Q_e`` (angle ≤ π)."""
+    qe = quat.mul(quat.conj(attitude), target)
+    if qe[0] < 0.0:
+        qe = (-qe[0], -qe[1], -qe[2], -qe[3])
+    return quat.as_rotation_vector(qe)

@@ -1,0 +1,164 @@
+"""Attitude, position and velocity from the IMU and a position/velocity sensor.
+
+A velocity-aided complementary filter, the kind a flight controller runs without an EKF:
+
+- Prediction at the IMU rate: the attitude integrates the bias-corrected gyro (exact exponential
+  step), velocity integrates ``R̂ f + g e3`` (``f`` the measured specific force), position the
+  velocity.
+- At each position-sensor sample the innovations ``ν_p = p_m − p̂`` and ``ν_v = v_m − v̂`` correct
+  position and velocity, and the velocity innovation corrects the tilt: an attitude error ``δ``
+  (NED rotation vector) makes the predicted acceleration wrong by ``δ × f_ned``, so
+  ``δ⊥ ≈ f_ned × ν̇_v / |f|²``.  Unlike "the accelerometer points down", this holds while the
+  vehicle accelerates, which a quadrotor's accelerometer alone cannot tell from tilt.
+- The magnetometer corrects heading only (its horizontal projection), so a disturbed field cannot
+  tilt the estimate.
+- The gyro bias is the integral of the corrections (Mahony's integral term).
+
+The estimator never sees the plant's state: it is built from sensor samples, and starts either from
+a known state (a vehicle already flying: :meth:`Estimator.start_at`) or from the first samples at
+rest (accelerometer and magnetometer, :meth:`Estimator.start_at_rest`).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from eigenquad import quaternion as quat
+
+EARTH_FIELD_NED = (0.21, 0.0, 0.42)  # gauss, the field the magnetometer is compared with
+
+
+@dataclass(frozen=True)
+class EstimatorGains:
+    """Correction time constants of the complementary filter."""
+
+    position_time: float = 0.15  # s
+    velocity_time: float = 0.25  # s
+    tilt_time: float = 1.0  # s
+    heading_time: float = 2.0  # s
+    bias_time: float = 20.0  # s
+
+
+@dataclass
+class Estimate:
+    """The estimator's output."""
+
+    time: float = 0.0  # s
+    attitude: quat.Quat = quat.IDENTITY  # (w, x, y, z), body FRD to NED
+    rates: tuple[float, float, float] = (0.0, 0.0, 0.0)  # rad/s, bias corrected
+    position: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m, NED
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, NED
+
+
+class Estimator:
+    """Velocity-aided complementary filter (see module docstring)."""
+
+    def __init__(self, gravity: float, gains: EstimatorGains = EstimatorGains()):
+        self.gravity, self.gains = gravity, gains
+        self.q = quat.IDENTITY
+        self.p = [0.0, 0.0, 0.0]
+        self.v = [0.0, 0.0, 0.0]
+        self.bias = [0.0, 0.0, 0.0]
+        self.rates = (0.0, 0.0, 0.0)
+        self.f_ned = (0.0, 0.0, -gravity)  # last specific force, NED
+        self.time = 0.0
+        self.last_imu_time: float | None = None
+        self.last_position_time: float | None = None
+        self.started = False
+        self._correction = (0.0, 0.0, 0.0)  # NED rotation rate from the last aiding, rad/s
+        self._p_rate = [0.0, 0.0, 0.0]  # position correction rate, m/s
+        self._v_rate = [0.0, 0.0, 0.0]  # velocity correction rate, m/s²
+
+    # -- start ----------------------------------------------------------------------------------
+
+    def start_at(self, time, attitude, position, velocity) -> None:
+        """Start from a known state (a vehicle already in flight)."""
+        self.q = quat.normalize(tuple(attitude))
+        self.p, self.v = list(position), list(velocity)
+        self.time = self.last_imu_time = time
+        self.started = True
+
+    def start_at_rest(self, imu, position) -> None:
+        """Start at rest: tilt from the accelerometer, heading from the magnetometer."""
+        down_body = (-imu.accel[0], -imu.accel[1], -imu.accel[2])  # gravity direction, body
+        tilt = quat.from_two_vectors(down_body, (0.0, 0.0, 1.0))  # body -> level frame
+        m = quat.rotate(tilt, imu.mag)
+        heading = math.atan2(m[1], m[0]) - math.atan2(EARTH_FIELD_NED[1], EARTH_FIELD_NED[0])
+        yaw = (math.cos(-0.5 * heading), 0.0, 0.0, math.sin(-0.5 * heading))
+        self.q = quat.normalize(quat.mul(yaw, tilt))
+        self.p, self.v = list(position), [0.0, 0.0, 0.0]
+        self.time = self.last_imu_time = imu.time
+        self.started = True
+
+    # -- prediction -----------------------------------------------------------------------------
+
+    def predict(self, imu) -> None:
+        """Propagate with one IMU sample (gyro rad/s, accel m/s², body FRD)."""
+        dt = imu.time - self.last_imu_time if self.last_imu_time is not None else 0.0
+        self.last_imu_time = imu.time
+        self.time = imu.time
+        b = self.bias
+        w = (imu.gyro[0] - b[0], imu.gyro[1] - b[1], imu.gyro[2] - b[2])
+        self.rates = w
+        if not 0.0 < dt < 0.1:
+            return  # first sample or a gap: nothing to integrate over
+        self.q = quat.normalize(quat.mul(self.q, quat.from_rotation_vector(
+            (w[0] * dt, w[1] * dt, w[2] * dt))))
+        f = quat.rotate(self.q, imu.accel)
+        self.f_ned = f
+        a = (f[0], f[1], f[2] + self.gravity)
+        p, v = self.p, self.v
+        pr, vr = self._p_rate, self._v_rate
+        for i in range(3):
+            p[i] += (v[i] + 0.5 * a[i] * dt + pr[i]) * dt
+            v[i] += (a[i] + vr[i]) * dt
+        c = self._correction
+        self._correct((c[0] * dt, c[1] * dt, c[2] * dt), dt)
+        self._heading(imu.mag, dt)
+
+    # -- corrections ----------------------------------------------------------------------------
+
+    def correct_position(self, sample) -> None:
+        """Correct with one position-sensor sample (NED position m, velocity m/s)."""
+        dt = (sample.time - self.last_position_time
+              if self.last_position_time is not None else 0.0)
+        self.last_position_time = sample.time
+        g = self.gains
+        nu_p = [sample.position[i] - self.p[i] for i in range(3)]
+        nu_v = [sample.velocity[i] - self.v[i] for i in range(3)]
+        if not 0.0 < dt < 0.5:
+            return
+        # Corrections become rates spread over the IMU steps until the next sample, so that the
+        # controller sees no steps at the position-sensor rate.
+        kp, kv = 1.0 / max(dt, g.position_time), 1.0 / max(dt, g.velocity_time)
+        self._p_rate = [kp * e for e in nu_p]
+        self._v_rate = [kv * e for e in nu_v]
+        f = self.f_ned
+        f2 = f[0] ** 2 + f[1] ** 2 + f[2] ** 2
+        if f2 < 1.0:
+            return  # near free fall the velocity says nothing about tilt
+        # A tilt error δ makes the predicted acceleration wrong by δ × f; the velocity correction
+        # (time constant τ_v) then holds an innovation ν_v ≈ τ_v (δ × f), so δ⊥ ≈ f × ν_v / (|f|² τ_v).
+        # It is removed over tilt_time, as a rate (a step would jolt the controller).
+        k = 1.0 / (f2 * g.velocity_time * g.tilt_time)
+        self._correction = ((f[1] * nu_v[2] - f[2] * nu_v[1]) * k,
+                            (f[2] * nu_v[0] - f[0] * nu_v[2]) * k,
+                            (f[0] * nu_v[1] - f[1] * nu_v[0]) * k)
+
+    def _heading(self, mag, dt: float) -> None:
+        m = quat.rotate(self.q, mag)
+        err = math.atan2(m[1], m[0]) - math.atan2(EARTH_FIELD_NED[1], EARTH_FIELD_NED[0])
+        err = math.remainder(err, 2.0 * math.pi)
+        self._correct((0.0, 0.0, -err * dt / self.gains.heading_time), dt)
+
+    def _correct(self, delta_ned, dt: float) -> None:
+        """Rotate the estimate by a small NED rotation vector and feed the bias integrator."""
+        self.q = quat.normalize(quat.mul(quat.from_rotation_vector(delta_ned), self.q))
+        body = quat.rotate_inverse(self.q, delta_ned)
+        k = 1.0 / self.gains.bias_time
+        for i in range(3):
+            self.bias[i] -= k * body[i]
+
+    def estimate(self) -> Estimate:
+        return Estimate(self.time, self.q, self.rates, tuple(self.p), tuple(self.v))

@@ -1,0 +1,77 @@
+"""Position loop: NED position and yaw set-points to a desired acceleration (paper Fig. 5).
+
+Each NED axis is a double integrator with an integral state, ``[p − p_sp, v − v_sp, ∫(p − p_sp)]``,
+controlled by an LQR gain from python-control's ``lqr`` (continuous; the loop is far slower than
+the control rate).  The output acceleration is limited: the horizontal part by the tilt limit
+(``|a_h| ≤ (g − a_z) tan(max_tilt)``) and an absolute bound, the vertical part to what the rotors can
+push and what gravity can pull.  Large position errors are clipped first, which bounds the speed
+of a long move instead of tilting to the limit and overshooting.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import control
+import numpy as np
+
+
+@dataclass(frozen=True)
+class PositionLimits:
+    """Weights and limits of the position loop."""
+
+    position_scale: float = 0.25  # m: Bryson scale of the position error
+    velocity_scale: float = 0.6  # m/s
+    integral_scale: float = 2.0  # m s
+    accel_scale: float = 2.0  # m/s²
+    max_tilt: float = math.radians(35.0)  # rad
+    max_horizontal_accel: float = 5.0  # m/s²
+    max_up_accel: float = 4.0  # m/s²
+    max_down_accel: float = 4.0  # m/s²
+    max_error: float = 2.5  # m, position error clip (per axis)
+    integral_limit: float = 1.0  # m s
+
+
+def design_position(limits: PositionLimits) -> tuple[float, float, float]:
+    """LQR gains ``(k_p, k_v, k_i)``: ``a = −k_p e_p − k_v e_v − k_i ∫e_p``."""
+    a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    b = np.array([[0.0], [1.0], [0.0]])
+    q = np.diag([1.0 / limits.position_scale**2, 1.0 / limits.velocity_scale**2,
+                 1.0 / limits.integral_scale**2])
+    r = np.array([[1.0 / limits.accel_scale**2]])
+    k, _, _ = control.lqr(a, b, q, r)
+    return tuple(float(v) for v in np.ravel(k))
+
+
+class PositionController:
+    """Desired NED acceleration from position and velocity estimates."""
+
+    def __init__(self, dt: float, gravity: float, limits: PositionLimits = PositionLimits()):
+        self.dt, self.gravity, self.limits = dt, gravity, limits
+        self.gains = design_position(limits)
+        self.integral = [0.0, 0.0, 0.0]
+
+    def reset(self) -> None:
+        self.integral = [0.0, 0.0, 0.0]
+
+    def update(self, position, velocity, target, target_velocity=(0.0, 0.0, 0.0),
+               integrate: bool = True) -> tuple[float, float, float]:
+        """Desired acceleration, NED, m/s²."""
+        lim = self.limits
+        kp, kv, ki = self.gains
+        accel = []
+        for i in range(3):
+            e = min(max(position[i] - target[i], -lim.max_error), lim.max_error)
+            if integrate:
+                z = self.integral[i] + e * self.dt
+                self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
+            accel.append(-kp * e - kv * (velocity[i] - target_velocity[i])
+                         - ki * self.integral[i])
+        az = min(max(accel[2], -lim.max_up_accel), lim.max_down_accel)
+        horizontal = math.hypot(accel[0], accel[1])
+        cap = min(lim.max_horizontal_accel, (self.gravity - az) * math.tan(lim.max_tilt))
+        if horizontal > cap:
+            accel[0] *= cap / horizontal
+            accel[1] *= cap / horizontal
+        return (accel[0], accel[1], az)

@@ -1,0 +1,178 @@
+"""The in-process loop: plant, estimator, controller and mixer in one process, no network.
+
+Each physics step: the plant's due sensors feed the estimator, the controller (every
+``control_every`` steps) turns the estimate and the scenario's target into motor commands, and the
+plant integrates one step with them.  Simulated time is the only clock.
+
+The flight is recorded as a dict of numpy arrays (:class:`Flight`), and optionally written as a
+MAVLink telemetry log whose record timestamps and message times are simulated time.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion.controller import ControllerConfig, FlightController
+from companion.estimator import Estimator
+from companion.mission import Mission
+from eigenquad import link
+from eigenquad.scenario import Scenario
+from mixer.airframe import Airframe
+from sitl_plant.plant import Plant
+
+LOG_STATE_EVERY = 10  # physics steps between true-state records in the tlog (100 Hz at 1 kHz)
+
+
+@dataclass
+class Flight:
+    """A recorded flight: ``data`` maps names to arrays with one row per physics step."""
+
+    scenario: Scenario
+    airframe: Airframe
+    controller: str
+    data: dict[str, np.ndarray] = field(default_factory=dict)
+    crashed: bool = False
+    landed: bool = False
+    bad_commands: int = 0
+    steps: int = 0
+
+
+def plant_for(scenario: Scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
+              noise: bool = True) -> Plant:
+    """A plant placed at the scenario's initial state (random parts drawn from the seed)."""
+    plant = Plant(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground)
+    attitude, rates = scenario.initial.realize(np.random.default_rng([seed, 1]))
+    init = scenario.initial
+    plant.reset(init.position, init.velocity, attitude, rates, init.motors)
+    return plant
+
+
+def start_estimator(estimator: Estimator, scenario: Scenario, plant: Plant, imu, position):
+    """Cold start at rest on the ground, or warm start from the scenario's initial state.
+
+    A scenario that starts in the air (a flip, a tumble) models an upset in flight: the estimator
+    was tracking before t = 0, so it starts from the state the scenario declares, never from the
+    plant's.
+    """
+    init = scenario.initial
+    if init.motors == "stopped":
+        estimator.start_at_rest(imu, position.position)
+    else:
+        attitude, _ = scenario.initial.realize(np.random.default_rng([plant_seed(plant), 1]))
+        estimator.start_at(imu.time, attitude, init.position, init.velocity)
+
+
+def plant_seed(plant: Plant) -> int:
+    return plant.seed
+
+
+def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis", seed: int = 0,
+        log: str | None = None, rate: float = 1000.0, control_every: int = 1,
+        noise: bool = True, config: ControllerConfig | None = None) -> Flight:
+    """Fly a scenario in-process and return the recorded flight.
+
+    Parameters
+    ----------
+    scenario, airframe
+        What to fly, and with which vehicle.
+    controller : {"eigenaxis", "euler"}
+    seed : int
+        One seed, one flight: sensor noise and random initial states come from it.
+    log : str, optional
+        Path of a .tlog to write.
+    rate : float
+        Physics rate, Hz.
+    control_every : int
+        Physics steps per control tick.
+    noise : bool
+        Sensor noise on (default) or off.
+    """
+    config = config or ControllerConfig(kind=controller)
+    plant = plant_for(scenario, airframe, seed, rate, noise)
+    plant.seed = seed
+    dt_control = control_every / rate
+    fc = FlightController(airframe, dt_control, config)
+    estimator = Estimator(airframe.gravity)
+    mission = Mission(scenario)
+    flight = Flight(scenario, airframe, config.kind)
+    writer = _LogWriter(log) if log else None
+    rec: dict[str, list] = {k: [] for k in ("time", "position", "velocity", "attitude", "rates",
+                                            "commands", "est_attitude", "est_position",
+                                            "target_attitude")}
+    total = round(scenario.duration * rate)
+    commands = list(plant.commands)
+    target_q = None
+    try:
+        for step in range(total + 1):
+            t = plant.time
+            imu = plant.sample_imu() if plant.imu_due else None
+            pos = plant.sample_position() if plant.position_due else None
+            if not estimator.started and imu is not None and pos is not None:
+                start_estimator(estimator, scenario, plant, imu, pos)
+                fc.reset(estimator.estimate())
+            if estimator.started:
+                if imu is not None:
+                    estimator.predict(imu)
+                if pos is not None:
+                    estimator.correct_position(pos)
+            if estimator.started and step % control_every == 0:
+                est = estimator.estimate()
+                target = mission.target(t, est)
+                if target is None:
+                    commands = [0.0] * plant.n
+                else:
+                    commands = fc.update(est, target)
+                    target_q = fc.attitude.reference
+                if writer:
+                    writer.actuators(t, commands, armed=target is not None)
+            if writer:
+                writer.state(step, t, plant, imu)
+            _record(rec, t, plant, commands, estimator, target_q)
+            if step == total:
+                break
+            plant.set_commands(commands)
+            plant.step()
+    finally:
+        if writer:
+            writer.close()
+    flight.data = {k: np.array(v, dtype=float) for k, v in rec.items()}
+    flight.crashed, flight.landed = plant.crashed, mission.landed
+    flight.bad_commands, flight.steps = plant.bad_commands, total
+    return flight
+
+
+def _record(rec, t, plant, commands, estimator, target_q) -> None:
+    rec["time"].append(t)
+    rec["position"].append(plant.position)
+    rec["velocity"].append(plant.velocity)
+    rec["attitude"].append(plant.attitude)
+    rec["rates"].append(plant.body_rates)
+    rec["commands"].append(list(commands))
+    rec["est_attitude"].append(estimator.q)
+    rec["est_position"].append(tuple(estimator.p))
+    rec["target_attitude"].append(target_q or estimator.q)
+
+
+class _LogWriter:
+    """The tlog of an in-process flight: true state, IMU and every motor command."""
+
+    def __init__(self, path: str):
+        self.mav = link.make_mav(1, 1)
+        self.tlog = link.TlogWriter(path, self.mav)
+
+    def actuators(self, t, commands, armed) -> None:
+        self.tlog.write(t, link.hil_actuator_controls(t, commands, armed))
+
+    def state(self, step, t, plant, imu) -> None:
+        if imu is not None:
+            alt = imu.pressure_alt
+            self.tlog.write(t, link.hil_sensor(t, imu.gyro, imu.accel, imu.mag,
+                                               link.pressure_from_altitude(alt), alt, 20.0))
+        if step % LOG_STATE_EVERY == 0:
+            self.tlog.write(t, link.attitude_quaternion(t, plant.attitude, plant.body_rates))
+            self.tlog.write(t, link.local_position_ned(t, plant.position, plant.velocity))
+
+    def close(self) -> None:
+        self.tlog.close()

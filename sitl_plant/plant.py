@@ -1,0 +1,183 @@
+"""The simulated vehicle: rigid body and rotors, ground contact, sensors, on one fixed-step clock.
+
+:class:`Plant` is what both the in-process simulator and the MAVLink plant process drive: set the
+motor commands, :meth:`Plant.step`, read the sensors when they are due.  Time is simulated time,
+counted in whole physics steps so that sensor schedules never drift.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from eigenquad import quaternion as quat
+from mixer.airframe import Airframe
+from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, initial_state
+from sitl_plant.sensors import GaussianStream, Imu, ImuSample, PositionSample, PositionSensor
+
+CRASH_SPEED = 2.0  # m/s: touching the ground faster than this is a crash
+
+
+@dataclass(frozen=True)
+class Touchdown:
+    """A ground contact event."""
+
+    time: float  # s
+    speed: float  # m/s, vertical speed at contact
+    crash: bool
+
+
+class Plant:
+    """Quadrotor physics at a fixed rate with IMU and position sensor.
+
+    Parameters
+    ----------
+    airframe : Airframe
+        The vehicle.
+    rate : float
+        Physics rate, Hz (RK4 steps per second).
+    seed : int
+        Seed of the one generator all sensor noise comes from.
+    noise : bool
+        False for noise-free sensors (tests of equilibria).
+    ground : float
+        NED z of the ground plane, m.
+    """
+
+    def __init__(self, airframe: Airframe, *, rate: float = 1000.0, seed: int = 0,
+                 noise: bool = True, ground: float = 0.0,
+                 options: DynamicsOptions = DynamicsOptions()):
+        self.airframe = airframe
+        self.dynamics = Dynamics(airframe, options)
+        self.n = self.dynamics.n
+        self.rate = rate
+        self.dt = 1.0 / rate
+        self.ground = ground
+        stream = GaussianStream(np.random.default_rng(seed)) if noise else None
+        self.imu = Imu(airframe.imu, stream)
+        self.position_sensor = PositionSensor(airframe.position_sensor, stream)
+        self.imu_every = max(1, round(rate / airframe.imu.rate))
+        self.position_every = max(1, round(rate / airframe.position_sensor.rate))
+        self.steps = 0
+        self.commands = [0.0] * self.n
+        self.bad_commands = 0  # non-finite motor commands received (applied as 0)
+        self.touchdowns: list[Touchdown] = []
+        self.on_ground = False
+        self.state = initial_state((0, 0, ground), (0, 0, 0), quat.IDENTITY, (0, 0, 0),
+                                   [0.0] * self.n)
+        self.on_ground = True
+
+    # -- set-up -------------------------------------------------------------------------------
+
+    def reset(self, position, velocity, attitude, body_rates, motors: str = "hover") -> None:
+        """Place the vehicle; motors "hover" spin at hover speed with hover commands."""
+        if motors == "hover":
+            speeds = [m.hover_speed for m in self.dynamics.motors]
+            self.commands = [m.command_for_speed(w) for m, w in zip(self.dynamics.motors, speeds)]
+        else:
+            speeds = [0.0] * self.n
+            self.commands = [0.0] * self.n
+        self.state = initial_state(position, velocity, attitude, body_rates, speeds)
+        self.on_ground = position[2] >= self.ground - 1e-9 and motors != "hover"
+        self.steps = 0
+
+    # -- the loop ------------------------------------------------------------------------------
+
+    @property
+    def time(self) -> float:
+        """Simulated time since reset, s."""
+        return self.steps * self.dt
+
+    @property
+    def crashed(self) -> bool:
+        return any(t.crash for t in self.touchdowns)
+
+    def set_commands(self, commands) -> None:
+        """Apply motor commands (0..1, clipped); a non-finite command counts and applies as 0."""
+        out = []
+        for u in commands[: self.n]:
+            u = float(u)
+            if not math.isfinite(u):
+                self.bad_commands += 1
+                u = 0.0
+            out.append(min(max(u, 0.0), 1.0))
+        out += [0.0] * (self.n - len(out))
+        self.commands = out
+
+    def step(self) -> None:
+        """Advance one physics step, with ground contact."""
+        s = self.dynamics.step(self.state, self.commands, self.dt)
+        self.steps += 1
+        if self.on_ground:
+            if self._lifting(s):
+                self.on_ground = False
+            else:
+                self._rest(s)
+        elif s[2] > self.ground:
+            speed = s[5]
+            self.touchdowns.append(Touchdown(self.time, speed, speed > CRASH_SPEED))
+            self.on_ground = True
+            self._rest(s)
+        self.state = s
+
+    def _lifting(self, s) -> bool:
+        """On the ground, does the net vertical force point up?"""
+        return self.dynamics.derivative(s, self.commands)[5] < 0.0
+
+    def _rest(self, s) -> None:
+        """Hold the body on the ground: no motion, attitude levelled to its heading."""
+        s[2] = self.ground
+        s[0:2] = self.state[0:2] if self.on_ground else s[0:2]
+        s[3:6] = [0.0, 0.0, 0.0]
+        s[10:13] = [0.0, 0.0, 0.0]
+        _, _, yaw = quat.as_euler((s[6], s[7], s[8], s[9]))
+        s[6:10] = list(quat.from_euler(0.0, 0.0, yaw))
+
+    # -- what the vehicle knows about itself ----------------------------------------------------
+
+    @property
+    def attitude(self) -> quat.Quat:
+        s = self.state
+        return (s[6], s[7], s[8], s[9])
+
+    @property
+    def position(self) -> tuple[float, float, float]:
+        return tuple(self.state[0:3])
+
+    @property
+    def velocity(self) -> tuple[float, float, float]:
+        return tuple(self.state[3:6])
+
+    @property
+    def body_rates(self) -> tuple[float, float, float]:
+        return tuple(self.state[10:13])
+
+    @property
+    def rotor_speeds(self) -> list[float]:
+        return self.state[N_BODY:]
+
+    def acceleration(self) -> tuple[float, float, float]:
+        """True NED acceleration now, m/s² (zero while resting on the ground)."""
+        if self.on_ground:
+            return (0.0, 0.0, 0.0)
+        d = self.dynamics.derivative(self.state, self.commands)
+        return (d[3], d[4], d[5])
+
+    # -- sensors --------------------------------------------------------------------------------
+
+    @property
+    def imu_due(self) -> bool:
+        return self.steps % self.imu_every == 0
+
+    @property
+    def position_due(self) -> bool:
+        return self.steps % self.position_every == 0
+
+    def sample_imu(self) -> ImuSample:
+        return self.imu.sample(self.time, self.attitude, self.body_rates, self.acceleration(),
+                               self.dynamics.gravity, -self.state[2])
+
+    def sample_position(self) -> PositionSample:
+        return self.position_sensor.sample(self.time, self.position, self.velocity)

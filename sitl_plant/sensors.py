@@ -1,0 +1,116 @@
+"""IMU and position-sensor models, fed from one seeded random generator.
+
+The IMU measures, in body FRD axes: body rates (gyro, rad/s), specific force (accelerometer,
+m/s², ``R^T (a − g e3)``: level at rest it reads ``(0, 0, −g)``), the Earth's magnetic field (gauss)
+and pressure altitude (m, barometer).  Gyro and accelerometer carry white noise (density ·
+√rate per sample), a bias random walk (density · √dt per sample) and a turn-on bias drawn once.
+The position sensor (mocap- or GPS-like) measures NED position and velocity with white noise.
+
+Normal deviates are drawn from the generator in blocks and handed out one by one: a numpy call per
+sample would cost more than the physics step, and drawing blocks keeps one seed one flight.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from eigenquad import quaternion as quat
+from mixer.airframe import ImuParams, PositionSensorParams
+
+EARTH_FIELD_NED = (0.21, 0.0, 0.42)  # gauss: a mid-latitude field, declination zero
+
+
+class GaussianStream:
+    """Standard normal deviates from a numpy Generator, drawn in blocks."""
+
+    def __init__(self, rng: np.random.Generator, block: int = 4096):
+        self.rng, self.block = rng, block
+        self._buf: list[float] = []
+        self._i = 0
+
+    def next(self) -> float:
+        if self._i >= len(self._buf):
+            self._buf = self.rng.standard_normal(self.block).tolist()
+            self._i = 0
+        self._i += 1
+        return self._buf[self._i - 1]
+
+    def vec3(self, sigma: float) -> tuple[float, float, float]:
+        n = self.next
+        return (sigma * n(), sigma * n(), sigma * n())
+
+
+@dataclass(frozen=True)
+class ImuSample:
+    """One IMU reading, body FRD."""
+
+    time: float  # s
+    gyro: tuple[float, float, float]  # rad/s
+    accel: tuple[float, float, float]  # m/s², specific force
+    mag: tuple[float, float, float]  # gauss
+    pressure_alt: float  # m, up
+
+
+@dataclass(frozen=True)
+class PositionSample:
+    """One position-sensor reading, NED."""
+
+    time: float  # s
+    position: tuple[float, float, float]  # m
+    velocity: tuple[float, float, float]  # m/s
+
+
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+class Imu:
+    """Gyro, accelerometer, magnetometer and barometer with noise and drifting biases."""
+
+    def __init__(self, params: ImuParams, noise: GaussianStream | None):
+        self.params, self.noise = params, noise
+        dt = 1.0 / params.rate
+        self._gyro_sigma = params.gyro_noise_density * math.sqrt(params.rate)
+        self._accel_sigma = params.accel_noise_density * math.sqrt(params.rate)
+        self._gyro_walk = params.gyro_bias_random_walk * math.sqrt(dt)
+        self._accel_walk = params.accel_bias_random_walk * math.sqrt(dt)
+        if noise is None:
+            self.gyro_bias = self.accel_bias = (0.0, 0.0, 0.0)
+        else:
+            self.gyro_bias = noise.vec3(params.gyro_turn_on_bias)
+            self.accel_bias = noise.vec3(params.accel_turn_on_bias)
+
+    def sample(self, time: float, attitude, rates, accel_ned, gravity: float,
+               altitude: float) -> ImuSample:
+        """Measure, given the true attitude, body rates, NED acceleration (m/s²) and altitude."""
+        specific = quat.rotate_inverse(attitude, (accel_ned[0], accel_ned[1],
+                                                  accel_ned[2] - gravity))
+        mag = quat.rotate_inverse(attitude, EARTH_FIELD_NED)
+        n = self.noise
+        if n is None:
+            return ImuSample(time, tuple(rates), specific, mag, altitude)
+        p = self.params
+        self.gyro_bias = _add(self.gyro_bias, n.vec3(self._gyro_walk))
+        self.accel_bias = _add(self.accel_bias, n.vec3(self._accel_walk))
+        gyro = _add(_add(rates, self.gyro_bias), n.vec3(self._gyro_sigma))
+        accel = _add(_add(specific, self.accel_bias), n.vec3(self._accel_sigma))
+        mag = _add(mag, n.vec3(p.mag_noise))
+        return ImuSample(time, gyro, accel, mag, altitude + p.baro_noise * n.next())
+
+
+class PositionSensor:
+    """NED position and velocity with white noise."""
+
+    def __init__(self, params: PositionSensorParams, noise: GaussianStream | None):
+        self.params, self.noise = params, noise
+
+    def sample(self, time: float, position, velocity) -> PositionSample:
+        n = self.noise
+        if n is None:
+            return PositionSample(time, tuple(position), tuple(velocity))
+        p = self.params
+        return PositionSample(time, _add(position, n.vec3(p.position_noise)),
+                              _add(velocity, n.vec3(p.velocity_noise)))
