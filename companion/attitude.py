@@ -19,7 +19,6 @@ import math
 from dataclasses import dataclass
 
 from companion.eigenaxis import EigenaxisError, shortest_error
-from companion.lqr_axis import AxisGains
 from eigenquad import quaternion as quat
 
 

@@ -63,7 +63,8 @@ class FlightController:
     config : ControllerConfig
     """
 
-    def __init__(self, airframe: Airframe, dt: float, config: ControllerConfig = ControllerConfig()):
+    def __init__(self, airframe: Airframe, dt: float,
+                 config: ControllerConfig = ControllerConfig()):
         self.airframe, self.dt = airframe, dt
         self.mixer = Mixer(airframe)
         self.inertia = airframe.inertia
@@ -97,7 +98,8 @@ class FlightController:
         moment = (axis[0] * ix, axis[1] * iy, axis[2] * iz)
         inv = self.mixer.allocation.inverse
         best = math.inf
-        for j, (base, tmax) in enumerate(zip(self._hover_thrusts, self.mixer.allocation.max_thrust)):
+        limits = zip(self._hover_thrusts, self.mixer.allocation.max_thrust)
+        for j, (base, tmax) in enumerate(limits):
             d = inv[j, 1] * moment[0] + inv[j, 2] * moment[1] + inv[j, 3] * moment[2]
             if d > 1e-12:
                 best = min(best, (tmax - base) / d)

@@ -20,9 +20,14 @@ Thrust (25)-(26), in newtons (erratum 4): ``T = m |g e3 − a_des|`` ("norm"), o
 cos β`` ("vertical") with β the current angle between body z and NED down, which keeps the vertical
 thrust during a correction manoeuvre.
 
-Eigenaxis error (27), (32) with erratum 5: ``Q_e = Q^-1 ⊗ Q_d`` (body frame) and ``r α = 2 ln(±Q_e)``
-for the shorter of ``±Q_e``; the sign is kept until the angle passes 180° by a hysteresis band, so
-a target near 180° away does not make the vehicle chatter between turning left and right.
+Both laws are gated by how far the current thrust axis is from the desired one: a rotor cannot
+pull, so while the body points more than 60° away (a flip, a tumble) the thrust is ramped down
+linearly to zero at 90° and beyond, instead of driving the vehicle toward the ground.
+
+Eigenaxis error (27), (32) with erratum 5: ``Q_e = Q^-1 ⊗ Q_d`` (body frame) and
+``r α = 2 ln(±Q_e)`` for the shorter of ``±Q_e``; the sign is kept until the angle passes 180° by a
+hysteresis band, so a target near 180° away does not make the vehicle chatter between turning left
+and right.
 """
 
 from __future__ import annotations
@@ -34,6 +39,7 @@ from eigenquad import quaternion as quat
 COMPOSITIONS = ("tilt_yaw", "yaw_tilt")
 THRUST_LAWS = ("norm", "vertical")
 _E3 = (0.0, 0.0, 1.0)
+THRUST_GATE = 0.5  # cos 60°: full thrust only while the thrust axis is within 60° of the desired
 
 
 def desired_attitude(accel, yaw: float, gravity: float,
@@ -64,11 +70,19 @@ def desired_attitude(accel, yaw: float, gravity: float,
 def desired_thrust(accel, gravity: float, mass: float, attitude: quat.Quat,
                    law: str = "norm", min_cos: float = 0.3) -> float:
     """Collective thrust (N) for NED acceleration accel: (25) "norm" or (26) "vertical"."""
+    w, x, y, z = attitude
+    # Current body z axis in NED: third column of R.
+    zb = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+    want = (-accel[0], -accel[1], gravity - accel[2])
+    norm = math.sqrt(want[0] ** 2 + want[1] ** 2 + want[2] ** 2)
     if law == "norm":
-        return mass * math.sqrt(accel[0] ** 2 + accel[1] ** 2 + (gravity - accel[2]) ** 2)
-    w, x, y, _ = attitude
-    cos_beta = 1.0 - 2.0 * (x * x + y * y)  # body z · NED down
-    return mass * max(gravity - accel[2], 0.0) / max(cos_beta, min_cos)
+        thrust = mass * norm
+    else:
+        thrust = mass * max(want[2], 0.0) / max(zb[2], min_cos)
+    if norm < 1e-9:
+        return thrust
+    alignment = (zb[0] * want[0] + zb[1] * want[1] + zb[2] * want[2]) / norm
+    return thrust * min(1.0, max(0.0, alignment) / THRUST_GATE)
 
 
 class EigenaxisError:

@@ -139,7 +139,8 @@ class Estimator:
         if f2 < 1.0:
             return  # near free fall the velocity says nothing about tilt
         # A tilt error δ makes the predicted acceleration wrong by δ × f; the velocity correction
-        # (time constant τ_v) then holds an innovation ν_v ≈ τ_v (δ × f), so δ⊥ ≈ f × ν_v / (|f|² τ_v).
+        # (time constant τ_v) then holds an innovation ν_v ≈ τ_v (δ × f), so
+        # δ⊥ ≈ f × ν_v / (|f|² τ_v).
         # It is removed over tilt_time, as a rate (a step would jolt the controller).
         k = 1.0 / (f2 * g.velocity_time * g.tilt_time)
         self._correction = ((f[1] * nu_v[2] - f[2] * nu_v[1]) * k,

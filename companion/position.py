@@ -3,8 +3,8 @@
 Each NED axis is a double integrator with an integral state, ``[p − p_sp, v − v_sp, ∫(p − p_sp)]``,
 controlled by an LQR gain from python-control's ``lqr`` (continuous; the loop is far slower than
 the control rate).  The output acceleration is limited: the horizontal part by the tilt limit
-(``|a_h| ≤ (g − a_z) tan(max_tilt)``) and an absolute bound, the vertical part to what the rotors can
-push and what gravity can pull.  Large position errors are clipped first, which bounds the speed
+(``|a_h| ≤ (g − a_z) tan(max_tilt)``) and an absolute bound, the vertical part to what the rotors
+can push and what gravity can pull.  Large position errors are clipped first, which bounds the speed
 of a long move instead of tilting to the limit and overshooting.
 """
 
@@ -21,9 +21,9 @@ import numpy as np
 class PositionLimits:
     """Weights and limits of the position loop."""
 
-    position_scale: float = 0.25  # m: Bryson scale of the position error
-    velocity_scale: float = 0.6  # m/s
-    integral_scale: float = 2.0  # m s
+    position_scale: float = 0.5  # m: Bryson scale of the position error
+    velocity_scale: float = 1.0  # m/s
+    integral_scale: float = 5.0  # m s
     accel_scale: float = 2.0  # m/s²
     max_tilt: float = math.radians(35.0)  # rad
     max_horizontal_accel: float = 5.0  # m/s²

@@ -38,7 +38,8 @@ class Rotor:
     """One rotor: where it is and which way it turns."""
 
     position: tuple[float, float, float]  # m, body FRD, from the centre of mass
-    spin: int  # +1: clockwise seen from above (spin vector along +z body, down); -1: counter-clockwise
+    # +1: clockwise seen from above (spin vector along +z body, down); -1: counter-clockwise
+    spin: int
     motor: MotorParams
 
 
@@ -160,7 +161,7 @@ def _check_authority(airframe: Airframe) -> None:
         Allocation.from_airframe(airframe)
     except AllocationError as exc:
         raise ConfigError(where, "rotor", str(exc)) from None
-    for i, rotor in enumerate(airframe.rotors):
+    for i in range(len(airframe.rotors)):
         try:
             MotorModel.from_airframe(airframe, i)
         except ValueError as exc:

@@ -17,7 +17,8 @@ For the paper's "+" layout (1 front, 2 right, 3 back, 4 left, 1 and 3 counter-cl
 Saturation (:meth:`Allocation.thrusts`): roll and pitch are kept first, then collective thrust,
 then yaw.  When roll and pitch alone cannot fit inside ``0..T_max`` per rotor they are scaled down
 together (direction kept); the collective is then moved as little as possible to fit them; yaw gets
-what room is left, scaled down (never reversed).  The result is always finite and inside the limits.
+what room is left, scaled down (never reversed).  A request that fits is met exactly.  The result
+is always finite and inside the limits.
 """
 
 from __future__ import annotations
@@ -28,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from mixer.airframe import Airframe
+
+_LARGEST = 1e9  # N, N m: requests are clipped here first so that no product overflows
 
 
 class AllocationError(ValueError):
@@ -91,10 +94,14 @@ class Allocation:
 
         Non-finite requests count as zero.  Every output lies in ``0..max_thrust``.
         """
-        thrust, mx, my, mz = (v if math.isfinite(v) else 0.0 for v in (thrust, mx, my, mz))
+        thrust, mx, my, mz = (min(max(v, -_LARGEST), _LARGEST) if math.isfinite(v) else 0.0
+                              for v in (thrust, mx, my, mz))
         d, cx, cy, cz = self._cols
         tmax = self.max_thrust
         n = len(d)
+        exact = [d[i] * thrust + cx[i] * mx + cy[i] * my + cz[i] * mz for i in range(n)]
+        if all(0.0 <= exact[i] <= tmax[i] for i in range(n)):
+            return exact
         rp = [cx[i] * mx + cy[i] * my for i in range(n)]
         # Largest scale of roll/pitch for which some collective fits all rotors.
         ratio = [rp[i] / d[i] for i in range(n)]

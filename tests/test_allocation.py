@@ -121,11 +121,6 @@ def test_inverse_reproduces_yaw_free_feasible_wrenches(name):
     assert worst < 1e-9
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "mixer/allocation.py Allocation.thrusts fits the collective to roll/pitch alone (lo/hi) "
-    "before adding yaw, so 7-11 % of random wrenches whose exact thrusts lie inside 0..max_thrust "
-    "come back with collective and yaw cut, e.g. default thrusts (0.95, 0.95, 0.05, 0.95) T_max: "
-    "request (20.49 N, 0, 1.590, -0.381) -> achieved (15.55 N, 0, 1.590, -0.169)"))
 @pytest.mark.parametrize("name", AIRFRAMES)
 def test_inverse_reproduces_every_feasible_wrench(name):
     alloc = Allocation.from_airframe(load_airframe(name))
@@ -164,11 +159,6 @@ def test_saturated_requests_stay_inside_limits(name):
         assert np.all(commands >= 0.0) and np.all(commands <= 1.0), (request, commands)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "mixer/allocation.py Allocation.thrusts overflows on finite requests near the float limit: "
-    "cz*mz (cz = 1/(4c) = 4.17 m^-1) or cx*mx + cy*my and rp/d become inf, then 0*inf and "
-    "inf-inf give NaN, which min/max pass through: (hover, 0, 0, 5e307) -> all four thrusts NaN, "
-    "Mixer.commands NaN; (hover, 1e308, 0, 0) -> rotors 2 and 4 NaN"))
 @pytest.mark.parametrize("name", AIRFRAMES)
 def test_near_overflow_requests_stay_finite(name):
     airframe = load_airframe(name)

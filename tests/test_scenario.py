@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import textwrap
 
@@ -24,7 +25,7 @@ def test_shipped_scenario_loads(name):
     sc = load_scenario(name)
     assert sc.duration > 0.0
     assert sc.setpoints[0].t <= 0.0
-    assert all(a.t <= b.t for a, b in zip(sc.setpoints, sc.setpoints[1:], strict=False))
+    assert all(a.t <= b.t for a, b in itertools.pairwise(sc.setpoints))
     assert all(sp.t <= sc.duration for sp in sc.setpoints)
     for sp in sc.setpoints:
         assert (sp.position is None) != (sp.attitude is None)
