@@ -1,0 +1,118 @@
+"""The ``eigenquad`` command: one entry point, a subcommand per job.
+
+Every subcommand registers itself through a ``add_parser(subparsers)`` function that sets
+``func``; errors a user can fix (bad files, bad values) end as one line on stderr and exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from eigenquad.config import ConfigError
+
+EXIT_USAGE = 2
+
+
+class UserError(Exception):
+    """A problem with what the user asked for: printed as one line, exit status 2."""
+
+
+def _sim_parser(sub) -> None:
+    p = sub.add_parser("sim", help="fly a scenario in-process (plant, controller and mixer)",
+                       description="Fly a scenario with plant, estimator, controller and mixer in "
+                                   "one process at full speed, and print a result table.")
+    add_flight_options(p)
+    p.add_argument("--log", metavar="FILE.tlog", help="write a MAVLink telemetry log")
+    p.add_argument("--no-noise", action="store_true", help="noise-free sensors")
+    p.set_defaults(func=_run_sim)
+
+
+def add_flight_options(p, scenario_default: str = "hover") -> None:
+    """--scenario, --airframe, --controller, --seed: shared by the flying subcommands."""
+    p.add_argument("--scenario", default=scenario_default, metavar="NAME|PATH",
+                   help=f"scenario to fly (default {scenario_default})")
+    p.add_argument("--airframe", default="default", metavar="NAME|PATH",
+                   help="airframe description (default: default)")
+    p.add_argument("--controller", default="eigenaxis", choices=("eigenaxis", "euler"),
+                   help="attitude controller (default eigenaxis)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+
+
+def _run_sim(args) -> int:
+    from eigenquad.metrics import evaluate, format_table
+    from eigenquad.scenario import load_scenario
+    from eigenquad.sim import fly
+    from mixer.airframe import load_airframe
+
+    scenario = load_scenario(args.scenario)
+    airframe = load_airframe(args.airframe)
+    flight = fly(scenario, airframe, controller=args.controller, seed=args.seed, log=args.log,
+                 noise=not args.no_noise)
+    print(format_table([evaluate(flight)]))
+    return 1 if flight.crashed else 0
+
+
+def _bench_parser(sub) -> None:
+    p = sub.add_parser("bench", help="benchmarks (control, sitl)",
+                       description="Run a benchmark and print its figures.")
+    p.add_argument("which", choices=("control", "sitl"), help="which benchmark")
+    p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark")
+    p.set_defaults(func=_run_bench)
+
+
+def _run_bench(args) -> int:
+    import importlib
+
+    module = importlib.import_module(f"eigenquad.bench_{args.which}")
+    return module.main(args.rest)
+
+
+_PARSERS = [_sim_parser, _bench_parser]
+
+
+def register(parser_function) -> None:
+    """Add a subcommand (used by the networked jobs' modules)."""
+    _PARSERS.append(parser_function)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="eigenquad",
+        description="Eigenaxis quadrotor control: SITL plant, companion controller, tools.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in _PARSERS:
+        add(sub)
+    return parser
+
+
+def _load_networked() -> None:
+    """Import the modules that register the networked subcommands, where they exist."""
+    import importlib
+
+    for name in ("eigenquad.fly", "sitl_plant.server", "companion.node"):
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:
+                raise
+            continue
+        if hasattr(module, "add_parser") and module.add_parser not in _PARSERS:
+            _PARSERS.append(module.add_parser)
+
+
+def main(argv: list[str] | None = None) -> int:
+    _load_networked()
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args) or 0
+    except (ConfigError, UserError) as exc:
+        print(f"eigenquad {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"eigenquad {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
