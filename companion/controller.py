@@ -72,6 +72,12 @@ class FlightController:
         self._spin_inertia = [r.spin * r.motor.rotor_inertia for r in airframe.rotors]
         self._kt = [r.motor.thrust_coefficient for r in airframe.rotors]
         self.thrusts = list(self._hover_thrusts)
+        inv = self.mixer.allocation.inverse
+        # Per rotor: thrust per unit moment about x, y, z, and the room above and below hover.
+        self._authority_rows = tuple(
+            (float(inv[j, 1]), float(inv[j, 2]), float(inv[j, 3]), tmax - base, base)
+            for j, (base, tmax) in enumerate(zip(self._hover_thrusts,
+                                                 self.mixer.allocation.max_thrust)))
         self.configure(config)
 
     def configure(self, config: ControllerConfig) -> None:
@@ -94,17 +100,14 @@ class FlightController:
 
     def authority(self, axis) -> float:
         """Largest angular acceleration (rad/s²) about a unit body axis, from hover thrust."""
-        ix, iy, iz = self.inertia
-        moment = (axis[0] * ix, axis[1] * iy, axis[2] * iz)
-        inv = self.mixer.allocation.inverse
+        ax, ay, az = axis[0] * self.inertia[0], axis[1] * self.inertia[1], axis[2] * self.inertia[2]
         best = math.inf
-        limits = zip(self._hover_thrusts, self.mixer.allocation.max_thrust)
-        for j, (base, tmax) in enumerate(limits):
-            d = inv[j, 1] * moment[0] + inv[j, 2] * moment[1] + inv[j, 3] * moment[2]
+        for cx, cy, cz, room_up, room_down in self._authority_rows:
+            d = cx * ax + cy * ay + cz * az
             if d > 1e-12:
-                best = min(best, (tmax - base) / d)
+                best = min(best, room_up / d)
             elif d < -1e-12:
-                best = min(best, base / -d)
+                best = min(best, room_down / -d)
         return best
 
     def reset(self, estimate) -> None:

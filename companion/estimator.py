@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from eigenquad import quaternion as quat
 
 EARTH_FIELD_NED = (0.21, 0.0, 0.42)  # gauss, the field the magnetometer is compared with
+_FIELD_HEADING = math.atan2(EARTH_FIELD_NED[1], EARTH_FIELD_NED[0])
 
 
 @dataclass(frozen=True)
@@ -113,9 +114,11 @@ class Estimator:
         for i in range(3):
             p[i] += (v[i] + 0.5 * a[i] * dt + pr[i]) * dt
             v[i] += (a[i] + vr[i]) * dt
+        # Aiding (tilt, as a rate) and heading corrections, applied as one small rotation.
         c = self._correction
-        self._correct((c[0] * dt, c[1] * dt, c[2] * dt), dt)
-        self._heading(imu.mag, dt)
+        m = quat.rotate(self.q, imu.mag)
+        heading = math.remainder(math.atan2(m[1], m[0]) - _FIELD_HEADING, 2.0 * math.pi)
+        self._correct((c[0] * dt, c[1] * dt, c[2] * dt - heading * dt / self.gains.heading_time))
 
     # -- corrections ----------------------------------------------------------------------------
 
@@ -147,13 +150,7 @@ class Estimator:
                             (f[2] * nu_v[0] - f[0] * nu_v[2]) * k,
                             (f[0] * nu_v[1] - f[1] * nu_v[0]) * k)
 
-    def _heading(self, mag, dt: float) -> None:
-        m = quat.rotate(self.q, mag)
-        err = math.atan2(m[1], m[0]) - math.atan2(EARTH_FIELD_NED[1], EARTH_FIELD_NED[0])
-        err = math.remainder(err, 2.0 * math.pi)
-        self._correct((0.0, 0.0, -err * dt / self.gains.heading_time), dt)
-
-    def _correct(self, delta_ned, dt: float) -> None:
+    def _correct(self, delta_ned) -> None:
         """Rotate the estimate by a small NED rotation vector and feed the bias integrator."""
         self.q = quat.normalize(quat.mul(quat.from_rotation_vector(delta_ned), self.q))
         body = quat.rotate_inverse(self.q, delta_ned)

@@ -31,6 +31,7 @@ class PositionLimits:
     max_down_accel: float = 4.0  # m/s²
     max_error: float = 2.5  # m, position error clip (per axis)
     integral_limit: float = 1.0  # m s
+    integral_window: float = 0.3  # m: integrate only while the error is smaller (no windup on moves)
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:
@@ -63,7 +64,7 @@ class PositionController:
         accel = []
         for i in range(3):
             e = min(max(position[i] - target[i], -lim.max_error), lim.max_error)
-            if integrate:
+            if integrate and abs(e) < lim.integral_window:
                 z = self.integral[i] + e * self.dt
                 self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
             accel.append(-kp * e - kv * (velocity[i] - target_velocity[i])

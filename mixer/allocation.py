@@ -79,6 +79,8 @@ class Allocation:
         inv = self.inverse
         object.__setattr__(self, "_cols", tuple(tuple(float(v) for v in inv[:, k])
                                                 for k in range(4)))
+        object.__setattr__(self, "_rows", tuple(tuple(float(v) for v in row)
+                                                for row in self.matrix))
 
     @property
     def n(self) -> int:
@@ -86,8 +88,8 @@ class Allocation:
 
     def forward(self, thrusts) -> tuple[float, float, float, float]:
         """Rotor thrusts (N) to ``(T, Mx, My, Mz)``: (16), general form."""
-        w = self.matrix @ np.asarray(thrusts, dtype=float)
-        return (float(w[0]), float(w[1]), float(w[2]), float(w[3]))
+        rows = self._rows
+        return tuple(sum(r[i] * t for i, t in enumerate(thrusts)) for r in rows)
 
     def thrusts(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
         """Rotor thrusts (N) for a wrench request, with saturation (see module docstring).

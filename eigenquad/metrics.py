@@ -1,0 +1,118 @@
+"""Figures of merit of a recorded flight, as a pilot would read them.
+
+All figures refer to the scenario's *last* set-point change (t = 0 when there is only one set-point):
+
+========================= ===========================================================================
+``settle_time``           s from the change until the position stays within 5 cm of the set-point (and
+                          the heading within 2°); attitude set-points: attitude within 2°
+``overshoot``             % of a position step travelled beyond the set-point along the step
+``altitude_loss``         m, the largest descent below the starting height
+``level_time``            s until the tilt stays within 5° of level (position set-points)
+``path_ratio``            ∫|ω|dt until first within 2° of the target attitude, divided by the initial
+                          shortest angle (attitude set-points, and yaw/attitude changes > 20°)
+``position_rms``          m, RMS distance to the set-point over the whole flight
+``final_position_error``  m, at the end
+``final_attitude_error``  deg, at the end (against the target attitude or heading)
+========================= ===========================================================================
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from eigenquad import quaternion as quat
+
+POSITION_BAND = 0.05  # m
+ATTITUDE_BAND = math.radians(2.0)
+LEVEL_BAND = math.radians(5.0)
+
+
+def _stays_within(t: np.ndarray, err: np.ndarray, band: float, t0: float) -> float:
+    """Time after t0 from which err stays below band (nan if it never settles)."""
+    after = t >= t0
+    outside = np.nonzero(after & (err > band))[0]
+    if len(outside) == 0:
+        return 0.0
+    last = outside[-1]
+    return float(t[last + 1] - t0) if last + 1 < len(t) else math.nan
+
+
+def _angles(attitude: np.ndarray, target) -> np.ndarray:
+    w = np.abs(attitude @ np.asarray(target, dtype=float))
+    return 2.0 * np.arccos(np.minimum(w, 1.0))
+
+
+def _yaw(attitude: np.ndarray) -> np.ndarray:
+    w, x, y, z = attitude.T
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def _tilt(attitude: np.ndarray) -> np.ndarray:
+    x, y = attitude[:, 1], attitude[:, 2]
+    return np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))
+
+
+def evaluate(flight) -> dict:
+    """Figures of merit of a :class:`eigenquad.sim.Flight` (see the module docstring)."""
+    sc, d = flight.scenario, flight.data
+    t, pos, att, rates = d["time"], d["position"], d["attitude"], d["rates"]
+    sps = sc.setpoints
+    last = sps[-1]
+    t0 = max(last.t, 0.0)
+    i0 = int(np.searchsorted(t, t0))
+    row = {"scenario": sc.name, "controller": flight.controller, "airframe": flight.airframe.name,
+           "crashed": flight.crashed, "altitude_loss": max(0.0, float(pos[:, 2].max() - pos[0, 2]))}
+    if last.attitude is not None:
+        ang = _angles(att, last.attitude)
+        row["settle_time"] = _stays_within(t, ang, ATTITUDE_BAND, t0)
+        row["final_attitude_error"] = math.degrees(ang[-1])
+        row["path_ratio"] = _path_ratio(t, rates, ang, i0)
+        return row
+    target = np.array([sp.position for sp in (sc.setpoint_at(ti) for ti in t)], dtype=float)
+    perr = np.linalg.norm(pos - target, axis=1)
+    yaw_err = np.abs(np.remainder(_yaw(att) - last.yaw + math.pi, 2 * math.pi) - math.pi)
+    settle = max(_stays_within(t, perr, POSITION_BAND, t0),
+                 _stays_within(t, yaw_err, ATTITUDE_BAND, t0))
+    row.update(settle_time=settle, position_rms=float(np.sqrt(np.mean(perr**2))),
+               final_position_error=float(perr[-1]), final_attitude_error=math.degrees(yaw_err[-1]),
+               level_time=_stays_within(t, _tilt(att), LEVEL_BAND, 0.0))
+    if len(sps) > 1 and sps[-2].position is not None:
+        step = np.asarray(last.position) - np.asarray(sps[-2].position)
+        size = float(np.linalg.norm(step))
+        if size > 0.1:
+            along = (pos[i0:] - np.asarray(last.position)) @ (step / size)
+            row["overshoot"] = max(0.0, float(along.max())) / size * 100.0
+        turn = abs(math.remainder(last.yaw - sps[-2].yaw, 2 * math.pi))
+        if turn > math.radians(20.0) and size <= 0.1:
+            row["path_ratio"] = _path_ratio(t, rates, yaw_err, i0)
+    return row
+
+
+def _path_ratio(t, rates, angle_error, i0) -> float:
+    """∫|ω|dt from i0 until the error first falls within 2°, over the error at i0."""
+    within = np.nonzero(angle_error[i0:] <= ATTITUDE_BAND)[0]
+    if len(within) == 0 or angle_error[i0] < 1e-6:
+        return math.nan
+    i1 = i0 + int(within[0])
+    speed = np.linalg.norm(rates[i0:i1 + 1], axis=1)
+    return float(np.trapezoid(speed, t[i0:i1 + 1]) / angle_error[i0])
+
+
+COLUMNS = (("scenario", "scenario", "{}"), ("controller", "controller", "{}"),
+           ("airframe", "airframe", "{}"), ("settle_time", "settle s", "{:.2f}"),
+           ("overshoot", "overshoot %", "{:.1f}"), ("altitude_loss", "alt loss m", "{:.2f}"),
+           ("level_time", "level s", "{:.2f}"), ("path_ratio", "path ratio", "{:.3f}"),
+           ("position_rms", "pos rms m", "{:.3f}"), ("final_position_error", "final pos m", "{:.3f}"),
+           ("final_attitude_error", "final att deg", "{:.2f}"), ("crashed", "crashed", "{}"))
+
+
+def format_table(rows: list[dict]) -> str:
+    """Rows of figures as an aligned text table ("-" where a figure does not apply)."""
+    cols = [c for c in COLUMNS if any(c[0] in r for r in rows)]
+    cells = [[h for _, h, _ in cols]]
+    for r in rows:
+        cells.append([fmt.format(r[k]) if k in r else "-" for k, _, fmt in cols])
+    widths = [max(len(row[i]) for row in cells) for i in range(len(cols))]
+    return "\n".join("  ".join(c.rjust(w) for c, w in zip(row, widths)) for row in cells)
