@@ -31,7 +31,7 @@ class PositionLimits:
     max_down_accel: float = 4.0  # m/s²
     max_error: float = 2.5  # m, position error clip (per axis)
     integral_limit: float = 1.0  # m s
-    integral_window: float = 0.3  # m: integrate only while the error is smaller (no windup on moves)
+    integral_window: float = 0.3  # m: integrate only inside this error (no windup on moves)
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:

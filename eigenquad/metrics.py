@@ -1,19 +1,16 @@
 """Figures of merit of a recorded flight, as a pilot would read them.
 
-All figures refer to the scenario's *last* set-point change (t = 0 when there is only one set-point):
+All figures refer to the scenario's *last* set-point change (t = 0 with only one set-point):
 
-========================= ===========================================================================
-``settle_time``           s from the change until the position stays within 5 cm of the set-point (and
-                          the heading within 2°); attitude set-points: attitude within 2°
-``overshoot``             % of a position step travelled beyond the set-point along the step
-``altitude_loss``         m, the largest descent below the starting height
-``level_time``            s until the tilt stays within 5° of level (position set-points)
-``path_ratio``            ∫|ω|dt until first within 2° of the target attitude, divided by the initial
-                          shortest angle (attitude set-points, and yaw/attitude changes > 20°)
-``position_rms``          m, RMS distance to the set-point over the whole flight
-``final_position_error``  m, at the end
-``final_attitude_error``  deg, at the end (against the target attitude or heading)
-========================= ===========================================================================
+- ``settle_time``, s: from the change until the position stays within 5 cm of the set-point and
+  the heading within 2° (attitude set-points: the attitude within 2°).
+- ``overshoot``, %: of a position step, travelled beyond the set-point along the step.
+- ``altitude_loss``, m: the largest descent below the starting height.
+- ``level_time``, s: until the tilt stays within 5° of level (position set-points).
+- ``path_ratio``: ∫|ω|dt until first within 2° of the target attitude, over the initial shortest
+  angle (attitude set-points, and heading changes over 20°).
+- ``position_rms``, m: RMS distance to the set-point over the whole flight.
+- ``final_position_error``, m, and ``final_attitude_error``, deg: at the end.
 """
 
 from __future__ import annotations
@@ -21,8 +18,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from eigenquad import quaternion as quat
 
 POSITION_BAND = 0.05  # m
 ATTITUDE_BAND = math.radians(2.0)
@@ -104,7 +99,8 @@ COLUMNS = (("scenario", "scenario", "{}"), ("controller", "controller", "{}"),
            ("airframe", "airframe", "{}"), ("settle_time", "settle s", "{:.2f}"),
            ("overshoot", "overshoot %", "{:.1f}"), ("altitude_loss", "alt loss m", "{:.2f}"),
            ("level_time", "level s", "{:.2f}"), ("path_ratio", "path ratio", "{:.3f}"),
-           ("position_rms", "pos rms m", "{:.3f}"), ("final_position_error", "final pos m", "{:.3f}"),
+           ("position_rms", "pos rms m", "{:.3f}"),
+           ("final_position_error", "final pos m", "{:.3f}"),
            ("final_attitude_error", "final att deg", "{:.2f}"), ("crashed", "crashed", "{}"))
 
 
