@@ -13,7 +13,13 @@ import math
 from dataclasses import dataclass, field, replace
 
 from companion.attitude import AttitudeController, SlewLimits
-from companion.eigenaxis import COMPOSITIONS, THRUST_LAWS, desired_attitude, desired_thrust
+from companion.eigenaxis import (
+    COMPOSITIONS,
+    THRUST_LAWS,
+    desired_attitude,
+    desired_thrust,
+    heading_frame,
+)
 from companion.lqr_axis import AxisWeights, design_attitude
 from companion.position import PositionController, PositionLimits
 from mixer.airframe import Airframe
@@ -121,7 +127,9 @@ class FlightController:
         if target.attitude is None:
             accel = self.position.update(estimate.position, estimate.velocity, target.position,
                                          target.velocity)
-            q_d = desired_attitude(accel, target.yaw, af.gravity, self.config.composition)
+            command = (heading_frame(accel, target.yaw) if self.config.composition == "yaw_tilt"
+                       else accel)
+            q_d = desired_attitude(command, target.yaw, af.gravity, self.config.composition)
             thrust = desired_thrust(accel, af.gravity, af.mass, estimate.attitude,
                                     self.config.thrust_law)
         else:

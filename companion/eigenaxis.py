@@ -8,13 +8,16 @@ rotation taking ``e3`` onto that direction (axis ``e3 × z_des``, angle ``acos(e
 yaw ``Q_y`` (23) is a rotation by ψ about NED down.  The two compositions of (24):
 
 ``"tilt_yaw"``  ``Q_d = Q_t ⊗ Q_y``
-    yaw first in body axes, then the tilt in NED: the thrust direction is exactly the commanded
-    NED one, and ψ is the heading the body would have if it were levelled along the tilt axis.
-``"yaw_tilt"``  ``Q_d = Q_y ⊗ Q_t'``
-    the tilt is computed for the acceleration expressed in the heading frame (a helicopter pilot's
-    forward/right) and then turned to heading ψ; the body's yaw Euler angle is exactly ψ.
+    the acceleration is given in NED (absolute commands).
+``"yaw_tilt"``  ``Q_d = Q_y ⊗ Q_t``
+    the acceleration is given in the heading frame (a helicopter pilot's forward/right/down) and
+    the tilt it asks for is turned to heading ψ afterwards.
 
-Both give the same thrust direction for the same NED acceleration; they differ in the yaw about it.
+The two are the same attitude once the acceleration is expressed in the frame each expects:
+``Q_y ⊗ Q_t(R_yᵀ a) = Q_t(a) ⊗ Q_y``, because a tilt about a horizontal axis, conjugated by a yaw,
+is the tilt about the yawed axis.  So the choice is the frame of the acceleration command, which is
+what the paper's remark on (24) describes; :class:`companion.controller.FlightController` converts
+its NED acceleration for ``"yaw_tilt"``, and both fly the same.
 
 Thrust (25)-(26), in newtons (erratum 4): ``T = m |g e3 − a_des|`` ("norm"), or ``T = m (g − a_z) /
 cos β`` ("vertical") with β the current angle between body z and NED down, which keeps the vertical
@@ -44,12 +47,12 @@ THRUST_GATE = 0.5  # cos 60°: full thrust only while the thrust axis is within 
 
 def desired_attitude(accel, yaw: float, gravity: float,
                      composition: str = "tilt_yaw") -> quat.Quat:
-    """Attitude ``Q_d`` (w, x, y, z) that points the thrust for NED acceleration accel (m/s²).
+    """Attitude ``Q_d`` (w, x, y, z) that points the thrust for acceleration accel (m/s²).
 
     Parameters
     ----------
     accel : sequence of 3 float
-        Desired acceleration, NED, m/s².
+        Desired acceleration, m/s²: NED for "tilt_yaw", heading frame for "yaw_tilt".
     yaw : float
         Desired heading ψ, rad.
     gravity : float
@@ -61,10 +64,15 @@ def desired_attitude(accel, yaw: float, gravity: float,
     if z_des[0] ** 2 + z_des[1] ** 2 + z_des[2] ** 2 < 1e-12:
         z_des = _E3  # free fall commanded: any direction serves, keep level
     q_yaw = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+    q_tilt = quat.from_two_vectors(_E3, z_des)
     if composition == "tilt_yaw":
-        return quat.mul(quat.from_two_vectors(_E3, z_des), q_yaw)
-    z_heading = quat.rotate_inverse(q_yaw, z_des)
-    return quat.mul(q_yaw, quat.from_two_vectors(_E3, z_heading))
+        return quat.mul(q_tilt, q_yaw)
+    return quat.mul(q_yaw, q_tilt)
+
+
+def heading_frame(accel_ned, yaw: float) -> quat.Vec3:
+    """An NED vector expressed in the heading frame (NED turned by ψ about down)."""
+    return quat.rotate_inverse((math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)), accel_ned)
 
 
 def desired_thrust(accel, gravity: float, mass: float, attitude: quat.Quat,

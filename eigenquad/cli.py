@@ -24,6 +24,10 @@ def _sim_parser(sub) -> None:
                                    "one process at full speed, and print a result table.")
     add_flight_options(p)
     p.add_argument("--log", metavar="FILE.tlog", help="write a MAVLink telemetry log")
+    p.add_argument("--composition", default="tilt_yaw", choices=("tilt_yaw", "yaw_tilt"),
+                   help="product of (24): Q_t*Q_y (NED commands, default) or Q_y*Q_t (heading)")
+    p.add_argument("--thrust-law", default="norm", choices=("norm", "vertical"),
+                   help="collective thrust: (25) m|v| (default) or (26) vertical over cos(beta)")
     p.add_argument("--no-noise", action="store_true", help="noise-free sensors")
     p.set_defaults(func=_run_sim)
 
@@ -40,6 +44,7 @@ def add_flight_options(p, scenario_default: str = "hover") -> None:
 
 
 def _run_sim(args) -> int:
+    from companion.controller import ControllerConfig
     from eigenquad.metrics import evaluate, format_table
     from eigenquad.scenario import load_scenario
     from eigenquad.sim import fly
@@ -47,8 +52,10 @@ def _run_sim(args) -> int:
 
     scenario = load_scenario(args.scenario)
     airframe = load_airframe(args.airframe)
-    flight = fly(scenario, airframe, controller=args.controller, seed=args.seed, log=args.log,
-                 noise=not args.no_noise)
+    config = ControllerConfig(kind=args.controller, composition=args.composition,
+                              thrust_law=args.thrust_law)
+    flight = fly(scenario, airframe, seed=args.seed, log=args.log, noise=not args.no_noise,
+                 config=config)
     print(format_table([evaluate(flight)]))
     return 1 if flight.crashed else 0
 

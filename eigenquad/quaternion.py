@@ -131,8 +131,9 @@ def as_matrix(q: Quat) -> list[list[float]]:
 
 def angle_between(a: Quat, b: Quat) -> float:
     """Shortest rotation angle (rad, 0..π) taking attitude a to attitude b."""
-    d = abs(a[0] * b[0] + a[1] * b[1] + a[2] * b[2] + a[3] * b[3])
-    return 2.0 * math.acos(min(1.0, d))
+    # atan2 of the relative rotation's parts: acos of the dot product loses half the digits near 0.
+    w, x, y, z = mul(conj(a), b)
+    return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
 
 
 def from_two_vectors(u: Vec3, v: Vec3) -> Quat:
