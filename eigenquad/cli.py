@@ -32,7 +32,7 @@ def _sim_parser(sub) -> None:
     p.set_defaults(func=_run_sim)
 
 
-def add_flight_options(p, scenario_default: str = "hover") -> None:
+def add_flight_options(p, scenario_default: str = "mission") -> None:
     """--scenario, --airframe, --controller, --seed: shared by the flying subcommands."""
     p.add_argument("--scenario", default=scenario_default, metavar="NAME|PATH",
                    help=f"scenario to fly (default {scenario_default})")
