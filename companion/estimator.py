@@ -25,8 +25,8 @@ import math
 from dataclasses import dataclass
 
 from eigenquad import quaternion as quat
+from eigenquad.environment import EARTH_FIELD_NED
 
-EARTH_FIELD_NED = (0.21, 0.0, 0.42)  # gauss, the field the magnetometer is compared with
 _FIELD_HEADING = math.atan2(EARTH_FIELD_NED[1], EARTH_FIELD_NED[0])
 
 
@@ -85,7 +85,7 @@ class Estimator:
         down_body = (-imu.accel[0], -imu.accel[1], -imu.accel[2])  # gravity direction, body
         tilt = quat.from_two_vectors(down_body, (0.0, 0.0, 1.0))  # body -> level frame
         m = quat.rotate(tilt, imu.mag)
-        heading = math.atan2(m[1], m[0]) - math.atan2(EARTH_FIELD_NED[1], EARTH_FIELD_NED[0])
+        heading = math.atan2(m[1], m[0]) - _FIELD_HEADING
         yaw = (math.cos(-0.5 * heading), 0.0, 0.0, math.sin(-0.5 * heading))
         self.q = quat.normalize(quat.mul(yaw, tilt))
         self.p, self.v = list(position), [0.0, 0.0, 0.0]

@@ -49,23 +49,19 @@ def plant_for(scenario: Scenario, airframe: Airframe, seed: int, rate: float = 1
     return plant
 
 
-def start_estimator(estimator: Estimator, scenario: Scenario, plant: Plant, imu, position):
+def start_estimator(estimator: Estimator, scenario: Scenario, seed: int, imu, position) -> None:
     """Cold start at rest on the ground, or warm start from the scenario's initial state.
 
     A scenario that starts in the air (a flip, a tumble) models an upset in flight: the estimator
-    was tracking before t = 0, so it starts from the state the scenario declares, never from the
-    plant's.
+    was tracking before t = 0, so it starts from the state the scenario declares (its random parts
+    drawn from the same seed as the plant's), never from the plant's.
     """
     init = scenario.initial
     if init.motors == "stopped":
         estimator.start_at_rest(imu, position.position)
     else:
-        attitude, _ = scenario.initial.realize(np.random.default_rng([plant_seed(plant), 1]))
+        attitude, _ = init.realize(np.random.default_rng([seed, 1]))
         estimator.start_at(imu.time, attitude, init.position, init.velocity)
-
-
-def plant_seed(plant: Plant) -> int:
-    return plant.seed
 
 
 def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis", seed: int = 0,
@@ -91,7 +87,6 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
     """
     config = config or ControllerConfig(kind=controller)
     plant = plant_for(scenario, airframe, seed, rate, noise)
-    plant.seed = seed
     dt_control = control_every / rate
     fc = FlightController(airframe, dt_control, config)
     estimator = Estimator(airframe.gravity)
@@ -110,7 +105,7 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
             imu = plant.sample_imu() if plant.imu_due else None
             pos = plant.sample_position() if plant.position_due else None
             if not estimator.started and imu is not None and pos is not None:
-                start_estimator(estimator, scenario, plant, imu, pos)
+                start_estimator(estimator, scenario, seed, imu, pos)
                 fc.reset(estimator.estimate())
             if estimator.started:
                 if imu is not None:

@@ -18,9 +18,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from eigenquad import quaternion as quat
+from eigenquad.environment import EARTH_FIELD_NED
 from mixer.airframe import ImuParams, PositionSensorParams
-
-EARTH_FIELD_NED = (0.21, 0.0, 0.42)  # gauss: a mid-latitude field, declination zero
 
 
 class GaussianStream:
