@@ -162,8 +162,7 @@ class Plant:
         """True NED acceleration now, m/s² (zero while resting on the ground)."""
         if self.on_ground:
             return (0.0, 0.0, 0.0)
-        d = self.dynamics.derivative(self.state, self.commands)
-        return (d[3], d[4], d[5])
+        return self.dynamics.acceleration(self.state)
 
     # -- sensors --------------------------------------------------------------------------------
 

@@ -118,6 +118,17 @@ class Dynamics:
                 0.5 * (qw * q + qz * p - qx * r), 0.5 * (qw * r + qx * q - qy * p),
                 pd, qd, rd] + speeds_dot
 
+    def acceleration(self, s: list[float]) -> tuple[float, float, float]:
+        """NED acceleration (m/s²) of state s: the translational part of :meth:`derivative`,
+        which depends on the rotor speeds, not on the commands."""
+        if not self.options.thrust:
+            return (0.0, 0.0, self.gravity)
+        thrust = sum(c[3] * s[N_BODY + j] ** 2 for j, c in enumerate(self._rotors))
+        f = -thrust / self.mass
+        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+        return (2.0 * (qx * qz + qw * qy) * f, 2.0 * (qy * qz - qw * qx) * f,
+                (1.0 - 2.0 * (qx * qx + qy * qy)) * f + self.gravity)
+
     def step(self, s: list[float], u: list[float], dt: float) -> list[float]:
         """One classical RK4 step of length dt (s) with commands held; q renormalized."""
         f = self.derivative
