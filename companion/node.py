@@ -1,0 +1,1102 @@
+"""The companion process: the eigenaxis flight controller behind a MAVLink link.
+
+``eigenquad companion`` talks to a vehicle (the SITL plant, or any simulator PX4 SITL could use)
+over MAVLink only: it never imports the plant.  Everything it knows about the vehicle comes from the
+airframe file and the link, as on a real vehicle.
+
+Two protocols:
+
+``mavlink`` (default; UDP ``udpout:127.0.0.1:14560``)
+    The companion is component 191 (MAV_COMP_ID_ONBOARD_COMPUTER) of system 1 and the plant is
+    component 1.  Lockstep: at each control tick (HIL_SENSOR ``time_usec`` a multiple of the
+    control period) the plant waits for the HIL_ACTUATOR_CONTROLS carrying that ``time_usec``; the
+    companion answers exactly those sensor messages, one command each, even when the controller
+    failed (a *safe command*: zeros unless armed and flying, else the last good command).  Arming
+    is MAV_CMD_COMPONENT_ARM_DISARM to (1, 1), retried until COMMAND_ACK.
+
+``px4-sim`` (TCP client, ``tcp:127.0.0.1:4560``)
+    The companion is the flight-stack side of PX4's simulator protocol: HEARTBEAT as PX4 sends it
+    (armed flag in base_mode, which is how it arms), one HIL_ACTUATOR_CONTROLS with the lockstep
+    flag answering *every* HIL_SENSOR; the controller runs at ``--control-rate`` and the last
+    command is repeated in between.
+
+Per HIL_SENSOR: predict the estimator with it, apply the position samples (HIL_GPS) of that time,
+then (on a control tick) run mission, controller and mixer: the order of ``eigenquad.sim``.
+The estimator starts like the in-process loop's: at rest from the first samples when the scenario's
+motors are "stopped", otherwise from the scenario's initial state realized with the seed.  Position
+comes from HIL_GPS relative to the first fix, placed at the scenario's initial position.
+
+Robustness: no exception escapes a message; bad packets (CRC, framing, unknown ids) and bad values
+(non-finite fields, stale times) are counted and reported in a summary line on exit.  Link loss (no
+sensor data for 0.2 s, no vehicle heartbeat for 3 s) is reported once and the companion keeps
+waiting; simulated time going back means the plant restarted, and the flight starts again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import select
+import signal
+import socket
+import sys
+import time
+import traceback
+
+import numpy as np
+
+from eigenquad import link
+
+mavlink = link.mavlink
+
+COMPANION_SYSTEM = 1
+COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+VEHICLE_SYSTEM = 1
+VEHICLE_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+
+DEFAULT_CONNECT = {"mavlink": "udpout:127.0.0.1:14560", "px4-sim": "tcp:127.0.0.1:4560"}
+SENSOR_TIMEOUT = 0.2  # s wall: no sensor data for this long is a lost link
+HEARTBEAT_TIMEOUT = 3.0  # s wall: no vehicle heartbeat for this long is a lost link
+DISCOVERY_HEARTBEAT = 0.2  # s wall between heartbeats until the vehicle answers
+COMMAND_RETRY = 0.5  # s wall between COMMAND_LONG retries
+COMMAND_TRIES = 10
+BACKWARD_RESTART = 25  # consecutive sensor samples behind our time, link healthy: a restart
+PX4_END_GRACE = 0.1  # s of simulated time answered with zeros after a px4-sim disarm
+PX4_END_WALL = 1.0  # s wall, at most, for that grace
+
+_ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+_ID_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
+_ID_HIL_STATE = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+_ID_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+_ID_COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
+_ID_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT
+_ID_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
+_ID_PARAM_REQUEST_LIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
+_ID_PARAM_REQUEST_READ = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
+_ID_PARAM_SET = mavlink.MAVLINK_MSG_ID_PARAM_SET
+_BAD_IDS = (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN)
+_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+_ARMED_BASE_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+class ImuSample:
+    """One HIL_SENSOR in SI (what Estimator.predict reads)."""
+
+    __slots__ = ("time", "gyro", "accel", "mag")
+
+    def __init__(self, time_s, gyro, accel, mag):
+        self.time, self.gyro, self.accel, self.mag = time_s, gyro, accel, mag
+
+
+class PositionSample:
+    """One position fix in SI, NED (what Estimator.correct_position reads)."""
+
+    __slots__ = ("time", "position", "velocity", "usec")
+
+    def __init__(self, usec, time_s, position, velocity):
+        self.usec, self.time, self.position, self.velocity = usec, time_s, position, velocity
+
+
+# --- parameters --------------------------------------------------------------------------------
+
+@dataclasses.dataclass(frozen=True)
+class Param:
+    """A controller setting as a MAVLink parameter: ``config.<section>.<field> * scale``."""
+
+    name: str  # ≤ 16 characters
+    section: str  # "axis", "slew" or "position" (ControllerConfig fields)
+    field: str
+    low: float  # allowed range, in parameter units (after scale)
+    high: float
+    scale: float = 1.0
+
+
+PARAMS = (
+    Param("EQ_ATT_ANGLE", "axis", "angle", 1e-4, 3.0),
+    Param("EQ_ATT_RATE", "axis", "rate", 1e-3, 50.0),
+    Param("EQ_ATT_INT", "axis", "integral", 1e-4, 100.0),
+    Param("EQ_ATT_ACCEL", "axis", "accel", 1e-2, 1e4),
+    Param("EQ_SLEW_RATE", "slew", "max_rate", 0.1, 50.0),
+    Param("EQ_SLEW_ACC", "slew", "accel_fraction", 0.01, 1.0),
+    Param("EQ_SLEW_BW", "slew", "bandwidth", 0.1, 200.0),
+    Param("EQ_SLEW_TAU", "slew", "rate_time", 1e-4, 1.0),
+    Param("EQ_SLEW_ILIM", "slew", "integral_limit", 0.0, 10.0),
+    Param("EQ_SLEW_IWIN", "slew", "integral_window", 0.0, math.pi),
+    Param("EQ_POS_P", "position", "position_scale", 1e-3, 100.0),
+    Param("EQ_POS_V", "position", "velocity_scale", 1e-3, 100.0),
+    Param("EQ_POS_I", "position", "integral_scale", 1e-3, 1e4),
+    Param("EQ_POS_ACC", "position", "accel_scale", 1e-3, 100.0),
+    Param("EQ_TILT_MAX", "position", "max_tilt", 1.0, 89.0, 180.0 / math.pi),
+    Param("EQ_POS_HACC", "position", "max_horizontal_accel", 0.1, 50.0),
+    Param("EQ_POS_UPACC", "position", "max_up_accel", 0.1, 50.0),
+    Param("EQ_POS_DNACC", "position", "max_down_accel", 0.1, 9.0),
+    Param("EQ_POS_ERR", "position", "max_error", 0.01, 100.0),
+    Param("EQ_POS_ILIM", "position", "integral_limit", 0.0, 100.0),
+)
+PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
+
+
+def param_value(config, p: Param) -> float:
+    return getattr(getattr(config, p.section), p.field) * p.scale
+
+
+def with_param(config, p: Param, value: float):
+    """``config`` with one parameter changed (value in parameter units)."""
+    section = dataclasses.replace(getattr(config, p.section), **{p.field: value / p.scale})
+    return dataclasses.replace(config, **{p.section: section})
+
+
+# --- transports --------------------------------------------------------------------------------
+
+class Transport:
+    """One MAVLink byte link from a pymavlink-style URL: ``udpout:H:P``, ``udpin:H:P``,
+    ``tcp:H:P`` (client, reconnecting), ``tcpin:H:P`` (server, one client) or a serial device.
+
+    ``read()`` returns every chunk available now as ``(bytes, address)``; datagram links (UDP)
+    carry whole packets per chunk, stream links (TCP, serial) do not.
+    """
+
+    def __init__(self, url: str, baud: int = 57600, report=print):
+        self.url, self.report = url, report
+        self.sock: socket.socket | None = None
+        self.listener: socket.socket | None = None
+        self.serial = None
+        self.peer = None  # where udpin answers: the last address a vehicle message came from
+        self.next_connect = 0.0
+        self.waiting_reported = False
+        self.generation = 0  # bumps on every (re)connection of a stream link
+        kind, _, rest = url.partition(":")
+        known = ("udpout", "udpin", "udp", "tcp", "tcpin")
+        self.kind = kind if rest and kind in known else "serial"
+        if self.kind == "udp":
+            self.kind = "udpin"
+        self.datagram = self.kind in ("udpout", "udpin")
+        if self.kind == "serial":
+            self._open_serial(url, baud)
+            return
+        host, _, port = rest.rpartition(":")
+        try:
+            self.address = (host or "127.0.0.1", int(port))
+        except ValueError:
+            raise ValueError(f"{url!r}: expected {kind}:HOST:PORT") from None
+        if self.kind == "udpout":
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            local = "127.0.0.1" if self.address[0] in ("127.0.0.1", "localhost") else ""
+            self.sock.bind((local, 0))
+            self.sock.setblocking(False)
+            self.peer = self.address
+        elif self.kind == "udpin":
+            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.sock.bind(self.address)
+            self.sock.setblocking(False)
+        elif self.kind == "tcpin":
+            self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            self.listener.bind(self.address)
+            self.listener.listen(1)
+            self.listener.setblocking(False)
+
+    def _open_serial(self, device: str, baud: int) -> None:
+        from pymavlink import mavutil
+
+        try:
+            self.serial = mavutil.mavlink_connection(device, baud=baud, dialect="common")
+        except Exception as exc:
+            raise ValueError(f"{device!r}: cannot open: {exc}") from None
+        port = getattr(self.serial, "port", None)
+        if port is not None and hasattr(port, "timeout"):
+            port.timeout = 0
+
+    @property
+    def local(self) -> str:
+        """The local address, ``host:port`` (the fuzz tests aim at it)."""
+        for s in (self.sock, self.listener):
+            if s is not None:
+                try:
+                    host, port = s.getsockname()[:2]
+                    return f"{host}:{port}"
+                except OSError:
+                    pass
+        return self.url
+
+    def fileno(self):
+        """What to select on now, or None (a stream link not connected yet)."""
+        if self.serial is not None:
+            return self.serial.fd
+        if self.sock is not None:
+            return self.sock
+        return self.listener
+
+    def poll(self, now: float) -> None:
+        """Connect a TCP client link when it is down (every 0.5 s)."""
+        if self.kind != "tcp" or self.sock is not None or now < self.next_connect:
+            return
+        self.next_connect = now + 0.5
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        s.settimeout(0.5)
+        try:
+            s.connect(self.address)
+        except OSError as exc:
+            s.close()
+            if not self.waiting_reported:
+                self.report(f"waiting for {self.url} ({exc.strerror or exc})")
+                self.waiting_reported = True
+            return
+        s.setblocking(False)
+        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+        self.sock = s
+        self.generation += 1
+        self.waiting_reported = False
+        self.report(f"connected to {self.url}")
+
+    def _drop(self, why: str) -> None:
+        if self.sock is not None:
+            try:
+                self.sock.close()
+            except OSError:
+                pass
+        self.sock = None
+        self.report(f"{self.url}: {why}")
+
+    def read(self) -> list:
+        """Every chunk available now, as (bytes, address)."""
+        out = []
+        if self.serial is not None:
+            try:
+                data = self.serial.recv(4096)
+            except Exception:
+                return out
+            if data:
+                out.append((bytes(data), None))
+            return out
+        if self.listener is not None and self.sock is None:
+            try:
+                conn, addr = self.listener.accept()
+            except OSError:
+                return out
+            conn.setblocking(False)
+            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            self.sock, self.peer = conn, addr
+            self.generation += 1
+            self.report(f"{self.url}: client {addr[0]}:{addr[1]}")
+            return out
+        s = self.sock
+        if s is None:
+            return out
+        if self.datagram:
+            while True:
+                try:
+                    data, addr = s.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:  # e.g. ICMP port unreachable surfacing as ECONNREFUSED
+                    break
+                out.append((data, addr))
+            return out
+        while True:
+            try:
+                data = s.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:
+                self._drop(f"connection lost ({exc.strerror or exc})")
+                break
+            if not data:
+                self._drop("connection closed by the peer")
+                break
+            out.append((data, self.peer))
+        return out
+
+    def send(self, buf: bytes) -> bool:
+        try:
+            if self.serial is not None:
+                self.serial.write(buf)
+            elif self.datagram:
+                if self.peer is None:
+                    return False
+                self.sock.sendto(buf, self.peer)
+            elif self.sock is not None:
+                self.sock.sendall(buf)
+            else:
+                return False
+        except (BlockingIOError, InterruptedError):
+            return False
+        except OSError as exc:
+            if not self.datagram and self.serial is None:
+                self._drop(f"send failed ({exc.strerror or exc})")
+            return False
+        return True
+
+    def close(self) -> None:
+        for s in (self.sock, self.listener):
+            if s is not None:
+                try:
+                    s.close()
+                except OSError:
+                    pass
+        if self.serial is not None:
+            try:
+                self.serial.close()
+            except Exception:
+                pass
+        self.sock = self.listener = self.serial = None
+
+
+def _reset_parser(mav) -> None:
+    """Forget a partial packet (UDP: a datagram never continues in the next one)."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
+# --- one flight --------------------------------------------------------------------------------
+
+class Flight:
+    """What restarts when the plant restarts: clock, estimator, mission, arming."""
+
+    def __init__(self, node: Node):
+        from companion.controller import FlightController
+        from companion.estimator import Estimator
+        from companion.mission import Mission
+
+        self.t0_us: int | None = None  # first HIL_SENSOR of this flight
+        self.estimator = Estimator(node.airframe.gravity)
+        self.started = False
+        self.mission = Mission(node.scenario)
+        self.fc = FlightController(node.airframe, node.period_us * 1e-6, node.config)
+        self.origin = None  # (lat, lon, alt) of the first position fix
+        self.pending: list[PositionSample] = []  # position fixes newer than the last sensor
+        self.last_fix_us: int | None = None
+        self.truth = None  # latest Estimate from HIL_STATE_QUATERNION (--estimator truth)
+        self.armed = False  # what we ask for (HIL_ACTUATOR_CONTROLS mode, PX4 heartbeat)
+        self.finished = False  # disarm asked for: the flight is over
+        self.finish_us: int | None = None
+        self.finish_wall: float | None = None
+        self.last_good = [0.0] * node.n
+        self.last_sent = [0.0] * node.n
+        self.last_compute_us: int | None = None
+        self.next_heartbeat = 0.0  # s of flight time
+        self.reset_refs = False
+        self.wall_start = time.monotonic()
+        self.sim_end = 0.0
+
+
+class Node:
+    """The companion: link, estimator, mission, controller, parameters."""
+
+    def __init__(self, args, scenario, airframe, config, report=None):
+        self.args, self.scenario, self.airframe, self.config = args, scenario, airframe, config
+        self.report = report or (lambda text: print(f"companion: {text}", file=sys.stderr,
+                                                    flush=True))
+        self.protocol = args.protocol
+        self.px4 = self.protocol == "px4-sim"
+        self.truth_mode = args.estimator == "truth"
+        self.use_sact = args.actuator_message == "set_actuator_control_target"
+        self.n = len(airframe.rotors)
+        self.period_us = round(1e6 / args.control_rate)
+        self.imu_period_us = round(1e6 / airframe.imu.rate)
+        if self.px4:
+            self.mav = link.make_mav(VEHICLE_SYSTEM, VEHICLE_COMPONENT)
+        else:
+            self.mav = link.make_mav(COMPANION_SYSTEM, COMPANION_COMPONENT)
+        self.vehicle = Transport(args.connect, args.baud, self.report)
+        self.vehicle.parser = link.make_mav(255, 0)
+        self.gcs = None
+        if args.gcs:
+            self.gcs = Transport(args.gcs, args.baud, self.report)
+            self.gcs.parser = link.make_mav(255, 0)
+        self.tlog = link.TlogWriter(args.log, self.mav) if args.log else None
+        self.log_time = 0.0  # s, time_usec of the latest HIL_SENSOR: the tlog's clock
+        # counters
+        self.ticks = self.safe = self.bad_packets = self.bad_values = self.stale = 0
+        self.ignored = self.errors = self.restarts = self.losses = 0
+        self.sensors = 0
+        # link state
+        self.now = time.monotonic()
+        self.sensor_wall: float | None = None
+        self.vehicle_hb_wall: float | None = None
+        self.sensor_lost = self.hb_lost = False
+        self.last_hb_sent = -math.inf
+        self.last_sensor_us: int | None = None
+        self.backward_run = 0
+        self.backward_last: int | None = None
+        self.orphans: list = []  # position fixes older than the flight's (a restarted plant)
+        self.vehicle_armed: bool | None = None
+        self.command: dict | None = None  # the COMMAND_LONG waiting for its ACK
+        self.exit_code: int | None = None
+        self.stop_signal: int | None = None
+        self.reported: set[str] = set()
+        self.flight = Flight(self)
+        self.sim_total = 0.0
+        self.wall_first = None
+
+    # -- sending --------------------------------------------------------------------------------
+
+    def _send(self, msg, to=None) -> None:
+        buf = link.pack(self.mav, msg)
+        (to or self.vehicle).send(buf)
+        if self.tlog is not None:
+            self.tlog.write_bytes(self.log_time, buf)
+
+    def _send_gcs_too(self, msg) -> None:
+        buf = link.pack(self.mav, msg)
+        self.vehicle.send(buf)
+        if self.gcs is not None:
+            self.gcs.send(buf)
+        if self.tlog is not None:
+            self.tlog.write_bytes(self.log_time, buf)
+
+    def _heartbeat(self) -> None:
+        self.last_hb_sent = self.now
+        if self.px4:
+            armed = self.flight.armed
+            msg = link.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                 _ARMED_BASE_MODE if armed else 0,
+                                 mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
+        else:
+            msg = link.heartbeat(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                 0, mavlink.MAV_STATE_ACTIVE)
+        self._send_gcs_too(msg)
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self._send_gcs_too(mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    def _command_long(self, command: int, p1: float) -> None:
+        self.command = {"command": command, "p1": p1, "tries": 1, "sent": self.now}
+        self._send(mavlink.MAVLink_command_long_message(
+            VEHICLE_SYSTEM, VEHICLE_COMPONENT, command, 0, p1, 0, 0, 0, 0, 0, 0))
+
+    def _actuators(self, t_us: int, commands, armed: bool) -> None:
+        if self.use_sact:
+            msg = link.set_actuator_control_target(0.0, commands, VEHICLE_SYSTEM,
+                                                   VEHICLE_COMPONENT, group=0)
+        else:
+            msg = link.hil_actuator_controls(0.0, commands, armed, lockstep=True)
+        msg.time_usec = t_us
+        self._send(msg)
+        self.flight.last_sent = commands
+
+    def once(self, key: str, text: str) -> None:
+        if key not in self.reported:
+            self.reported.add(key)
+            self.report(text)
+
+    # -- the loop -------------------------------------------------------------------------------
+
+    def run(self) -> int:
+        self.report(f"link {self.vehicle.url} (local {self.vehicle.local}), protocol "
+                    f"{self.protocol}, control {self.args.control_rate:g} Hz, scenario "
+                    f"{self.scenario.name}, estimator {self.args.estimator}")
+        try:
+            while self.exit_code is None and self.stop_signal is None:
+                self.now = time.monotonic()
+                self._wall_duties()
+                links = [t for t in (self.vehicle, self.gcs) if t is not None]
+                fds, owner = [], {}
+                for t in links:
+                    fd = t.fileno()
+                    if fd is not None:
+                        fds.append(fd)
+                        owner[fd if isinstance(fd, int) else fd.fileno()] = t
+                if not fds:
+                    time.sleep(0.05)
+                    continue
+                try:
+                    ready, _, _ = select.select(fds, [], [], 0.05)
+                except (OSError, ValueError):
+                    time.sleep(0.01)
+                    continue
+                if not ready:
+                    continue
+                self.now = time.monotonic()
+                for fd in ready:
+                    t = owner[fd if isinstance(fd, int) else fd.fileno()]
+                    for data, addr in t.read():
+                        self._chunk(t, data, addr)
+        except KeyboardInterrupt:
+            self.exit_code = 130
+        finally:
+            self._close()
+        if self.stop_signal is not None and self.exit_code is None:
+            return 128 + self.stop_signal
+        return self.exit_code if self.exit_code is not None else 1
+
+    def _close(self) -> None:
+        f = self.flight
+        sim = self.sim_total + f.sim_end
+        wall = (time.monotonic() - self.wall_first) if self.wall_first is not None else 0.0
+        rtf = f"{sim / wall:.1f}x" if wall > 0 else "-"
+        self.report(f"summary: {self.ticks} ticks, {self.safe} safe commands, {self.bad_packets} "
+                    f"bad packets, {self.bad_values} bad values, {self.stale} stale samples, "
+                    f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
+                    f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
+                    f"({rtf} real time)")
+        if self.tlog is not None:
+            try:
+                self.tlog.close()
+            except OSError as exc:
+                self.report(f"cannot write the log: {exc}")
+        for t in (self.vehicle, self.gcs):
+            if t is not None:
+                t.close()
+
+    def _wall_duties(self) -> None:
+        now = self.now
+        self.vehicle.poll(now)
+        if self.gcs is not None:
+            self.gcs.poll(now)
+        if (self.sensor_wall is not None and not self.sensor_lost
+                and now - self.sensor_wall > SENSOR_TIMEOUT):
+            self.sensor_lost = True
+            self.losses += 1
+            self.report(f"link lost: no sensor data for {SENSOR_TIMEOUT:g} s")
+        if (self.vehicle_hb_wall is not None and not self.hb_lost
+                and now - self.vehicle_hb_wall > HEARTBEAT_TIMEOUT):
+            self.hb_lost = True
+            self.losses += 1
+            self.report(f"link lost: no vehicle heartbeat for {HEARTBEAT_TIMEOUT:g} s")
+        # Heartbeats: simulated 1 Hz while sensors flow (in _sensor), wall clock otherwise.
+        flowing = self.sensor_wall is not None and now - self.sensor_wall < 0.5
+        if not flowing:
+            contact = self.sensor_wall is not None or self.vehicle_hb_wall is not None
+            interval = 1.0 if contact and not self.sensor_lost else DISCOVERY_HEARTBEAT
+            if now - self.last_hb_sent >= interval:
+                self._heartbeat()
+        c = self.command
+        if c is not None and now - c["sent"] >= COMMAND_RETRY:
+            if c["tries"] >= COMMAND_TRIES:
+                self.command = None
+                what = "arm" if c["p1"] else "disarm"
+                self.report(f"no COMMAND_ACK for {what} after {COMMAND_TRIES} tries")
+                if not c["p1"]:
+                    self.exit_code = 0
+            elif not self.sensor_lost:
+                c["tries"] += 1
+                c["sent"] = now
+                self._send(mavlink.MAVLink_command_long_message(
+                    VEHICLE_SYSTEM, VEHICLE_COMPONENT, c["command"], c["tries"] - 1, c["p1"],
+                    0, 0, 0, 0, 0, 0))
+        f = self.flight
+        if (self.px4 and f.finished and f.finish_wall is not None
+                and now - f.finish_wall > PX4_END_WALL):
+            self.exit_code = 0
+
+    def _chunk(self, t: Transport, data: bytes, addr) -> None:
+        parser = t.parser
+        if t.datagram:
+            _reset_parser(parser)
+        try:
+            m = parser.parse_char(data)
+        except Exception:
+            self.bad_packets += 1
+            _reset_parser(parser)
+            return
+        while m is not None:
+            try:
+                if t is self.vehicle:
+                    self._vehicle_message(m, addr)
+                else:
+                    self._gcs_message(m, addr)
+            except Exception as exc:  # no exception escapes a message
+                self.errors += 1
+                self.once(f"error:{type(exc).__name__}",
+                          f"error handling {m.get_type()}: {exc!r}\n{traceback.format_exc()}")
+            try:
+                m = parser.parse_char(b"")
+            except Exception:
+                self.bad_packets += 1
+                _reset_parser(parser)
+                return
+
+    # -- messages from the vehicle link ----------------------------------------------------------
+
+    def _vehicle_message(self, m, addr) -> None:
+        mid = m.get_msgId()
+        if mid in _BAD_IDS:
+            self.bad_packets += 1
+            return
+        if self.tlog is not None:
+            self.tlog.write_bytes(self.log_time, m.get_msgbuf())
+        from_vehicle = self.px4 or (m.get_srcSystem() == VEHICLE_SYSTEM
+                                    and m.get_srcComponent() == VEHICLE_COMPONENT)
+        if from_vehicle and self.vehicle.kind == "udpin" and addr is not None:
+            self.vehicle.peer = addr
+        if self.gcs is not None and from_vehicle:
+            self.gcs.send(m.get_msgbuf())
+        if mid == _ID_HIL_SENSOR:
+            if from_vehicle:
+                self._sensor(m)
+            else:
+                self.ignored += 1
+        elif mid == _ID_HIL_GPS:
+            if from_vehicle:
+                self._gps(m)
+            else:
+                self.ignored += 1
+        elif mid == _ID_HIL_STATE:
+            if from_vehicle:
+                self._state(m)
+            else:
+                self.ignored += 1
+        elif mid == _ID_HEARTBEAT:
+            if from_vehicle:
+                self._vehicle_heartbeat(m)
+        elif mid == _ID_COMMAND_ACK:
+            self._command_ack(m)
+        else:
+            self._addressed(m, self.vehicle)
+
+    def _gcs_message(self, m, addr) -> None:
+        mid = m.get_msgId()
+        if mid in _BAD_IDS:
+            self.bad_packets += 1
+            return
+        if self.tlog is not None:
+            self.tlog.write_bytes(self.log_time, m.get_msgbuf())
+        if self.gcs.kind == "udpin" and addr is not None:
+            self.gcs.peer = addr
+        target = (getattr(m, "target_system", None), getattr(m, "target_component", None))
+        mine = target == (COMPANION_SYSTEM, COMPANION_COMPONENT) and not self.px4
+        if not mine:
+            self.vehicle.send(m.get_msgbuf())  # for the vehicle (or everybody)
+        if target[0] in (0, COMPANION_SYSTEM) or mine:
+            self._addressed(m, self.gcs)
+
+    def _addressed(self, m, reply_to: Transport) -> None:
+        """Parameter and command messages addressed to the companion."""
+        mid = m.get_msgId()
+        if mid not in (_ID_PARAM_REQUEST_LIST, _ID_PARAM_REQUEST_READ, _ID_PARAM_SET,
+                       _ID_COMMAND_LONG, _ID_COMMAND_INT):
+            return
+        system, component = m.target_system, m.target_component
+        me = VEHICLE_COMPONENT if self.px4 else COMPANION_COMPONENT
+        if system not in (0, COMPANION_SYSTEM):
+            self.ignored += 1
+            return
+        if mid in (_ID_COMMAND_LONG, _ID_COMMAND_INT):
+            if component == me:
+                self._command(m, reply_to)
+            return
+        if component not in (0, me):
+            self.ignored += 1
+            return
+        if mid == _ID_PARAM_REQUEST_LIST:
+            for i in range(len(PARAMS)):
+                self._param_value(i, reply_to)
+        elif mid == _ID_PARAM_REQUEST_READ:
+            index = m.param_index
+            if index < 0:
+                index = PARAM_INDEX.get(_param_name(m.param_id), -1)
+            if 0 <= index < len(PARAMS):
+                self._param_value(index, reply_to)
+            elif component == me:
+                self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                                 f"no parameter {_param_name(m.param_id)!r}")
+        else:
+            self._param_set(m, reply_to)
+
+    # -- parameters -----------------------------------------------------------------------------
+
+    def _param_value(self, index: int, to: Transport) -> None:
+        p = PARAMS[index]
+        self._send(mavlink.MAVLink_param_value_message(
+            p.name.encode(), param_value(self.config, p), mavlink.MAV_PARAM_TYPE_REAL32,
+            len(PARAMS), index), to)
+
+    def _param_set(self, m, to: Transport) -> None:
+        name = _param_name(m.param_id)
+        index = PARAM_INDEX.get(name)
+        if index is None:
+            if m.target_component != 0:
+                self._statustext(mavlink.MAV_SEVERITY_WARNING, f"no parameter {name!r}")
+            return
+        p = PARAMS[index]
+        value = float(m.param_value)
+        if not (math.isfinite(value) and p.low <= value <= p.high):
+            self.bad_values += 1
+            self._statustext(mavlink.MAV_SEVERITY_WARNING,
+                             f"{p.name} {value:g} refused: {p.low:g}..{p.high:g}")
+            self._param_value(index, to)
+            return
+        config = with_param(self.config, p, value)
+        try:
+            # Re-designs the gains; the single-threaded loop applies it from the next tick on.
+            self.flight.fc.configure(config)
+        except Exception as exc:
+            self.flight.fc.configure(self.config)
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, f"{p.name} {value:g} refused")
+            self.once(f"param:{p.name}", f"{p.name} = {value:g} refused: {exc}")
+        else:
+            self.config = config
+            self.report(f"parameter {p.name} = {value:g}")
+        self._param_value(index, to)
+
+    # -- commands -------------------------------------------------------------------------------
+
+    def _command(self, m, to: Transport) -> None:
+        result = mavlink.MAV_RESULT_UNSUPPORTED
+        if (m.command == mavlink.MAV_CMD_REQUEST_MESSAGE and m.get_msgId() == _ID_COMMAND_LONG
+                and m.param1 == _ID_HEARTBEAT):
+            result = mavlink.MAV_RESULT_ACCEPTED
+        self._send(mavlink.MAVLink_command_ack_message(
+            m.command, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()), to)
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            self._heartbeat()
+
+    def _command_ack(self, m) -> None:
+        c = self.command
+        if c is None or m.command != c["command"]:
+            return
+        if getattr(m, "target_system", 0) not in (0, COMPANION_SYSTEM) or getattr(
+                m, "target_component", 0) not in (0, COMPANION_COMPONENT):
+            return  # somebody else's command (a ground station's)
+        self.command = None
+        what = "arm" if c["p1"] else "disarm"
+        if m.result != mavlink.MAV_RESULT_ACCEPTED:
+            self.report(f"{what} refused by the vehicle (MAV_RESULT {m.result})")
+        if not c["p1"] and self.flight.finished:
+            self.exit_code = 0
+
+    def _vehicle_heartbeat(self, m) -> None:
+        self.vehicle_hb_wall = self.now
+        self.vehicle_armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if self.hb_lost:
+            self.hb_lost = False
+            self.report("link restored: vehicle heartbeat")
+
+    # -- sensors --------------------------------------------------------------------------------
+
+    def _sensor(self, m) -> None:
+        t_us = m.time_usec
+        px4 = self.px4
+        tick = px4 or t_us % self.period_us == 0
+        last = self.last_sensor_us
+        if last is not None and t_us <= last:
+            if not self._backwards(t_us, last):
+                self.stale += 1
+                if tick and t_us != last:
+                    self._answer(t_us, self._safe_commands(), safe=True)
+                return
+        self.backward_run = 0
+        try:
+            _, gyro, accel, mag, _ = link.decode_hil_sensor(m)
+        except link.LinkError:
+            self.bad_values += 1
+            if tick:
+                self._answer(t_us, self._safe_commands(), safe=True)
+            return
+        self.last_sensor_us = t_us
+        self.log_time = t_us * 1e-6
+        self.sensors += 1
+        self.sensor_wall = self.now
+        if self.wall_first is None:
+            self.wall_first = self.now
+        f = self.flight
+        if self.sensor_lost:
+            self.sensor_lost = False
+            self.report("link restored")
+            f.reset_refs = True
+        if f.t0_us is None:
+            self._begin(t_us)
+        t = (t_us - f.t0_us) * 1e-6
+        f.sim_end = t
+        if not self.truth_mode:
+            est = f.estimator
+            imu = ImuSample(t, gyro, accel, mag)
+            pending = f.pending
+            if not f.started:
+                fix = None
+                for s in pending:
+                    if s.usec <= t_us:
+                        fix = s
+                if fix is not None or self.scenario.initial.motors != "stopped":
+                    self._start_estimator(imu, fix)
+            if f.started:
+                est.predict(imu)
+                while pending and pending[0].usec <= t_us:
+                    s = pending.pop(0)
+                    s.time = (s.usec - f.t0_us) * 1e-6
+                    est.correct_position(s)
+        if t >= f.next_heartbeat:
+            f.next_heartbeat += 1.0
+            self._heartbeat()
+        if tick:
+            if px4 and f.last_compute_us is not None and \
+                    t_us - f.last_compute_us < self.period_us - self.imu_period_us // 2:
+                self._answer(t_us, f.last_sent, safe=False)
+            else:
+                f.last_compute_us = t_us
+                self._tick(t_us, t)
+
+    def _backwards(self, t_us: int, last: int) -> bool:
+        """A sensor time at or before the last one: True when it means a restarted plant (the
+        flight then starts again from this sample), False for a stale or replayed sample."""
+        if t_us == last:
+            return False
+        lost = self.sensor_wall is not None and self.now - self.sensor_wall > SENSOR_TIMEOUT
+        if not lost:
+            if self.backward_last is not None and self.backward_last < t_us:
+                self.backward_run += 1
+            else:
+                self.backward_run = 1
+            self.backward_last = t_us
+            if self.backward_run < BACKWARD_RESTART:
+                return False
+        self.report(f"vehicle time went back from {last * 1e-6:.3f} s to {t_us * 1e-6:.3f} s: "
+                    "the plant restarted, flying the scenario again")
+        self.restarts += 1
+        self.sim_total += self.flight.sim_end
+        self.flight = Flight(self)
+        self.flight.pending = sorted((s for s in self.orphans if s.usec <= t_us),
+                                     key=lambda s: s.usec)
+        self.orphans = []
+        self.command = None
+        self.last_sensor_us = None
+        self.backward_run = 0
+        self.backward_last = None
+        if self.sensor_lost:
+            self.sensor_lost = False
+            self.report("link restored")
+        return True
+
+    def _begin(self, t_us: int) -> None:
+        """The scenario starts at the first sensor sample: arm."""
+        f = self.flight
+        f.t0_us = t_us
+        f.wall_start = self.now
+        f.armed = True
+        if self.px4:
+            self._heartbeat()  # PX4 arms by its heartbeat
+        else:
+            self._command_long(_ARM, 1.0)
+
+    def _start_estimator(self, imu, fix) -> None:
+        """As eigenquad.sim.start_estimator: at rest from the samples, or warm from the scenario."""
+        f = self.flight
+        init = self.scenario.initial
+        if init.motors == "stopped":
+            f.estimator.start_at_rest(imu, fix.position)
+        else:
+            attitude, _ = init.realize(np.random.default_rng([self.args.seed, 1]))
+            f.estimator.start_at(imu.time, attitude, init.position, init.velocity)
+        f.started = True
+        f.fc.reset(f.estimator.estimate())
+
+    def _fix_position(self, lat, lon, alt):
+        """NED position of a fix: relative to the flight's first fix, which is the scenario's
+        initial position."""
+        f = self.flight
+        if f.origin is None:
+            f.origin = (lat, lon, alt)
+        n, e, d = link.geodetic_to_ned(lat, lon, alt, *f.origin)
+        p0 = self.scenario.initial.position
+        return (p0[0] + n, p0[1] + e, p0[2] + d)
+
+    def _gps(self, m) -> None:
+        f = self.flight
+        t_us = m.time_usec
+        try:
+            _, lat, lon, alt, vel = link.decode_hil_gps(m)
+        except link.LinkError:
+            self.bad_values += 1
+            return
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            self.bad_values += 1
+            return
+        if self.truth_mode:
+            return
+        if f.last_fix_us is not None and t_us <= f.last_fix_us:
+            self.stale += 1
+            self.orphans = (self.orphans + [PositionSample(t_us, 0.0, (lat, lon, alt), vel)])[-8:]
+            return
+        f.last_fix_us = t_us
+        sample = PositionSample(t_us, 0.0, self._fix_position(lat, lon, alt), vel)
+        if f.t0_us is not None and self.last_sensor_us is not None and \
+                t_us <= self.last_sensor_us and f.started:
+            sample.time = (t_us - f.t0_us) * 1e-6
+            f.estimator.correct_position(sample)  # late: correct now
+        else:
+            f.pending.append(sample)
+            if len(f.pending) > 64:
+                del f.pending[0]
+
+    def _state(self, m) -> None:
+        if not self.truth_mode:
+            return
+        from companion.estimator import Estimate
+
+        try:
+            t, q, rates, lat, lon, alt, vel = link.decode_hil_state_quaternion(m)
+        except link.LinkError:
+            self.bad_values += 1
+            return
+        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        if not 0.5 < norm < 1.5 or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            self.bad_values += 1
+            return
+        q = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        f = self.flight
+        if f.truth is not None and m.time_usec < f.truth[0]:
+            self.stale += 1
+            return
+        f.truth = (m.time_usec, Estimate(t, q, rates, self._fix_position(lat, lon, alt), vel))
+
+    def _estimate(self):
+        f = self.flight
+        if self.truth_mode:
+            return f.truth[1] if f.truth is not None else None
+        return f.estimator.estimate() if f.started else None
+
+    # -- control ticks --------------------------------------------------------------------------
+
+    def _safe_commands(self):
+        f = self.flight
+        if f.armed and not f.finished:
+            return f.last_good
+        return [0.0] * self.n
+
+    def _answer(self, t_us: int, commands, safe: bool) -> None:
+        if safe:
+            self.safe += 1
+        try:
+            self._actuators(t_us, commands, self.flight.armed and not self.flight.finished)
+        except Exception as exc:
+            self.errors += 1
+            self.once("send", f"cannot send the motor command: {exc!r}")
+
+    def _tick(self, t_us: int, t: float) -> None:
+        self.ticks += 1
+        f = self.flight
+        try:
+            commands = self._control(t_us, t)
+            safe = False
+        except Exception as exc:
+            commands = self._safe_commands()
+            safe = True
+            self.once(f"tick:{type(exc).__name__}",
+                      f"control tick at {t:.3f} s failed, sending a safe command: {exc!r}\n"
+                      f"{traceback.format_exc()}")
+        self._answer(t_us, commands, safe)
+        if f.finished and self.px4 and f.finish_us is not None and \
+                (t_us - f.finish_us) * 1e-6 >= PX4_END_GRACE:
+            self.exit_code = 0
+
+    def _control(self, t_us: int, t: float):
+        f = self.flight
+        zeros = [0.0] * self.n
+        if f.finished or not f.armed:
+            return zeros
+        if self.truth_mode and f.truth is not None and not f.started:
+            f.started = True
+            f.fc.reset(f.truth[1])
+        est = self._estimate()
+        if est is None:
+            return zeros  # no position yet: the estimator waits for its first fix
+        if f.reset_refs:
+            f.reset_refs = False
+            f.fc.reset(est)
+        target = f.mission.target(t, est)
+        if target is None:
+            self._finish(t_us, "landed")
+            return zeros
+        commands = f.fc.update(est, target)
+        if len(commands) != self.n or not math.isfinite(sum(commands)):
+            raise ValueError(f"controller returned {commands!r}")
+        commands = [min(max(c, 0.0), 1.0) for c in commands]
+        f.last_good = commands
+        if t >= self.scenario.duration - 1e-9:
+            self._finish(t_us, "end of the scenario")
+            return zeros
+        return commands
+
+    def _finish(self, t_us: int, why: str) -> None:
+        f = self.flight
+        if f.finished:
+            return
+        f.finished = True
+        f.armed = False
+        f.finish_us = t_us
+        f.finish_wall = self.now
+        self.report(f"{why} at {(t_us - f.t0_us) * 1e-6:.2f} s: disarming")
+        if self.px4:
+            self._heartbeat()
+        else:
+            self._command_long(_ARM, 0.0)
+
+
+def _param_name(raw) -> str:
+    if isinstance(raw, bytes | bytearray):
+        raw = raw.decode("ascii", "replace")
+    return str(raw).split("\x00", 1)[0].strip()
+
+
+# --- command line ------------------------------------------------------------------------------
+
+def add_parser(subparsers) -> None:
+    from eigenquad.cli import add_flight_options
+
+    p = subparsers.add_parser(
+        "companion", help="run the controller against a MAVLink vehicle (plant or PX4 simulator)",
+        description="Fly a scenario with the eigenaxis controller over a MAVLink link: "
+                    "estimator on HIL_SENSOR/HIL_GPS, one motor command per control tick.")
+    p.add_argument("--connect", metavar="URL",
+                   help="link: udpout:H:P, udpin:H:P, tcp:H:P, tcpin:H:P or a serial device "
+                        "(default udpout:127.0.0.1:14560; px4-sim: tcp:127.0.0.1:4560)")
+    p.add_argument("--protocol", choices=("mavlink", "px4-sim"), default="mavlink",
+                   help="mavlink (companion of the eigenquad plant) or px4-sim (flight-stack "
+                        "side of PX4's simulator protocol)")
+    p.add_argument("--estimator", choices=("onboard", "truth"), default="onboard",
+                   help="onboard (HIL_SENSOR + HIL_GPS) or truth (HIL_STATE_QUATERNION)")
+    add_flight_options(p, scenario_default="mission")
+    p.add_argument("--control-rate", type=float, default=250.0, metavar="HZ",
+                   help="control ticks per second (default 250, up to the IMU rate)")
+    p.add_argument("--actuator-message", default="hil_actuator_controls",
+                   choices=("hil_actuator_controls", "set_actuator_control_target"),
+                   help="motor command message (default hil_actuator_controls)")
+    p.add_argument("--log", metavar="FILE.tlog", help="write every message received and sent")
+    p.add_argument("--gcs", metavar="URL",
+                   help="ground-station link: vehicle messages forwarded there, its messages "
+                        "forwarded to the vehicle (the companion's own handled here)")
+    p.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600)")
+    p.set_defaults(func=run_companion)
+
+
+def run_companion(args) -> int:
+    from companion.controller import ControllerConfig
+    from eigenquad.cli import UserError
+    from eigenquad.scenario import load_scenario
+    from mixer.airframe import load_airframe
+
+    scenario = load_scenario(args.scenario)
+    airframe = load_airframe(args.airframe)
+    args.connect = args.connect or DEFAULT_CONNECT[args.protocol]
+    rate, imu_rate = args.control_rate, airframe.imu.rate
+    if not (math.isfinite(rate) and 0.0 < rate <= imu_rate * (1 + 1e-9)):
+        raise UserError(f"--control-rate must be in (0, {imu_rate:g}] Hz (the IMU rate), "
+                        f"got {rate:g}")
+    period_us, imu_us = 1e6 / rate, round(1e6 / imu_rate)
+    if abs(period_us - round(period_us)) > 1e-6 or round(period_us) % imu_us:
+        raise UserError(f"--control-rate {rate:g} Hz: the period must be a whole number of IMU "
+                        f"periods ({imu_us} µs)")
+    if len(airframe.rotors) > (8 if args.actuator_message == "set_actuator_control_target"
+                               else 16):
+        raise UserError(f"{args.actuator_message} cannot carry {len(airframe.rotors)} motors")
+    try:
+        node = Node(args, scenario, airframe, ControllerConfig(kind=args.controller))
+    except (ValueError, OSError) as exc:
+        raise UserError(f"{exc}") from None
+
+    def stop(signum, _frame):
+        node.stop_signal = signum
+
+    old = signal.signal(signal.SIGTERM, stop)
+    try:
+        return node.run()
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+os.environ.setdefault("MAVLINK20", "1")
