@@ -28,8 +28,23 @@ def _sim_parser(sub) -> None:
                    help="product of (24): Q_t*Q_y (NED commands, default) or Q_y*Q_t (heading)")
     p.add_argument("--thrust-law", default="norm", choices=("norm", "vertical"),
                    help="collective thrust: (25) m|v| (default) or (26) vertical over cos(beta)")
+    p.add_argument("--rate", type=positive_float, default=1000.0, metavar="HZ",
+                   help="physics (RK4) rate, Hz (default 1000)")
+    p.add_argument("--control-rate", type=positive_float, metavar="HZ",
+                   help="controller rate, Hz, dividing the physics rate (default: every step)")
     p.add_argument("--no-noise", action="store_true", help="noise-free sensors")
     p.set_defaults(func=_run_sim)
+
+
+def positive_float(text: str) -> float:
+    """argparse type: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (value > 0.0 and value < float("inf")):
+        raise argparse.ArgumentTypeError(f"must be a positive finite number: {text!r}")
+    return value
 
 
 def add_flight_options(p, scenario_default: str = "mission") -> None:
@@ -54,8 +69,12 @@ def _run_sim(args) -> int:
     airframe = load_airframe(args.airframe)
     config = ControllerConfig(kind=args.controller, composition=args.composition,
                               thrust_law=args.thrust_law)
+    control_rate = args.control_rate or args.rate
+    every = round(args.rate / control_rate)
+    if every < 1 or abs(every * control_rate - args.rate) > 1e-6 * args.rate:
+        raise UserError(f"--control-rate {control_rate:g} must divide --rate {args.rate:g}")
     flight = fly(scenario, airframe, seed=args.seed, log=args.log, noise=not args.no_noise,
-                 config=config)
+                 config=config, rate=args.rate, control_every=every)
     print(format_table([evaluate(flight)]))
     return 1 if flight.crashed else 0
 
