@@ -47,6 +47,7 @@ import traceback
 import numpy as np
 
 from eigenquad import link
+from eigenquad.config import ConfigError
 
 mavlink = link.mavlink
 
@@ -180,14 +181,23 @@ class Transport:
             self.address = (host or "127.0.0.1", int(port))
         except ValueError:
             raise ValueError(f"{url!r}: expected {kind}:HOST:PORT") from None
-        if self.kind == "udpout":
+        if self.kind in ("udpout", "tcp"):
+            try:
+                self.address = (socket.gethostbyname(self.address[0]), self.address[1])
+            except OSError as exc:
+                raise ValueError(f"{url!r}: {exc}") from None
+        if self.datagram:
             self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            try:  # room for bursts (the kernel caps it at net.core.rmem_max)
+                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            except OSError:
+                pass
+        if self.kind == "udpout":
             local = "127.0.0.1" if self.address[0] in ("127.0.0.1", "localhost") else ""
             self.sock.bind((local, 0))
             self.sock.setblocking(False)
             self.peer = self.address
         elif self.kind == "udpin":
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
             self.sock.bind(self.address)
             self.sock.setblocking(False)
@@ -398,10 +408,9 @@ class Node:
         self.n = len(airframe.rotors)
         self.period_us = round(1e6 / args.control_rate)
         self.imu_period_us = round(1e6 / airframe.imu.rate)
-        if self.px4:
-            self.mav = link.make_mav(VEHICLE_SYSTEM, VEHICLE_COMPONENT)
-        else:
-            self.mav = link.make_mav(COMPANION_SYSTEM, COMPANION_COMPONENT)
+        # Component 191 on both protocols (PX4 itself sends from component 1, which a simulator
+        # sharing system id 1 and component 1 could take for its own echo).
+        self.mav = link.make_mav(COMPANION_SYSTEM, COMPANION_COMPONENT)
         self.vehicle = Transport(args.connect, args.baud, self.report)
         self.vehicle.parser = link.make_mav(255, 0)
         self.gcs = None
@@ -622,8 +631,14 @@ class Node:
             self.tlog.write_bytes(self.log_time, m.get_msgbuf())
         from_vehicle = self.px4 or (m.get_srcSystem() == VEHICLE_SYSTEM
                                     and m.get_srcComponent() == VEHICLE_COMPONENT)
-        if from_vehicle and self.vehicle.kind == "udpin" and addr is not None:
-            self.vehicle.peer = addr
+        v = self.vehicle
+        if from_vehicle and v.datagram and addr != v.peer:
+            # Vehicle data only from the vehicle's address (udpout: the one we send to; udpin:
+            # the first sender of vehicle messages, or a new one after a link loss).
+            if v.kind == "udpin" and (v.peer is None or self._silent()):
+                v.peer = addr
+            else:
+                from_vehicle = False
         if self.gcs is not None and from_vehicle:
             self.gcs.send(m.get_msgbuf())
         if mid == _ID_HIL_SENSOR:
@@ -659,7 +674,7 @@ class Node:
         if self.gcs.kind == "udpin" and addr is not None:
             self.gcs.peer = addr
         target = (getattr(m, "target_system", None), getattr(m, "target_component", None))
-        mine = target == (COMPANION_SYSTEM, COMPANION_COMPONENT) and not self.px4
+        mine = target == (COMPANION_SYSTEM, COMPANION_COMPONENT)
         if not mine:
             self.vehicle.send(m.get_msgbuf())  # for the vehicle (or everybody)
         if target[0] in (0, COMPANION_SYSTEM) or mine:
@@ -672,7 +687,7 @@ class Node:
                        _ID_COMMAND_LONG, _ID_COMMAND_INT):
             return
         system, component = m.target_system, m.target_component
-        me = VEHICLE_COMPONENT if self.px4 else COMPANION_COMPONENT
+        me = COMPANION_COMPONENT
         if system not in (0, COMPANION_SYSTEM):
             self.ignored += 1
             return
@@ -831,13 +846,16 @@ class Node:
                 f.last_compute_us = t_us
                 self._tick(t_us, t)
 
+    def _silent(self) -> bool:
+        """No sensor data for SENSOR_TIMEOUT (or never)."""
+        return self.sensor_wall is None or self.now - self.sensor_wall > SENSOR_TIMEOUT
+
     def _backwards(self, t_us: int, last: int) -> bool:
         """A sensor time at or before the last one: True when it means a restarted plant (the
         flight then starts again from this sample), False for a stale or replayed sample."""
         if t_us == last:
             return False
-        lost = self.sensor_wall is not None and self.now - self.sensor_wall > SENSOR_TIMEOUT
-        if not lost:
+        if not self._silent():
             if self.backward_last is not None and self.backward_last < t_us:
                 self.backward_run += 1
             else:
@@ -1035,6 +1053,18 @@ def _param_name(raw) -> str:
 
 # --- command line ------------------------------------------------------------------------------
 
+class UsageError(ConfigError):
+    """A one-line user error (exit 2).
+
+    A ConfigError, because ``python -m eigenquad.cli`` runs cli.py as ``__main__``: its
+    ``except UserError`` names that module's class, not ``eigenquad.cli.UserError``.
+    """
+
+    def __init__(self, text: str):
+        Exception.__init__(self, text)
+        self.path, self.key, self.problem = "", "", text
+
+
 def add_parser(subparsers) -> None:
     from eigenquad.cli import add_flight_options
 
@@ -1066,7 +1096,6 @@ def add_parser(subparsers) -> None:
 
 def run_companion(args) -> int:
     from companion.controller import ControllerConfig
-    from eigenquad.cli import UserError
     from eigenquad.scenario import load_scenario
     from mixer.airframe import load_airframe
 
@@ -1075,19 +1104,19 @@ def run_companion(args) -> int:
     args.connect = args.connect or DEFAULT_CONNECT[args.protocol]
     rate, imu_rate = args.control_rate, airframe.imu.rate
     if not (math.isfinite(rate) and 0.0 < rate <= imu_rate * (1 + 1e-9)):
-        raise UserError(f"--control-rate must be in (0, {imu_rate:g}] Hz (the IMU rate), "
+        raise UsageError(f"--control-rate must be in (0, {imu_rate:g}] Hz (the IMU rate), "
                         f"got {rate:g}")
     period_us, imu_us = 1e6 / rate, round(1e6 / imu_rate)
     if abs(period_us - round(period_us)) > 1e-6 or round(period_us) % imu_us:
-        raise UserError(f"--control-rate {rate:g} Hz: the period must be a whole number of IMU "
+        raise UsageError(f"--control-rate {rate:g} Hz: the period must be a whole number of IMU "
                         f"periods ({imu_us} µs)")
     if len(airframe.rotors) > (8 if args.actuator_message == "set_actuator_control_target"
                                else 16):
-        raise UserError(f"{args.actuator_message} cannot carry {len(airframe.rotors)} motors")
+        raise UsageError(f"{args.actuator_message} cannot carry {len(airframe.rotors)} motors")
     try:
         node = Node(args, scenario, airframe, ControllerConfig(kind=args.controller))
     except (ValueError, OSError) as exc:
-        raise UserError(f"{exc}") from None
+        raise UsageError(f"{exc}") from None
 
     def stop(signum, _frame):
         node.stop_signal = signum

@@ -27,8 +27,22 @@ from pathlib import Path
 
 import numpy as np
 
+from eigenquad.config import ConfigError
+
 ROOT = Path(__file__).resolve().parent.parent
 PLANT_STOP_TIMEOUT = 10.0  # s for the plant to write its result after SIGTERM
+
+
+class UsageError(ConfigError):
+    """A one-line user error (exit 2).
+
+    A ConfigError, because ``python -m eigenquad.cli`` runs cli.py as ``__main__``: its
+    ``except UserError`` names that module's class, not ``eigenquad.cli.UserError``.
+    """
+
+    def __init__(self, text: str):
+        Exception.__init__(self, text)
+        self.path, self.key, self.problem = "", "", text
 
 
 def add_parser(subparsers) -> None:
@@ -115,19 +129,18 @@ class Child:
 
 
 def run_fly(args) -> int:
-    from eigenquad.cli import UserError
     from eigenquad.scenario import load_scenario
     from mixer.airframe import load_airframe
 
     scenario = load_scenario(args.scenario)
     airframe = load_airframe(args.airframe)
     if not (math.isfinite(args.control_rate) and args.control_rate > 0):
-        raise UserError(f"--control-rate must be positive, got {args.control_rate:g}")
+        raise UsageError(f"--control-rate must be positive, got {args.control_rate:g}")
     if args.plot:
         try:
             import matplotlib  # noqa: F401
         except ImportError as exc:
-            raise UserError(f"--plot needs matplotlib ({exc})") from None
+            raise UsageError(f"--plot needs matplotlib ({exc})") from None
     timeout = args.timeout if args.timeout else 60.0 + 3.0 * scenario.duration
     port = free_udp_port()
     tmp = tempfile.TemporaryDirectory(prefix="eigenquad-fly-")

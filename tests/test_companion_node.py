@@ -1,0 +1,379 @@
+"""The companion process against the real plant process, over real loopback sockets.
+
+Each test starts ``eigenquad plant`` and ``eigenquad companion`` as separate processes (no mocked
+links) and plays the rest of the world itself: the one who kills and restarts the plant, a
+ground station (pymavlink), a source of garbage datagrams.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import re
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+
+from eigenquad import link  # noqa: E402
+
+mavlink = link.mavlink
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def free_port(kind=socket.SOCK_DGRAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Proc:
+    """A child process (``python -m eigenquad.cli ...``) with its stderr collected by a thread."""
+
+    def __init__(self, *args: str):
+        env = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1", PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen([sys.executable, "-m", "eigenquad.cli", *args], env=env,
+                                     stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True)
+        self.lines: list[str] = []
+        self.out_lines: list[str] = []
+        self._threads = [threading.Thread(target=self._pump, args=(f, k), daemon=True)
+                         for f, k in ((self.proc.stderr, self.lines),
+                                      (self.proc.stdout, self.out_lines))]
+        for t in self._threads:
+            t.start()
+
+    @staticmethod
+    def _pump(f, lines):
+        for line in f:
+            lines.append(line.rstrip("\n"))
+
+    @property
+    def out(self) -> str:
+        return "\n".join(self.out_lines)
+
+    @property
+    def text(self) -> str:
+        return "\n".join(self.lines)
+
+    def wait_for(self, pattern: str, timeout: float = 30.0) -> str:
+        deadline = time.monotonic() + timeout
+        rx = re.compile(pattern)
+        while time.monotonic() < deadline:
+            for line in list(self.lines):
+                if rx.search(line):
+                    return line
+            if self.proc.poll() is not None:
+                time.sleep(0.1)
+                for line in list(self.lines):
+                    if rx.search(line):
+                        return line
+                break
+            time.sleep(0.02)
+        raise AssertionError(f"no {pattern!r} in:\n{self.text}")
+
+    def wait(self, timeout: float = 60.0) -> int:
+        try:
+            self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            self.kill()
+            raise AssertionError(f"timed out; stderr:\n{self.text}") from None
+        for t in self._threads:
+            t.join(5)
+        return self.proc.returncode
+
+    def terminate(self, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+        return self.wait(timeout)
+
+    def kill(self):
+        if self.proc.poll() is None:
+            self.proc.kill()
+            self.proc.wait(5)
+
+
+@pytest.fixture
+def procs():
+    started: list[Proc] = []
+
+    def start(*args):
+        p = Proc(*args)
+        started.append(p)
+        return p
+
+    yield start
+    for p in started:
+        p.kill()
+
+
+def scenario_file(tmp_path, name="hover", duration=4.0) -> str:
+    """A shipped scenario with a shorter duration."""
+    src = (ROOT / "eigenquad" / "scenarios" / f"{name}.toml").read_text()
+    text = re.sub(r"(?m)^duration = [0-9.]+", f"duration = {duration}", src)
+    path = tmp_path / f"{name}-{duration:g}.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def plant_args(port, scenario, result, *extra):
+    return ("plant", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", scenario,
+            "--result", str(result), *extra)
+
+
+def companion_args(port, scenario, *extra):
+    return ("companion", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", scenario, *extra)
+
+
+def summary(p: Proc) -> dict:
+    line = p.wait_for(r"companion: summary:", 5)
+    counts = {k.replace(" ", "_"): int(v) for v, k in re.findall(
+        r"(\d+) (ticks|safe commands|bad packets|bad values|stale samples|handler errors|"
+        r"ignored|link losses|restarts)", line)}
+    return counts
+
+
+def load_result(path) -> dict:
+    with np.load(path) as r:
+        return {k: r[k] for k in r.files}
+
+
+# --- flights -------------------------------------------------------------------------------------
+
+
+def test_truth_estimator_and_set_actuator_control_target_fly_hover(tmp_path, procs):
+    """--estimator truth (HIL_STATE_QUATERNION) and SET_ACTUATOR_CONTROL_TARGET, lockstep."""
+    sc = scenario_file(tmp_path, "hover", 3.0)
+    for extra in (("--estimator", "truth"),
+                  ("--actuator-message", "set_actuator_control_target")):
+        port = free_port()
+        result = tmp_path / f"r{port}.npz"
+        plant = procs(*plant_args(port, sc, result))
+        comp = procs(*companion_args(port, sc, *extra))
+        assert comp.wait(60) == 0, comp.text
+        assert plant.terminate() == 0, plant.text
+        r = load_result(result)
+        assert not r["crashed"]
+        pos = r["position"]
+        assert np.max(np.abs(pos[:, 2] + 10.0)) < 0.3, extra  # held 10 m
+        counts = summary(comp)
+        assert counts["ticks"] >= 749 and counts["safe_commands"] == 0, comp.text
+
+
+def test_plant_killed_and_restarted(tmp_path, procs):
+    """Kill the plant mid-flight: link lost reported once, the companion keeps running; a new
+    plant on the same port: the flight starts again and completes."""
+    sc = scenario_file(tmp_path, "hover", 4.0)
+    port = free_port()
+    result = tmp_path / "r.npz"
+    plant = procs(*plant_args(port, sc, result, "--realtime"))
+    comp = procs(*companion_args(port, sc))
+    plant.wait_for(r"waiting for a heartbeat", 30)
+    time.sleep(1.5)
+    plant.kill()
+    comp.wait_for(r"companion: link lost: no sensor data for 0.2 s", 5)
+    time.sleep(1.5)  # heartbeat timeout passes too
+    comp.wait_for(r"link lost: no vehicle heartbeat", 5)
+    assert comp.proc.poll() is None, comp.text  # still waiting
+    assert sum("link lost: no sensor data" in line for line in comp.lines) == 1
+    plant2 = procs(*plant_args(port, sc, result, "--realtime"))
+    comp.wait_for(r"restarted|link restored", 30)
+    assert comp.wait(60) == 0, comp.text
+    assert plant2.terminate() == 0, plant2.text
+    r = load_result(result)
+    assert not r["crashed"] and r["time"][-1] >= 3.9
+    assert np.max(np.abs(r["position"][:, 2] + 10.0)) < 0.3
+    counts = summary(comp)
+    assert counts["restarts"] == 1 and counts["link_losses"] >= 1, comp.text
+
+
+def test_px4_simulator_protocol_over_tcp(tmp_path, procs):
+    """Companion as PX4's flight-stack side, plant as the simulator, TCP, hover."""
+    sc = scenario_file(tmp_path, "hover", 3.0)
+    port = free_port(socket.SOCK_STREAM)
+    result = tmp_path / "r.npz"
+    plant = procs("plant", "--protocol", "px4-sim", "--connect", f"tcpin:127.0.0.1:{port}",
+                  "--scenario", sc, "--result", str(result))
+    comp = procs("companion", "--protocol", "px4-sim", "--connect", f"tcp:127.0.0.1:{port}",
+                 "--scenario", sc)
+    assert comp.wait(60) == 0, comp.text
+    assert plant.terminate() == 0, plant.text
+    r = load_result(result)
+    assert not r["crashed"] and r["time"][-1] >= 2.9
+    assert np.max(np.abs(r["position"][:, 2] + 10.0)) < 0.3
+    counts = summary(comp)
+    assert counts["ticks"] >= 749 and counts["safe_commands"] == 0, comp.text
+
+
+# --- a ground station ----------------------------------------------------------------------------
+
+
+def _recv(gcs, types, timeout=5.0, cond=lambda m: True):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = gcs.recv_match(type=types, blocking=True, timeout=0.2)
+        if m is not None and cond(m):
+            return m
+    raise AssertionError(f"no {types} within {timeout} s")
+
+
+def test_ground_station_params_and_arming(tmp_path, procs):
+    sc = scenario_file(tmp_path, "hover", 8.0)
+    port, gport = free_port(), free_port()
+    result = tmp_path / "r.npz"
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255,
+                                     source_component=190, dialect="common")
+    try:
+        procs(*plant_args(port, sc, result, "--realtime"))
+        comp = procs(*companion_args(port, sc, "--gcs", f"udpout:127.0.0.1:{gport}"))
+        hb = _recv(gcs, "HEARTBEAT", 30, lambda m: m.get_srcComponent() == 1
+                   and m.type == mavlink.MAV_TYPE_QUADROTOR)
+        assert hb.get_srcSystem() == 1
+        # list
+        gcs.mav.param_request_list_send(1, 191)
+        names, count = {}, 1
+        while len(names) < count:
+            m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.get_srcComponent() == 191)
+            names[m.param_id] = m.param_value
+            count = m.param_count
+        assert {"EQ_ATT_ANGLE", "EQ_ATT_RATE", "EQ_POS_P", "EQ_TILT_MAX",
+                "EQ_SLEW_RATE"} <= set(names)
+        assert names["EQ_TILT_MAX"] == pytest.approx(35.0, rel=1e-5)
+        # set (echo with the new value), refuse a bad one (echo with the unchanged value)
+        gcs.mav.param_set_send(1, 191, b"EQ_POS_V", 0.8, mavlink.MAV_PARAM_TYPE_REAL32)
+        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_POS_V")
+        assert m.param_value == pytest.approx(0.8, rel=1e-6)
+        gcs.mav.param_set_send(1, 191, b"EQ_TILT_MAX", math.nan, mavlink.MAV_PARAM_TYPE_REAL32)
+        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_TILT_MAX")
+        assert m.param_value == pytest.approx(35.0, rel=1e-5)
+        gcs.mav.param_request_read_send(1, 191, b"EQ_POS_V", -1)
+        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_POS_V")
+        assert m.param_value == pytest.approx(0.8, rel=1e-6)
+        # a command the companion does not handle: UNSUPPORTED, from the companion
+        gcs.mav.command_long_send(1, 191, mavlink.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0)
+        ack = _recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == mavlink.MAV_CMD_DO_SET_SERVO)
+        assert ack.get_srcComponent() == 191
+        assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
+        # arm and disarm the vehicle: answered by the plant (component 1)
+        for p1 in (1, 0, 1):
+            gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, p1,
+                                      0, 0, 0, 0, 0, 0)
+            ack = _recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == 400
+                        and m.get_srcComponent() == 1 and m.target_system == 255)
+            assert ack.result == mavlink.MAV_RESULT_ACCEPTED
+            armed = bool(p1)
+            _recv(gcs, "HEARTBEAT", 3, lambda m, armed=armed: m.get_srcComponent() == 1 and bool(
+                m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed)
+        assert comp.wait(60) == 0, comp.text
+        assert "parameter EQ_POS_V = 0.8" in comp.text
+    finally:
+        gcs.close()
+
+
+# --- bad input -----------------------------------------------------------------------------------
+
+
+def _garbage(rng: random.Random, templates: list[bytes], mav) -> bytes:
+    kind = rng.randrange(8)
+    if kind == 0:  # random bytes
+        return bytes(rng.randrange(256) for _ in range(rng.randrange(1, 300)))
+    if kind == 1:  # random bytes behind a MAVLink 2 marker
+        return b"\xfd" + bytes(rng.randrange(256) for _ in range(rng.randrange(0, 280)))
+    t = bytearray(rng.choice(templates))
+    if kind == 2:  # bit flips (bad CRC)
+        for _ in range(rng.randrange(1, 4)):
+            t[rng.randrange(len(t))] ^= 1 << rng.randrange(8)
+        return bytes(t)
+    if kind == 3:  # truncated
+        return bytes(t[: rng.randrange(1, len(t))])
+    if kind == 4:  # wrong length byte
+        t[1] = rng.randrange(256)
+        return bytes(t)
+    if kind == 5:  # non-finite fields, valid CRC, from the vehicle's ids
+        bad = rng.choice([math.nan, math.inf, -math.inf])
+        msg = rng.choice([
+            mavlink.MAVLink_hil_sensor_message(rng.randrange(1 << 40), bad, 0, -9.8, 0, 0, 0,
+                                               0.2, 0, 0.4, 1000, 0, 0, 20, 0x1FFF, 0),
+            mavlink.MAVLink_hil_state_quaternion_message(
+                rng.randrange(1 << 40), [bad, 0, 0, 0], 0, 0, bad, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0,
+                0),
+            mavlink.MAVLink_param_set_message(1, 191, b"EQ_ATT_RATE", bad, 9),
+        ])
+        return link.pack(mav, msg)
+    if kind == 6:  # valid messages for other systems / components
+        msg = rng.choice([
+            mavlink.MAVLink_param_set_message(7, 191, b"EQ_ATT_RATE", 1.0, 9),
+            mavlink.MAVLink_param_set_message(1, 42, b"EQ_ATT_RATE", 1.0, 9),
+            mavlink.MAVLink_command_long_message(9, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0),
+            mavlink.MAVLink_param_request_list_message(3, 191),
+        ])
+        return link.pack(mav, msg)
+    # several packets glued together, one of them broken
+    parts = [rng.choice(templates) for _ in range(rng.randrange(2, 5))]
+    k = rng.randrange(len(parts))
+    parts[k] = parts[k][: rng.randrange(1, len(parts[k]))]
+    return b"".join(parts)
+
+
+def test_garbage_datagrams_while_flying(tmp_path, procs):
+    """10,000 random and mutated datagrams at the companion's port: it keeps flying, exits 0,
+    counts the bad packets and values, and never sends a non-finite motor command."""
+    sc = scenario_file(tmp_path, "hover", 5.0)
+    port = free_port()
+    result = tmp_path / "r.npz"
+    plant = procs(*plant_args(port, sc, result, "--realtime"))
+    comp = procs(*companion_args(port, sc))
+    line = comp.wait_for(r"\(local 127\.0\.0\.1:(\d+)\)", 30)
+    cport = int(re.search(r"local 127\.0\.0\.1:(\d+)", line).group(1))
+    plant.wait_for(r"waiting for a heartbeat", 30)
+    time.sleep(0.3)
+    rng = random.Random(3)
+    fake = link.make_mav(1, 1)
+    t0 = 1_000_000
+    templates = [
+        link.pack(fake, link.hil_sensor(t0 * 1e-6, (0, 0, 0), (0, 0, -9.8), (0.2, 0, 0.4),
+                                        1000.0, 10.0, 20.0)),
+        link.pack(fake, link.hil_gps(1.0, 47.0, 8.0, 500.0, (0, 0, 0))),
+        link.pack(fake, link.heartbeat(2, 12, 128, 4)),
+        link.pack(fake, mavlink.MAVLink_param_request_list_message(1, 191)),
+        link.pack(fake, mavlink.MAVLink_command_long_message(1, 191, 511, 0, 0, 0, 0, 0, 0, 0,
+                                                             0)),
+    ]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for i in range(10_000):
+            sock.sendto(_garbage(rng, templates, fake), ("127.0.0.1", cport))
+            if i % 500 == 499:
+                time.sleep(0.1)  # spread over ~2 s of flight
+    finally:
+        sock.close()
+    assert comp.wait(60) == 0, comp.text
+    assert plant.terminate() == 0, plant.text
+    r = load_result(result)
+    assert not r["crashed"]
+    assert np.all(np.isfinite(r["commands"]))
+    assert np.max(np.abs(r["position"][:, 2] + 10.0)) < 0.3
+    counts = summary(comp)
+    assert counts["bad_packets"] > 1000, comp.text
+    assert counts["bad_values"] > 100, comp.text
+    assert counts["handler_errors"] == 0, comp.text
+    assert counts["ticks"] >= 1200, comp.text  # real time: a datagram may be lost in a burst
+
+
+def test_command_line_errors_are_one_line(procs):
+    p = procs("companion", "--control-rate", "300")
+    assert p.wait(30) == 2
+    assert len(p.lines) == 1 and "whole number of IMU periods" in p.lines[0], p.text
+    p = procs("companion", "--connect", "udpout:127.0.0.1:notaport")
+    assert p.wait(30) == 2
+    assert len(p.lines) == 1 and "expected udpout:HOST:PORT" in p.lines[0], p.text

@@ -1,0 +1,121 @@
+"""``eigenquad fly``: plant and companion as two processes over UDP loopback (real processes)."""
+
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+import threading
+from pathlib import Path
+
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+NOISY = {"HEARTBEAT", "TIMESYNC", "SYSTEM_TIME"}  # wall-clock paced: not part of the comparison
+
+
+def fly(*args: str, timeout: float = 120.0) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1")
+    return subprocess.run([sys.executable, "-m", "eigenquad.cli", "fly", *args], env=env,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def payloads(path) -> list[tuple[str, bytes]]:
+    """(type, payload bytes) of every packet in a tlog except the wall-clock paced ones."""
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    out = []
+    while True:
+        m = log.recv_msg()
+        if m is None:
+            return out
+        if m.get_type() in NOISY or m.get_type() == "BAD_DATA":
+            continue
+        buf = m.get_msgbuf()
+        out.append((m.get_type(), bytes(buf[10:-2])))  # MAVLink 2: 10-byte header, 2-byte CRC
+
+
+def short_scenario(tmp_path, name, duration) -> str:
+    src = (ROOT / "eigenquad" / "scenarios" / f"{name}.toml").read_text()
+    path = tmp_path / f"{name}.toml"
+    path.write_text(re.sub(r"(?m)^duration = [0-9.]+", f"duration = {duration}", src))
+    return str(path)
+
+
+def test_two_lockstep_missions_at_once_land_and_repeat_exactly(tmp_path):
+    """The README's main job, twice at the same time with one seed: both land and disarm (exit
+    0), the ports do not collide, and the two message sequences are identical."""
+    logs = [tmp_path / "a.tlog", tmp_path / "b.tlog"]
+    results: list = [None, None]
+
+    def run(i):
+        extra = ("--plot", str(tmp_path / "a.png")) if i == 0 else ()
+        results[i] = fly("--log", str(logs[i]), "--seed", "7", *extra)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for r in results:
+        assert r.returncode == 0, r.stderr + r.stdout
+        assert "landed and disarmed True" in r.stdout, r.stdout
+        assert "crashed False" in r.stdout
+        assert re.search(r"real-time factor [0-9.]+", r.stdout), r.stdout
+        assert "mission" in r.stdout.splitlines()[1]  # the metrics table
+    a, b = payloads(logs[0]), payloads(logs[1])
+    types = {t for t, _ in a}
+    assert {"HIL_SENSOR", "HIL_GPS", "HIL_ACTUATOR_CONTROLS", "COMMAND_LONG",
+            "COMMAND_ACK"} <= types
+    assert len(a) > 30_000
+    assert len(a) == len(b)
+    first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
+    assert first is None, f"logs differ at packet {first}: {a[first]} vs {b[first]}"
+    png = (tmp_path / "a.png").read_bytes()
+    assert png.startswith(b"\x89PNG") and len(png) > 10_000
+
+
+def test_real_time_short_flight(tmp_path):
+    sc = short_scenario(tmp_path, "hover", 3.0)
+    r = fly("--scenario", sc, "--realtime", timeout=60)
+    assert r.returncode == 0, r.stderr + r.stdout
+    assert "crashed False" in r.stdout
+    m = re.search(r"real time: ([0-9.]+) s simulated in ([0-9.]+) s wall", r.stdout)
+    assert m, r.stdout
+    sim, wall = float(m.group(1)), float(m.group(2))
+    assert sim >= 2.9 and wall >= 2.9  # paced by the wall clock
+
+
+SHORT_LANDING = """
+name = "short"
+duration = 2.5
+[initial]
+position = [0.0, 0.0, 0.0]
+motors = "stopped"
+[[setpoint]]
+t = 0.0
+position = [0.0, 0.0, -2.0]
+[[setpoint]]
+t = 1.5
+position = [0.0, 0.0, 0.0]
+land = true
+"""
+
+
+def test_failure_is_reported_and_leaves_no_process(tmp_path):
+    """A companion that cannot keep the vehicle up (a scenario too short to land in) fails the
+    run; a bad option is one line and exit 2."""
+    r = fly("--scenario", "nosuch")
+    assert r.returncode == 2 and "no such scenario" in r.stderr and len(
+        r.stderr.strip().splitlines()) == 1, r.stderr
+    sc = tmp_path / "short.toml"  # the landing cannot complete in time: not landed
+    sc.write_text(SHORT_LANDING)
+    log = tmp_path / "m.tlog"
+    r = fly("--scenario", sc, "--log", str(log), timeout=60)
+    assert r.returncode == 1, r.stderr + r.stdout
+    assert "landed and disarmed False" in r.stdout
+    assert log.stat().st_size > 10_000  # the log written so far is kept
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert str(log) not in ps
