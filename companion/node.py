@@ -64,7 +64,8 @@ COMMAND_RETRY = 0.5  # s wall between COMMAND_LONG retries
 COMMAND_TRIES = 10
 BACKWARD_RESTART = 25  # consecutive sensor samples behind our time, link healthy: a restart
 PX4_END_GRACE = 0.1  # s of simulated time answered with zeros after a px4-sim disarm
-PX4_END_WALL = 1.0  # s wall, at most, for that grace
+PX4_END_WALL = 1.0
+SPIN = float(os.environ.get("EQ_SPIN", "0"))  # s wall, at most, for that grace
 
 _ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
 _ID_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
@@ -524,6 +525,8 @@ class Node:
                 for fd in ready:
                     t = owner[fd if isinstance(fd, int) else fd.fileno()]
                     for data, addr in t.read():
+                        if self.exit_code is not None:
+                            break  # done: what comes after the disarm's ACK is not ours to log
                         self._chunk(t, data, addr)
         except KeyboardInterrupt:
             self.exit_code = 130
@@ -596,6 +599,25 @@ class Node:
     def _chunk(self, t: Transport, data: bytes, addr) -> None:
         parser = t.parser
         if t.datagram:
+            n = len(data)
+            if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0:
+                # One unsigned MAVLink 2 packet, the whole datagram (what a vehicle sends):
+                # decode it without the byte-wise framing.
+                try:
+                    m = parser.decode(bytearray(data))
+                except Exception:
+                    self.bad_packets += 1
+                    return
+                try:
+                    if t is self.vehicle:
+                        self._vehicle_message(m, addr)
+                    else:
+                        self._gcs_message(m, addr)
+                except Exception as exc:
+                    self.errors += 1
+                    self.once(f"error:{type(exc).__name__}",
+                              f"error handling {m.get_type()}: {exc!r}\n{traceback.format_exc()}")
+                return
             _reset_parser(parser)
         try:
             m = parser.parse_char(data)
@@ -613,6 +635,8 @@ class Node:
                 self.errors += 1
                 self.once(f"error:{type(exc).__name__}",
                           f"error handling {m.get_type()}: {exc!r}\n{traceback.format_exc()}")
+            if self.exit_code is not None:
+                return
             try:
                 m = parser.parse_char(b"")
             except Exception:
@@ -813,7 +837,9 @@ class Node:
         if self.sensor_lost:
             self.sensor_lost = False
             self.report("link restored")
-            f.reset_refs = True
+            # Simulated time went on while the link was down (real time): start the references
+            # from where the vehicle is now.  A lockstep pause (no time lost) changes nothing.
+            f.reset_refs = last is not None and t_us - last > self.imu_period_us
         if f.t0_us is None:
             self._begin(t_us)
         t = (t_us - f.t0_us) * 1e-6
@@ -888,8 +914,27 @@ class Node:
         f.armed = True
         if self.px4:
             self._heartbeat()  # PX4 arms by its heartbeat
-        else:
-            self._command_long(_ARM, 1.0)
+            return
+        self._request_streams()
+        self._command_long(_ARM, 1.0)
+
+    def _request_streams(self) -> None:
+        """Ask for the streams the companion needs and, with no ground station attached, stop
+        the telemetry nobody reads (less to pack, send and parse in the lockstep loop).  Sent
+        before the first tick's answer, so every lockstep run sees the same streams."""
+        interval = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                    self.period_us if self.truth_mode else -1}
+        if self.gcs is None:
+            for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                        mavlink.MAVLINK_MSG_ID_HIGHRES_IMU):
+                interval[mid] = -1
+        elif not self.truth_mode:
+            interval = {}  # a ground station may want the true state too
+        for mid, us in interval.items():
+            self._send(mavlink.MAVLink_command_long_message(
+                VEHICLE_SYSTEM, VEHICLE_COMPONENT, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                mid, us, 0, 0, 0, 0, 0))
 
     def _start_estimator(self, imu, fix) -> None:
         """As eigenquad.sim.start_estimator: at rest from the samples, or warm from the scenario."""

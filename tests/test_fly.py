@@ -70,9 +70,10 @@ def test_two_lockstep_missions_at_once_land_and_repeat_exactly(tmp_path):
     assert {"HIL_SENSOR", "HIL_GPS", "HIL_ACTUATOR_CONTROLS", "COMMAND_LONG",
             "COMMAND_ACK"} <= types
     assert len(a) > 30_000
-    assert len(a) == len(b)
     first = next((i for i, (x, y) in enumerate(zip(a, b)) if x != y), None)
-    assert first is None, f"logs differ at packet {first}: {a[first]} vs {b[first]}"
+    assert first is None, (f"logs differ at packet {first}: {a[first - 3:first + 3]} vs "
+                           f"{b[first - 3:first + 3]}\n{results[0].stderr}\n{results[1].stderr}")
+    assert len(a) == len(b), (a[-5:], b[-5:], results[0].stderr, results[1].stderr)
     png = (tmp_path / "a.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
 
