@@ -54,9 +54,22 @@ import numpy as np
 
 from eigenquad import link
 from eigenquad import quaternion as quat
-from eigenquad.cli import UserError
+from eigenquad.config import ConfigError
 
 M = link.mavlink
+
+
+class UserError(ConfigError):
+    """A one-line user error (exit 2).
+
+    A ConfigError, because ``python -m eigenquad.cli`` runs cli.py as ``__main__``, whose
+    ``except UserError`` names that module's class, not ``eigenquad.cli.UserError``.
+    """
+
+    def __init__(self, text: str):
+        Exception.__init__(self, text)
+        self.path, self.key, self.problem = "", "", text
+
 
 DEFAULT_CONNECT = {"mavlink": "udpin:127.0.0.1:14560", "px4-sim": "tcpin:0.0.0.0:4560"}
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # deg, deg, m MSL (PX4 SITL's default home)
@@ -188,7 +201,7 @@ class _Stream:
 
     def _attach(self, sock) -> None:
         sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.settimeout(2.0)  # sendall may wait that long for a slow reader, reads never wait
+        sock.setblocking(False)
         self.sock = sock
 
     def fileno(self) -> int:
@@ -241,7 +254,7 @@ class _Stream:
         if self.sock is None:
             return
         try:
-            self.sock.sendall(buf)
+            _send_all(self.sock, buf)
         except OSError:
             self.send_errors += 1
             self._drop()
@@ -261,6 +274,23 @@ class _Stream:
                 self.sock.close()
             except OSError:
                 pass
+
+
+def _send_all(sock, buf, timeout: float = 2.0) -> None:
+    """Write all of ``buf`` to a non-blocking stream socket, waiting up to ``timeout`` s for room
+    (TimeoutError after that: a peer that does not read is dropped)."""
+    view = memoryview(buf)
+    deadline = None
+    while view:
+        try:
+            view = view[sock.send(view):]
+        except (BlockingIOError, InterruptedError):
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + timeout
+            elif now > deadline:
+                raise TimeoutError("peer does not read") from None
+            select.select([], [sock], [], 0.1)
 
 
 def _open(url: str, sysid: int, baud: int):
@@ -375,6 +405,7 @@ class PlantServer:
         self.unknown = 0
         self.stale = 0
         self.other_targets = 0
+        self.handler_errors = 0  # exceptions in a handler other than LinkError (bugs): reported
         self.failsafe_events = 0
         self.commands_in = 0
         self.ticks = 0
@@ -533,8 +564,7 @@ class PlantServer:
                                                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
 
     def _autopilot_version(self, t_us):
-        caps = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | M.MAV_PROTOCOL_CAPABILITY_SET_ACTUATOR_TARGET)
+        caps = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
         return M.MAVLink_autopilot_version_message(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
                                                    0, 0, self.sysid)
 
@@ -625,7 +655,7 @@ class PlantServer:
         except link.LinkError:
             self.bad_values += 1
         except Exception as exc:  # never let one message stop the plant
-            self.bad_values += 1
+            self.handler_errors += 1
             print(f"eigenquad plant: t={self.plant.time:.3f} s: {m.get_type()} not handled: "
                   f"{type(exc).__name__}: {exc}", file=self.out, flush=True)
 
@@ -642,8 +672,8 @@ class PlantServer:
         self.unknown += 1
 
     def _on_heartbeat(self, m, addr) -> None:
-        if m.get_srcSystem() == self.sysid and m.get_srcComponent() == 1:
-            return  # our own, echoed
+        if not self.px4 and m.get_srcSystem() == self.sysid and m.get_srcComponent() == 1:
+            return  # our own, echoed (in px4-sim the flight stack is system 1 component 1)
         self.link.heard(addr)
         self.peer_seen = True
         if self.px4 and m.type != M.MAV_TYPE_GCS:
@@ -985,7 +1015,8 @@ class PlantServer:
                 f"{self.plant.steps} steps, {self.ticks} ticks, {self.commands_in} commands, "
                 f"{self.sent} sent; bad packets {self.bad_packets}, bad values {self.bad_values}, "
                 f"unknown {self.unknown}, stale {self.stale}, other targets {self.other_targets}, "
-                f"failsafe events {self.failsafe_events}, send errors {self.link.send_errors}; "
+                f"failsafe events {self.failsafe_events}, send errors {self.link.send_errors}, "
+                f"handler errors {self.handler_errors}; "
                 f"{'crashed' if self.plant.crashed else 'no crash'}, "
                 f"{'armed' if self.armed else 'disarmed'}, "
                 f"{'on the ground' if self.plant.on_ground else 'in the air'}")

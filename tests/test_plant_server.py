@@ -1,0 +1,612 @@
+"""`eigenquad plant` as a real process on real loopback sockets, driven by a pymavlink client.
+
+No mocks: each test starts ``python -m eigenquad.cli plant`` on a free port and talks MAVLink 2 to
+it over UDP (TCP for the PX4 simulator protocol).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import random
+import signal
+import socket
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from eigenquad import link
+
+M = link.mavlink
+ROOT = Path(__file__).resolve().parents[1]
+TICK_US = 4000  # default control period, 250 Hz
+
+
+def hover_commands() -> list[float]:
+    """The default airframe's hover commands (the plant's own motor model)."""
+    from mixer.airframe import load_airframe
+    from sitl_plant.plant import Plant
+
+    motors = Plant(load_airframe("default")).dynamics.motors
+    return [m.command_for_speed(m.hover_speed) for m in motors]
+
+
+HOVER = hover_commands()[0]
+
+
+def free_port(kind=socket.SOCK_DGRAM) -> int:
+    s = socket.socket(socket.AF_INET, kind)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
+
+
+class PlantProcess:
+    """``eigenquad plant`` in a subprocess; stderr goes to a file (read with :attr:`stderr`)."""
+
+    def __init__(self, tmp_path: Path, *args: str, port: int | None = None, tcp: bool = False):
+        self.port = port or free_port(socket.SOCK_STREAM if tcp else socket.SOCK_DGRAM)
+        scheme = "tcpin" if tcp else "udpin"
+        self.err_path = tmp_path / f"plant-{self.port}.err"
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "eigenquad.cli", "plant", "--connect",
+             f"{scheme}:127.0.0.1:{self.port}", *args],
+            stdout=subprocess.DEVNULL, stderr=open(self.err_path, "w"), env=env, cwd=ROOT)
+
+    @property
+    def stderr(self) -> str:
+        return self.err_path.read_text()
+
+    def wait_ready(self, timeout: float = 20.0) -> None:
+        deadline = time.monotonic() + timeout
+        while "waiting for a heartbeat" not in self.stderr:
+            assert self.proc.poll() is None, f"plant exited: {self.stderr}"
+            assert time.monotonic() < deadline, f"plant not ready: {self.stderr}"
+            time.sleep(0.05)
+
+    def stop(self, timeout: float = 10.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            return self.proc.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+            raise AssertionError(f"plant did not stop on SIGTERM: {self.stderr}") from None
+
+
+class Client:
+    """A pymavlink client on its own UDP socket; answers lockstep ticks while it pumps."""
+
+    def __init__(self, port: int, sysid: int = 1, compid: int = 191):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.dst = ("127.0.0.1", port)
+        self.mav = link.make_mav(sysid, compid)
+        self.rx = link.make_mav(sysid, compid)
+        self.commands = [0.0] * 4
+        self.armed = False
+        self.answering = True
+        self.answer_before: int | None = None  # answer only ticks earlier than this (µs)
+        self.before_answer = None  # called with the tick time, before the answer is sent
+        self.sensor_times: list[int] = []
+        self.answered: list[int] = []
+        self.log: list = []
+        self.unseen: list = []  # received, not yet looked at by wait_for/collect
+
+    def send(self, msg) -> None:
+        self.sock.sendto(link.pack(self.mav, msg), self.dst)
+
+    def send_raw(self, data: bytes) -> None:
+        self.sock.sendto(data, self.dst)
+
+    def heartbeat(self) -> None:
+        self.send(link.heartbeat(M.MAV_TYPE_ONBOARD_CONTROLLER, M.MAV_AUTOPILOT_INVALID, 0,
+                                 M.MAV_STATE_ACTIVE))
+
+    def command(self, command: int, *params: float, system: int = 1, component: int = 1):
+        p = list(params) + [0.0] * (7 - len(params))
+        self.send(M.MAVLink_command_long_message(system, component, command, 0, *p))
+
+    def batch(self, timeout: float) -> list:
+        self.sock.settimeout(timeout)
+        try:
+            data = self.sock.recv(65535)
+        except TimeoutError:
+            return []
+        msgs = self.rx.parse_buffer(data) or []
+        for m in msgs:
+            self.log.append(m)
+            self.unseen.append(m)
+            if m.get_type() == "HIL_SENSOR":
+                self._sensor(m.time_usec)
+        return msgs
+
+    def _sensor(self, t_us: int) -> None:
+        self.sensor_times.append(t_us)
+        if t_us % TICK_US or not self.answering:
+            return
+        if self.answer_before is not None and t_us >= self.answer_before:
+            return
+        if self.before_answer is not None:
+            self.before_answer(t_us)
+        self.send(link.hil_actuator_controls(t_us * 1e-6, self.commands, self.armed, True))
+        self.answered.append(t_us)
+
+    def wait_for(self, pred, timeout: float = 10.0):
+        """The first message (not looked at before) that satisfies ``pred``."""
+        deadline = time.monotonic() + timeout
+        while True:
+            while self.unseen:
+                m = self.unseen.pop(0)
+                if pred(m):
+                    return m
+            if time.monotonic() > deadline:
+                raise AssertionError("expected message did not arrive")
+            self.batch(0.05)
+
+    def collect(self, seconds: float) -> list:
+        """Everything not looked at before plus what arrives within ``seconds``."""
+        deadline = time.monotonic() + seconds
+        while (remaining := deadline - time.monotonic()) > 0:
+            self.batch(min(remaining, 0.05))
+        out, self.unseen = self.unseen, []
+        return out
+
+    def start(self, timeout: float = 10.0) -> None:
+        """Heartbeat until the plant streams."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            self.heartbeat()
+            if self.batch(0.3):
+                return
+        raise AssertionError("the plant does not answer our heartbeat")
+
+
+def of_type(name: str):
+    return lambda m: m.get_type() == name
+
+
+def ack_for(command: int):
+    return lambda m: m.get_type() == "COMMAND_ACK" and m.command == command
+
+
+def armed_heartbeat(armed: bool):
+    return lambda m: (m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1
+                      and bool(m.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED) == armed)
+
+
+def statustext(part: str):
+    return lambda m: m.get_type() == "STATUSTEXT" and part in m.text
+
+
+def summary_counts(stderr: str) -> dict:
+    line = [x for x in stderr.splitlines() if " simulated in " in x][-1]
+    counts = {}
+    for key in ("bad packets", "bad values", "unknown", "failsafe events"):
+        counts[key] = int(line.split(key + " ")[1].split(",")[0].split(";")[0])
+    return counts
+
+
+# --- 1: silent until a heartbeat, then a quadrotor with an IMU ----------------------------------
+
+
+def test_silent_until_heartbeat_then_streams(tmp_path):
+    plant = PlantProcess(tmp_path)
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+        c.send(M.MAVLink_param_request_list_message(9, 1))  # not a heartbeat, not for it
+        assert c.collect(0.5) == []
+        c.heartbeat()
+        hb = c.wait_for(of_type("HEARTBEAT"))
+        assert hb.type == M.MAV_TYPE_QUADROTOR and hb.autopilot == M.MAV_AUTOPILOT_GENERIC
+        assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
+        assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+        assert hb.system_status == M.MAV_STATE_STANDBY
+        sensors = [c.wait_for(of_type("HIL_SENSOR")) for _ in range(20)]
+        for s in sensors:
+            assert s.fields_updated == link.ALL_SENSOR_FIELDS and s.id == 0
+            assert -10.1 < s.zacc < -9.5 and abs(s.xacc) < 0.3 and abs(s.yacc) < 0.3
+            assert 950 < s.abs_pressure < 960  # ISA at 488 m
+        gps = c.wait_for(of_type("HIL_GPS"))
+        assert gps.fix_type == 3 and abs(gps.lat * 1e-7 - 47.397742) < 1e-5
+    finally:
+        assert plant.stop() == 0
+    assert "simulated in" in plant.stderr
+
+
+# --- 2-4: one lockstep plant ---------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def lockstep(tmp_path_factory):
+    plant = PlantProcess(tmp_path_factory.mktemp("lockstep"), "--actuator-timeout", "5")
+    plant.wait_ready()
+    c = Client(plant.port)
+    c.start()
+    yield plant, c
+    assert plant.stop() == 0
+
+
+def test_lockstep_advances_one_period_per_answer(lockstep):
+    plant, c = lockstep
+    c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 100_000)
+    start = len(c.sensor_times)
+    c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 200_000)
+    times = c.sensor_times[start:]
+    assert np.all(np.diff(times) == 1000)  # every IMU sample, none skipped or repeated
+    ticks = [t for t in times if t % TICK_US == 0]
+    assert np.all(np.diff(ticks) == TICK_US)
+    # Stop answering: simulated time stops at the unanswered tick.
+    hold = (c.sensor_times[-1] // TICK_US + 2) * TICK_US
+    c.answer_before = hold
+    c.collect(1.0)
+    assert max(c.sensor_times) == hold
+    assert c.sensor_times.count(hold) == 1
+    # Answer it: exactly one period more, then on.
+    c.answer_before = None
+    c.send(link.hil_actuator_controls(hold * 1e-6, c.commands, c.armed, True))
+    c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= hold + 3 * TICK_US)
+    after = c.sensor_times[c.sensor_times.index(hold):]
+    assert np.all(np.diff(after) == 1000)
+    assert "failsafe" not in plant.stderr
+
+
+def test_arm_disarm_and_commands(lockstep):
+    plant, c = lockstep
+    c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+    ack = c.wait_for(ack_for(M.MAV_CMD_COMPONENT_ARM_DISARM))
+    assert ack.result == M.MAV_RESULT_ACCEPTED and ack.target_system == 1
+    assert ack.target_component == 191
+    c.wait_for(armed_heartbeat(True))
+    assert [m for m in c.log if m.get_type() == "STATUSTEXT" and m.text == "armed"]
+    # Unknown command: UNSUPPORTED.
+    c.command(M.MAV_CMD_DO_SET_MODE, 1, 4)
+    assert c.wait_for(ack_for(M.MAV_CMD_DO_SET_MODE)).result == M.MAV_RESULT_UNSUPPORTED
+    # For another system or component: ignored, no ACK, still armed.
+    c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, system=42)
+    c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0, component=99)
+    got = c.collect(0.5)
+    assert not [m for m in got if m.get_type() == "COMMAND_ACK"]
+    c.wait_for(armed_heartbeat(True))
+    # Streams: SERVO_OUTPUT_RAW on request, AUTOPILOT_VERSION once.
+    c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 20000)
+    ack = c.wait_for(ack_for(M.MAV_CMD_SET_MESSAGE_INTERVAL))
+    assert ack.result == M.MAV_RESULT_ACCEPTED
+    c.wait_for(of_type("SERVO_OUTPUT_RAW"))
+    c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, -1)
+    c.wait_for(ack_for(M.MAV_CMD_SET_MESSAGE_INTERVAL))
+    c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert c.wait_for(ack_for(M.MAV_CMD_REQUEST_MESSAGE)).result == M.MAV_RESULT_ACCEPTED
+    assert c.wait_for(of_type("AUTOPILOT_VERSION")).uid == 1
+    # Disarm.
+    c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)
+    assert c.wait_for(ack_for(M.MAV_CMD_COMPONENT_ARM_DISARM)).result == M.MAV_RESULT_ACCEPTED
+    c.wait_for(armed_heartbeat(False))
+
+
+def _param(c: Client, name: str, timeout: float = 5.0):
+    return c.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, timeout)
+
+
+def test_params_list_set_read(lockstep):
+    plant, c = lockstep
+    c.send(M.MAVLink_param_request_list_message(1, 1))
+    first = c.wait_for(of_type("PARAM_VALUE"))
+    values = {first.param_index: first}
+    while len(values) < first.param_count:
+        m = c.wait_for(of_type("PARAM_VALUE"))
+        values[m.param_index] = m
+    assert sorted(values) == list(range(first.param_count))
+    names = {m.param_id: m.param_value for m in values.values()}
+    assert all(len(n) <= 16 for n in names)
+    assert names["SIM_ACT_TIMEOUT"] == pytest.approx(5.0)
+    assert names["SIM_FS_CMD"] == 0.0 and names["SIM_IMU_RATE"] == 1000.0
+    assert {"SIM_NOISE", "SIM_CTRL_RATE"} <= set(names)
+    # Set and read back (by name and by index).
+    c.send(M.MAVLink_param_set_message(1, 1, b"SIM_FS_CMD", 0.25, M.MAV_PARAM_TYPE_REAL32))
+    assert _param(c, "SIM_FS_CMD").param_value == pytest.approx(0.25)
+    c.send(M.MAVLink_param_request_read_message(1, 1, b"SIM_FS_CMD", -1))
+    assert _param(c, "SIM_FS_CMD").param_value == pytest.approx(0.25)
+    index = next(i for i, m in values.items() if m.param_id == "SIM_FS_CMD")
+    c.send(M.MAVLink_param_request_read_message(1, 1, b"", index))
+    m = _param(c, "SIM_FS_CMD")
+    assert m.param_index == index and m.param_count == first.param_count
+    # Read-only: answered with the unchanged value.  Out of range: unchanged.
+    c.send(M.MAVLink_param_set_message(1, 1, b"SIM_IMU_RATE", 5.0, M.MAV_PARAM_TYPE_REAL32))
+    assert _param(c, "SIM_IMU_RATE").param_value == 1000.0
+    c.send(M.MAVLink_param_set_message(1, 1, b"SIM_FS_CMD", 3.0, M.MAV_PARAM_TYPE_REAL32))
+    assert _param(c, "SIM_FS_CMD").param_value == pytest.approx(0.25)
+    # For another system: ignored.
+    c.send(M.MAVLink_param_set_message(7, 1, b"SIM_FS_CMD", 0.5, M.MAV_PARAM_TYPE_REAL32))
+    assert not [m for m in c.collect(0.3) if m.get_type() == "PARAM_VALUE"]
+    c.send(M.MAVLink_param_set_message(1, 0, b"SIM_FS_CMD", 0.0, M.MAV_PARAM_TYPE_REAL32))
+    assert _param(c, "SIM_FS_CMD").param_value == 0.0
+
+
+def test_timesync_answers_with_simulated_time(lockstep):
+    plant, c = lockstep
+    c.send(M.MAVLink_timesync_message(0, 123456789))
+    m = c.wait_for(lambda m: m.get_type() == "TIMESYNC" and m.ts1 == 123456789)
+    assert m.tc1 > 0 and m.tc1 % 1_000_000 == 0  # ns of simulated time, whole ms steps
+
+
+# --- 5: real-time actuator failsafe ---------------------------------------------------------------
+
+
+def _servo_commands(m) -> list[float]:
+    return [(getattr(m, f"servo{i}_raw") - 1000) / 1000 for i in range(1, 5)]
+
+
+def test_realtime_failsafe_engages_and_recovers(tmp_path):
+    result = tmp_path / "rt.npz"
+    plant = PlantProcess(tmp_path, "--realtime", "--scenario", "hover", "--actuator-timeout",
+                         "0.5", "--result", str(result))
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+        c.answering = False
+        c.start()
+        c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 20000)
+        c.wait_for(ack_for(M.MAV_CMD_SET_MESSAGE_INTERVAL))
+        hover = _servo_commands(c.wait_for(of_type("SERVO_OUTPUT_RAW")))  # starts armed, hovering
+        assert min(hover) > 0.3
+
+        def fly(seconds):
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                c.send(link.hil_actuator_controls(0.0, hover, True))
+                c.batch(0.004)
+
+        fly(1.0)
+        t_stop = time.monotonic()
+        m = c.wait_for(statustext("failsafe on"), timeout=2.0)
+        assert time.monotonic() - t_stop < 0.6
+        assert m.severity <= M.MAV_SEVERITY_CRITICAL
+        servo = c.wait_for(of_type("SERVO_OUTPUT_RAW"))
+        assert _servo_commands(servo) == [0.0] * 4
+        c.collect(0.2)  # motors stay stopped while no command comes
+        fly(0.3)
+        assert any(statustext("failsafe off")(m) for m in c.log)
+        c.log.clear()
+        fly(0.2)
+        servos = [_servo_commands(m) for m in c.log if m.get_type() == "SERVO_OUTPUT_RAW"]
+        assert servos and servos[-1] == pytest.approx(hover, abs=1e-3)
+    finally:
+        assert plant.stop() == 0
+    r = np.load(result)
+    assert int(r["failsafe_events"]) == 1
+    motors = r["commands"]
+    assert motors.shape[1] == 4 and np.isfinite(motors).all()
+    off = np.all(motors == 0.0, axis=1)
+    assert 10 <= off.sum()  # some 100 Hz rows with the motors stopped
+    assert np.all(motors[-5:] > 0.3)  # and running again at the end
+    assert "failsafe on" in plant.stderr and "failsafe off" in plant.stderr
+
+
+# --- 6: bad input while flying in lockstep --------------------------------------------------------
+
+
+def _repack(msgid: int, payload: bytes, crc_extra: int, sysid=1, compid=191, seq=0) -> bytes:
+    """A MAVLink 2 packet with a valid CRC around any payload (wrong lengths included)."""
+    header = struct.pack("<BBBBBBBHB", 0xFD, len(payload), 0, 0, seq, sysid, compid,
+                         msgid & 0xFFFF, msgid >> 16)
+    crc = M.x25crc(header[1:] + payload + bytes([crc_extra])).crc
+    return header + payload + struct.pack("<H", crc)
+
+
+def _fuzz(rng: random.Random, mav, t_us: int, valid: list[bytes], harmless: list[bytes]) -> bytes:
+    """One bad datagram.  ``valid`` packets are only ever sent broken; ``harmless`` ones (that
+    cannot disarm or stop the motors) also with wrong lengths and valid CRCs, or inside junk."""
+    kind = rng.randrange(10)
+    nan = rng.choice([math.nan, math.inf, -math.inf])
+    if kind == 0:
+        return bytes(rng.randrange(256) for _ in range(rng.randrange(1, 280)))
+    if kind == 1:  # bad CRC: one byte changed
+        b = bytearray(rng.choice(valid))
+        b[rng.randrange(1, len(b))] ^= 1 << rng.randrange(8)
+        return bytes(b)
+    if kind == 2:  # truncated
+        b = rng.choice(valid)
+        return b[: rng.randrange(1, len(b) - 1)]
+    if kind == 3:  # the tick's answer with a NaN/inf motor command (valid CRC)
+        cmd = [HOVER] * 4
+        cmd[rng.randrange(4)] = nan
+        return link.pack(mav, link.hil_actuator_controls(t_us * 1e-6, cmd, True, True))
+    if kind == 4:
+        cmd = [HOVER] * 4
+        cmd[rng.randrange(4)] = nan
+        return link.pack(mav, link.set_actuator_control_target(t_us * 1e-6, cmd, 1, 1))
+    if kind == 5:  # for other systems / components
+        target = rng.choice([(7, 1), (1, 50), (200, 0)])
+        if rng.random() < 0.5:
+            msg = M.MAVLink_command_long_message(*target, M.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                 0, 0, 0, 0, 0, 0, 0)
+        else:
+            msg = M.MAVLink_param_set_message(*target, b"SIM_FS_CMD", 0.9, 9)
+        return link.pack(mav, msg)
+    if kind == 6:  # wrong length, valid CRC (shorter or longer than the message)
+        b = rng.choice(harmless)
+        msgid = b[7] | b[8] << 8 | b[9] << 16
+        payload = b[10:-2]
+        payload = (payload[: rng.randrange(len(payload))] if rng.random() < 0.5
+                   else payload + bytes(rng.randrange(256) for _ in range(rng.randrange(1, 40))))
+        return _repack(msgid, payload, M.mavlink_map[msgid].crc_extra)
+    if kind == 7:  # non-finite values addressed to the plant
+        if rng.random() < 0.5:
+            return link.pack(mav, M.MAVLink_param_set_message(1, 1, b"SIM_FS_CMD", nan, 9))
+        return link.pack(mav, M.MAVLink_command_long_message(
+            1, 1, M.MAV_CMD_COMPONENT_ARM_DISARM, 0, nan, 0, 0, 0, 0, 0, 0))
+    if kind == 8:  # garbage around a packet, and two packets in one datagram
+        junk = bytes(rng.randrange(256) for _ in range(rng.randrange(1, 30)))
+        return junk + rng.choice(harmless) + junk
+    # unknown message id with a plausible header
+    return _repack(rng.choice([9999, 60000, 42000]), bytes(rng.randrange(256) for _ in range(20)),
+                   rng.randrange(256))
+
+
+def test_bad_input_while_flying(tmp_path):
+    result = tmp_path / "fuzz.npz"
+    plant = PlantProcess(tmp_path, "--scenario", "hover", "--result", str(result))
+    rng = random.Random(3)
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+        c.commands, c.armed = [HOVER] * 4, True
+        c.start()
+        other = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)  # a second, foreign sender
+        valid = [link.pack(c.mav, m) for m in (
+            link.hil_actuator_controls(0.5, [HOVER] * 4, True, True),
+            link.set_actuator_control_target(0.5, [HOVER] * 4, 1, 1),
+            M.MAVLink_command_long_message(1, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0))]
+        harmless = [link.pack(c.mav, m) for m in (
+            M.MAVLink_param_set_message(1, 1, b"SIM_NOISE", 1.0, 9),
+            M.MAVLink_param_request_list_message(3, 1),
+            M.MAVLink_statustext_message(6, b"hello"),
+            link.heartbeat(6, 8, 0, 0))]
+        valid += harmless
+        sent = 0
+
+        def before_answer(t_us):
+            nonlocal sent
+            for _ in range(3):
+                data = _fuzz(rng, c.mav, t_us, valid, harmless)
+                if rng.random() < 0.1:
+                    other.sendto(data, c.dst)
+                else:
+                    c.send_raw(data)
+                sent += 1
+
+        c.before_answer = before_answer
+        c.wait_for(lambda m: sent >= 10_000, timeout=40.0)
+        c.before_answer = None
+        text = c.wait_for(statustext("link errors"), timeout=10.0).text
+        assert "bad packets" in text
+        # Still in lockstep and still armed (the disarms were for other systems).
+        n = len(c.answered)
+        c.wait_for(lambda m: len(c.answered) >= n + 50)
+        c.wait_for(armed_heartbeat(True))
+        c.send(M.MAVLink_param_request_read_message(1, 1, b"SIM_FS_CMD", -1))
+        assert _param(c, "SIM_FS_CMD").param_value == 0.0
+        assert np.all(np.diff(c.sensor_times) == 1000)
+    finally:
+        assert plant.stop() == 0
+    assert sent >= 10_000
+    counts = summary_counts(plant.stderr)
+    assert counts["bad packets"] > 1000 and counts["bad values"] > 1000
+    assert counts["failsafe events"] == 0  # every tick answered in time
+    r = np.load(result)
+    assert np.isfinite(r["commands"]).all() and int(r["bad_commands"]) == 0
+    assert int(r["bad_packets"]) == counts["bad packets"]
+    assert int(r["bad_values"]) == counts["bad values"]
+    assert not bool(r["crashed"])
+    assert np.all(r["commands"][-1] == pytest.approx(HOVER, abs=1e-6))
+
+
+# --- 7: two lockstep runs, one seed: the same messages ------------------------------------------
+
+
+def _lockstep_run(tmp_path: Path, seed: int) -> list[tuple[int, bytes]]:
+    plant = PlantProcess(tmp_path, "--seed", str(seed), "--duration", "2")
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+
+        def script(t_us):  # everything the client does is a function of simulated time
+            if t_us == 100_000:
+                c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+                c.armed, c.commands = True, [0.8] * 4
+            if t_us == 400_000:
+                c.commands = [0.5, 0.52, 0.5, 0.52]
+            if t_us == 1_200_000:
+                c.send(M.MAVLink_param_set_message(1, 1, b"SIM_NOISE", 2.0, 9))
+                c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_ATTITUDE, 10000)
+
+        c.before_answer = script
+        c.start()
+        deadline = time.monotonic() + 20
+        while plant.proc.poll() is None and time.monotonic() < deadline:
+            c.batch(0.05)
+        c.collect(0.2)
+        assert plant.stop() == 0
+    finally:
+        plant.stop()
+    out = [(m.get_msgId(), bytes(m.get_msgbuf()[10:-2])) for m in c.log
+           if m.get_type() != "TIMESYNC"]
+    assert max(c.sensor_times) == 2_000_000
+    return out
+
+
+def test_lockstep_runs_repeat_exactly(tmp_path):
+    a = _lockstep_run(tmp_path, 5)
+    b = _lockstep_run(tmp_path, 5)
+    assert len(a) > 2000
+    assert a == b
+    ids = {i for i, _ in a}
+    assert {M.MAVLINK_MSG_ID_ATTITUDE, M.MAVLINK_MSG_ID_COMMAND_ACK,
+            M.MAVLINK_MSG_ID_PARAM_VALUE, M.MAVLINK_MSG_ID_STATUSTEXT} <= ids
+
+
+# --- 8: the PX4 simulator protocol over TCP ----------------------------------------------------
+
+
+def test_px4_sim_protocol_lockstep_over_tcp(tmp_path):
+    plant = PlantProcess(tmp_path, "--protocol", "px4-sim", "--actuator-timeout", "5",
+                         "--scenario", "hover", tcp=True)
+    try:
+        plant.wait_ready()
+        sock = socket.create_connection(("127.0.0.1", plant.port), timeout=5)
+        mav, rx = link.make_mav(1, 1), link.make_mav(1, 1)
+        armed = M.MAV_MODE_FLAG_SAFETY_ARMED | M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        sock.sendall(link.pack(mav, link.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_PX4,
+                                                   armed, M.MAV_STATE_ACTIVE)))
+        times, types = [], set()
+
+        def pump(answer: bool, seconds: float):
+            end = time.monotonic() + seconds
+            sock.settimeout(0.05)
+            while time.monotonic() < end:
+                try:
+                    data = sock.recv(65536)
+                except TimeoutError:
+                    continue
+                assert data, "plant closed the connection"
+                for m in rx.parse_buffer(data) or ():
+                    types.add(m.get_type())
+                    if m.get_type() == "HIL_SENSOR":
+                        times.append(m.time_usec)
+                        if answer:
+                            sock.sendall(link.pack(mav, link.hil_actuator_controls(
+                                m.time_usec * 1e-6, [HOVER] * 4, True, True)))
+
+        pump(True, 1.0)
+        assert len(times) > 200 and np.all(np.diff(times) == 1000)  # every sensor answered
+        assert {"HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION"} <= types
+        assert "HEARTBEAT" not in types and "SYS_STATUS" not in types
+        n = len(times)
+        pump(False, 0.5)  # one more sensor answers our last command; nothing after it
+        assert len(times) == n + 1 and times[-1] == times[-2] + 1000
+    finally:
+        assert plant.stop() == 0
+    assert "armed" in plant.stderr
+
+
+# --- 9: usage errors -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("args", [["--connect", "nonsense"], ["--control-rate", "300"]])
+def test_usage_errors_are_one_line(args):
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    r = subprocess.run([sys.executable, "-m", "eigenquad.cli", "plant", *args], env=env,
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "error" in r.stderr
