@@ -148,6 +148,13 @@ def load_result(path) -> dict:
         return {k: r[k] for k in r.files}
 
 
+def height_error(r: dict, duration: float) -> float:
+    """Largest distance from the 10 m hover height while the scenario ran (the disarm at its
+    end drops the vehicle, and a real-time plant runs on until it is stopped)."""
+    during = r["time"] < duration - 0.01
+    return float(np.max(np.abs(r["position"][during, 2] + 10.0)))
+
+
 # --- flights -------------------------------------------------------------------------------------
 
 
@@ -164,8 +171,7 @@ def test_truth_estimator_and_set_actuator_control_target_fly_hover(tmp_path, pro
         assert plant.terminate() == 0, plant.text
         r = load_result(result)
         assert not r["crashed"]
-        pos = r["position"]
-        assert np.max(np.abs(pos[:, 2] + 10.0)) < 0.3, extra  # held 10 m
+        assert height_error(r, 3.0) < 0.3, extra
         counts = summary(comp)
         assert counts["ticks"] >= 749 and counts["safe_commands"] == 0, comp.text
 
@@ -192,7 +198,7 @@ def test_plant_killed_and_restarted(tmp_path, procs):
     assert plant2.terminate() == 0, plant2.text
     r = load_result(result)
     assert not r["crashed"] and r["time"][-1] >= 3.9
-    assert np.max(np.abs(r["position"][:, 2] + 10.0)) < 0.3
+    assert height_error(r, 4.0) < 0.3
     counts = summary(comp)
     assert counts["restarts"] == 1 and counts["link_losses"] >= 1, comp.text
 
@@ -210,7 +216,7 @@ def test_px4_simulator_protocol_over_tcp(tmp_path, procs):
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
     assert not r["crashed"] and r["time"][-1] >= 2.9
-    assert np.max(np.abs(r["position"][:, 2] + 10.0)) < 0.3
+    assert height_error(r, 3.0) < 0.3
     counts = summary(comp)
     assert counts["ticks"] >= 749 and counts["safe_commands"] == 0, comp.text
 
@@ -362,7 +368,7 @@ def test_garbage_datagrams_while_flying(tmp_path, procs):
     r = load_result(result)
     assert not r["crashed"]
     assert np.all(np.isfinite(r["commands"]))
-    assert np.max(np.abs(r["position"][:, 2] + 10.0)) < 0.3
+    assert height_error(r, 5.0) < 0.3
     counts = summary(comp)
     assert counts["bad_packets"] > 1000, comp.text
     assert counts["bad_values"] > 100, comp.text

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import re
+import socket
 import subprocess
 import sys
 import threading
@@ -120,3 +121,38 @@ def test_failure_is_reported_and_leaves_no_process(tmp_path):
     assert log.stat().st_size > 10_000  # the log written so far is kept
     ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
     assert str(log) not in ps
+
+
+def test_ground_station_output_sees_the_vehicle(tmp_path):
+    """--gcs: the vehicle's telemetry (a quadrotor's heartbeat, its attitude) reaches a ground
+    station while flying."""
+    sc = short_scenario(tmp_path, "hover", 3.0)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", dialect="common")
+    seen: set = set()
+    done = threading.Event()
+
+    def listen():
+        while not done.is_set():
+            m = gcs.recv_match(blocking=True, timeout=0.2)
+            if m is None:
+                continue
+            if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1 and m.type == 2:
+                seen.add("quadrotor")
+            elif m.get_type() in ("ATTITUDE_QUATERNION", "HIL_STATE_QUATERNION"):
+                seen.add("attitude")
+            elif m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 191:
+                seen.add("companion")
+
+    t = threading.Thread(target=listen, daemon=True)
+    t.start()
+    try:
+        r = fly("--scenario", sc, "--realtime", "--gcs", f"udpout:127.0.0.1:{port}", timeout=60)
+    finally:
+        done.set()
+        t.join(2)
+        gcs.close()
+    assert r.returncode == 0, r.stderr + r.stdout
+    assert {"quadrotor", "attitude", "companion"} <= seen, seen
