@@ -78,6 +78,7 @@ RECORD_RATE = 100.0  # Hz, true-state rows in the result file
 COUNTER_REPORT_US = 10_000_000  # simulated µs between error-counter STATUSTEXTs
 MAX_LAG = 0.2  # s: real time more than this late re-anchors the clock instead of bursting
 PEER_EXPIRY = 5.0  # s (wall): a UDP peer silent this long stops receiving (one always stays)
+LANDED_AFTER = 0.5  # s airborne before a touchdown counts as a landing (not a bounce)
 TEMPERATURE = 20.0  # °C, HIL_SENSOR / HIGHRES_IMU temperature
 
 _ACCEPTED = M.MAV_RESULT_ACCEPTED
@@ -398,7 +399,7 @@ class PlantServer:
         self.stop = False
         self.imu = None  # latest IMU sample
         self._touchdowns = len(plant.touchdowns)
-        self._landed_reported = plant.on_ground
+        self._airborne_since = None if plant.on_ground else 0.0  # s, the last lift-off
         # counters
         self.bad_packets = 0
         self.bad_values = 0
@@ -962,8 +963,8 @@ class PlantServer:
             p.step()
             if len(p.touchdowns) != self._touchdowns:
                 self._touchdown()
-            elif not p.on_ground:
-                self._landed_reported = False
+            elif self._airborne_since is None and not p.on_ground:
+                self._airborne_since = p.time
         self._flush()
         self._queue = None
         self.wall_end = time.perf_counter()
@@ -973,11 +974,12 @@ class PlantServer:
         p = self.plant
         self._touchdowns = len(p.touchdowns)
         td = p.touchdowns[-1]
+        airborne = p.time - (p.time if self._airborne_since is None else self._airborne_since)
+        self._airborne_since = None
         if td.crash:
             self._say(M.MAV_SEVERITY_CRITICAL, f"crash: touchdown at {td.speed:.2f} m/s")
-        elif not self._landed_reported:
+        elif airborne >= LANDED_AFTER:  # not a bounce or a hop
             self._say(M.MAV_SEVERITY_INFO, f"landed at {td.speed:.2f} m/s")
-        self._landed_reported = True
 
     # -- the end ---------------------------------------------------------------------------------
 

@@ -393,6 +393,46 @@ def test_realtime_failsafe_engages_and_recovers(tmp_path):
     assert "failsafe on" in plant.stderr and "failsafe off" in plant.stderr
 
 
+def test_lockstep_timeout_runs_real_time_until_a_new_companion_answers(tmp_path):
+    result = tmp_path / "ls.npz"
+    plant = PlantProcess(tmp_path, "--scenario", "hover", "--actuator-timeout", "0.3",
+                         "--result", str(result))
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+        c.commands, c.armed = hover_commands(), True
+        c.start()
+        # Fail safe to hover thrust rather than falling out of the sky.
+        c.send(M.MAVLink_param_set_message(1, 1, b"SIM_FS_CMD", HOVER, M.MAV_PARAM_TYPE_REAL32))
+        fs_command = _param(c, "SIM_FS_CMD").param_value
+        assert fs_command == pytest.approx(HOVER)
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 200_000)
+        c.answering = False  # the companion dies
+        t_stop = time.monotonic()
+        c.wait_for(statustext("failsafe on"), timeout=2.0)
+        assert time.monotonic() - t_stop < 0.6
+        t0 = max(c.sensor_times)
+        c.collect(0.5)
+        advanced = (max(c.sensor_times) - t0) * 1e-6
+        assert 0.3 < advanced < 0.7  # real time while nobody answers
+        # A new companion on a new socket: lockstep resumes with it.
+        d = Client(plant.port)
+        d.commands, d.armed = hover_commands(), True
+        d.start()
+        d.wait_for(statustext("failsafe off"), timeout=2.0)
+        t1 = max(d.sensor_times)
+        d.collect(0.5)
+        assert (max(d.sensor_times) - t1) * 1e-6 > 1.0  # faster than real time again
+        ticks = [t for t in d.sensor_times[-200:] if t % TICK_US == 0]
+        assert np.all(np.diff(ticks) == TICK_US)
+    finally:
+        assert plant.stop() == 0
+    r = np.load(result)
+    assert int(r["failsafe_events"]) == 1 and not bool(r["crashed"])
+    assert np.any(np.all(r["commands"] == fs_command, axis=1))  # the failsafe command applied
+    assert plant.stderr.count("failsafe on") == 1
+
+
 # --- 6: bad input while flying in lockstep --------------------------------------------------------
 
 
