@@ -59,7 +59,8 @@ VEHICLE_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
 DEFAULT_CONNECT = {"mavlink": "udpout:127.0.0.1:14560", "px4-sim": "tcp:127.0.0.1:4560"}
 SENSOR_TIMEOUT = 0.2  # s wall: no sensor data for this long is a lost link
 HEARTBEAT_TIMEOUT = 3.0  # s wall: no vehicle heartbeat for this long is a lost link
-DISCOVERY_HEARTBEAT = 0.2  # s wall between heartbeats until the vehicle answers
+DISCOVERY_HEARTBEAT = 0.05  # s wall between heartbeats until the vehicle answers (or after a
+# link loss): a plant that starts listening a moment after us starts streaming at once
 COMMAND_RETRY = 0.5  # s wall between COMMAND_LONG retries
 COMMAND_TRIES = 10
 BACKWARD_RESTART = 25  # consecutive sensor samples behind our time, link healthy: a restart

@@ -66,6 +66,10 @@ def add_parser(subparsers) -> None:
     p.add_argument("--gcs", metavar="URL",
                    help="forward the vehicle's telemetry to a ground station "
                         "(e.g. udpout:127.0.0.1:14550)")
+    p.add_argument("--cpu", default="auto", metavar="auto|none|N",
+                   help="CPU both processes run on (default auto: one CPU in lockstep, where "
+                        "they take turns and a wake-up on another CPU costs more than it "
+                        "overlaps; none in real time)")
     p.add_argument("--timeout", type=float, metavar="S",
                    help="wall-clock limit of the flight (default 60 s + 3x the scenario)")
     p.set_defaults(func=run_fly)
@@ -97,11 +101,27 @@ def _die_with_parent() -> None:
         pass
 
 
+def choose_cpu(option: str, lockstep: bool) -> int | None:
+    """The CPU for both children, or None (no pinning)."""
+    if option == "none" or not hasattr(os, "sched_getaffinity"):
+        return None
+    cpus = sorted(os.sched_getaffinity(0))
+    if option == "auto":
+        return cpus[os.getpid() % len(cpus)] if lockstep and len(cpus) > 1 else None
+    try:
+        cpu = int(option)
+    except ValueError:
+        raise UsageError(f"--cpu must be auto, none or a CPU number, not {option!r}") from None
+    if cpu not in cpus:
+        raise UsageError(f"--cpu {cpu}: not one of this process's CPUs {cpus}")
+    return cpu
+
+
 class Child:
     """A child process whose stderr is passed through line by line (and kept for parsing)."""
 
-    def __init__(self, name: str, argv: list[str]):
-        self.name, self.argv = name, argv
+    def __init__(self, name: str, argv: list[str], cpu: int | None = None):
+        self.name, self.argv, self.cpu = name, argv, cpu
         self.lines: list[str] = []
         self.proc = subprocess.Popen(argv, env=_child_env(), stdin=subprocess.DEVNULL,
                                      stderr=subprocess.PIPE, text=True, bufsize=1,
@@ -111,6 +131,12 @@ class Child:
 
     def _pump(self) -> None:
         for line in self.proc.stderr:
+            if not self.lines and self.cpu is not None:
+                # Its first line comes after the imports (which did run on every CPU).
+                try:
+                    os.sched_setaffinity(self.proc.pid, {self.cpu})
+                except OSError:
+                    pass
             self.lines.append(line.rstrip("\n"))
             sys.stderr.write(line)
             sys.stderr.flush()
@@ -141,6 +167,7 @@ def run_fly(args) -> int:
             import matplotlib  # noqa: F401
         except ImportError as exc:
             raise UsageError(f"--plot needs matplotlib ({exc})") from None
+    cpu = choose_cpu(args.cpu, args.lockstep)
     timeout = args.timeout if args.timeout else 60.0 + 3.0 * scenario.duration
     port = free_udp_port()
     tmp = tempfile.TemporaryDirectory(prefix="eigenquad-fly-")
@@ -167,10 +194,20 @@ def run_fly(args) -> int:
     old_term = signal.signal(signal.SIGTERM, on_term)
     wall0 = time.monotonic()
     try:
-        plant = Child("plant", plant_argv)
-        companion = Child("companion", companion_argv)
+        plant = Child("plant", plant_argv, cpu)
+        companion = Child("companion", companion_argv, cpu)
+        if cpu is not None:  # (after the spawns: children inherit the affinity)
+            others = os.sched_getaffinity(0) - {cpu}
+            if others:
+                os.sched_setaffinity(0, others)  # fly itself keeps out of the children's way
         rc = None
+        preloaded = False
         while rc is None:
+            if not preloaded and companion.lines and plant.lines:
+                # Both started (their imports done): import what the result table needs while
+                # they fly (in lockstep on one CPU, this one has another to itself).
+                _preload()
+                preloaded = True
             try:
                 rc = companion.proc.wait(0.2)
             except subprocess.TimeoutExpired:
@@ -202,6 +239,14 @@ def run_fly(args) -> int:
             if child is not None:
                 child.stop(3.0)
         tmp.cleanup()
+
+
+def _preload() -> None:
+    try:
+        import eigenquad.metrics  # noqa: F401
+        import eigenquad.sim  # noqa: F401
+    except ImportError:
+        pass
 
 
 def _scalar(res, key, default=None):
