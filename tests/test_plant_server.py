@@ -95,6 +95,7 @@ class Client:
         self.commands = [0.0] * 4
         self.armed = False
         self.answering = True
+        self.sact = False  # answer with SET_ACTUATOR_CONTROL_TARGET instead
         self.answer_before: int | None = None  # answer only ticks earlier than this (µs)
         self.before_answer = None  # called with the tick time, before the answer is sent
         self.sensor_times: list[int] = []
@@ -138,7 +139,10 @@ class Client:
             return
         if self.before_answer is not None:
             self.before_answer(t_us)
-        self.send(link.hil_actuator_controls(t_us * 1e-6, self.commands, self.armed, True))
+        if self.sact:
+            self.send(link.set_actuator_control_target(t_us * 1e-6, self.commands, 1, 1))
+        else:
+            self.send(link.hil_actuator_controls(t_us * 1e-6, self.commands, self.armed, True))
         self.answered.append(t_us)
 
     def wait_for(self, pred, timeout: float = 10.0):
@@ -258,6 +262,13 @@ def test_lockstep_advances_one_period_per_answer(lockstep):
     c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= hold + 3 * TICK_US)
     after = c.sensor_times[c.sensor_times.index(hold):]
     assert np.all(np.diff(after) == 1000)
+    # SET_ACTUATOR_CONTROL_TARGET answers a tick as well (it has no time to match).
+    c.sact = True
+    start = len(c.sensor_times)
+    n = len(c.answered)
+    c.wait_for(lambda m: len(c.answered) >= n + 100)
+    c.sact = False
+    assert np.all(np.diff(c.sensor_times[start:]) == 1000)
     assert "failsafe" not in plant.stderr
 
 
@@ -601,7 +612,7 @@ def test_lockstep_runs_repeat_exactly(tmp_path):
 
 def test_px4_sim_protocol_lockstep_over_tcp(tmp_path):
     plant = PlantProcess(tmp_path, "--protocol", "px4-sim", "--actuator-timeout", "5",
-                         "--scenario", "hover", tcp=True)
+                         "--scenario", "takeoff", tcp=True)
     try:
         plant.wait_ready()
         sock = socket.create_connection(("127.0.0.1", plant.port), timeout=5)
@@ -637,7 +648,7 @@ def test_px4_sim_protocol_lockstep_over_tcp(tmp_path):
         assert len(times) == n + 1 and times[-1] == times[-2] + 1000
     finally:
         assert plant.stop() == 0
-    assert "armed" in plant.stderr
+    assert "t=0.000 s: armed" in plant.stderr  # from the flight stack's HEARTBEAT
 
 
 # --- 9: usage errors -----------------------------------------------------------------------
