@@ -2,34 +2,54 @@
 
 ``eigenquad companion`` talks to a vehicle (the SITL plant, or any simulator PX4 SITL could use)
 over MAVLink only: it never imports the plant.  Everything it knows about the vehicle comes from the
-airframe file and the link, as on a real vehicle.
-
-Two protocols:
+airframe file and the link, as on a real vehicle.  It is system 1, component 191
+(MAV_COMP_ID_ONBOARD_COMPUTER) on both protocols; the vehicle is system 1, component 1.
 
 ``mavlink`` (default; UDP ``udpout:127.0.0.1:14560``)
-    The companion is component 191 (MAV_COMP_ID_ONBOARD_COMPUTER) of system 1 and the plant is
-    component 1.  Lockstep: at each control tick (HIL_SENSOR ``time_usec`` a multiple of the
-    control period) the plant waits for the HIL_ACTUATOR_CONTROLS carrying that ``time_usec``; the
-    companion answers exactly those sensor messages, one command each, even when the controller
-    failed (a *safe command*: zeros unless armed and flying, else the last good command).  Arming
-    is MAV_CMD_COMPONENT_ARM_DISARM to (1, 1), retried until COMMAND_ACK.
+    HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID) at 1 Hz of simulated time while
+    sensors flow, of wall time otherwise (20 Hz until the vehicle is heard, and after a link loss,
+    so that a plant starting or restarting starts streaming at once).  At the first HIL_SENSOR the
+    scenario starts: MAV_CMD_SET_MESSAGE_INTERVAL turns off the telemetry nobody reads (unless a
+    ground station is attached; HIL_STATE_QUATERNION at the control rate for ``--estimator
+    truth``), then MAV_CMD_COMPONENT_ARM_DISARM p1=1 to (1, 1), retried every 0.5 s (wall) until
+    its COMMAND_ACK.  Lockstep: at each control tick (HIL_SENSOR ``time_usec`` a multiple of the
+    control period) the plant waits for the HIL_ACTUATOR_CONTROLS carrying that ``time_usec``
+    (mode SAFETY_ARMED|CUSTOM_MODE while armed, flags LOCKSTEP), or a SET_ACTUATOR_CONTROL_TARGET
+    (group 0) with ``--actuator-message``; the companion answers exactly those sensor messages, one
+    command each, even when the controller failed (a *safe command*, counted: zeros unless armed
+    and flying, else the last good command).  At the scenario's end (its duration after the first
+    sensor time) or once the mission has landed: zeros, disarm (p1=0), exit 0 at its ACK.
 
 ``px4-sim`` (TCP client, ``tcp:127.0.0.1:4560``)
-    The companion is the flight-stack side of PX4's simulator protocol: HEARTBEAT as PX4 sends it
-    (armed flag in base_mode, which is how it arms), one HIL_ACTUATOR_CONTROLS with the lockstep
-    flag answering *every* HIL_SENSOR; the controller runs at ``--control-rate`` and the last
-    command is repeated in between.
+    The flight-stack side of PX4's simulator protocol: HEARTBEAT as PX4 sends it
+    (MAV_TYPE_QUADROTOR, MAV_AUTOPILOT_PX4, SAFETY_ARMED in base_mode while armed: that is how it
+    arms and disarms), one HIL_ACTUATOR_CONTROLS with the lockstep flag answering *every*
+    HIL_SENSOR; the controller runs at ``--control-rate`` and the last command is repeated in
+    between.  After the disarm it answers 0.1 s of simulated time with zeros, then exits 0.
 
-Per HIL_SENSOR: predict the estimator with it, apply the position samples (HIL_GPS) of that time,
+Per HIL_SENSOR: predict the estimator with it, apply the position fixes (HIL_GPS) up to its time,
 then (on a control tick) run mission, controller and mixer: the order of ``eigenquad.sim``.
 The estimator starts like the in-process loop's: at rest from the first samples when the scenario's
-motors are "stopped", otherwise from the scenario's initial state realized with the seed.  Position
-comes from HIL_GPS relative to the first fix, placed at the scenario's initial position.
+motors are "stopped", otherwise from the scenario's initial state realized with
+``np.random.default_rng([seed, 1])``.  Positions are HIL_GPS (or, for ``--estimator truth``,
+HIL_STATE_QUATERNION) lat/lon/alt relative to the flight's first one, which is placed at the
+scenario's initial position.
 
-Robustness: no exception escapes a message; bad packets (CRC, framing, unknown ids) and bad values
-(non-finite fields, stale times) are counted and reported in a summary line on exit.  Link loss (no
-sensor data for 0.2 s, no vehicle heartbeat for 3 s) is reported once and the companion keeps
-waiting; simulated time going back means the plant restarted, and the flight starts again.
+Parameters: the controller's gains and limits (:data:`PARAMS`, ``EQ_*``) answer PARAM_REQUEST_LIST
+/ READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
+before the next tick; an invalid one is refused (STATUSTEXT, PARAM_VALUE with the unchanged value).
+COMMAND_LONG to component 191 is answered with COMMAND_ACK (UNSUPPORTED but for
+MAV_CMD_REQUEST_MESSAGE of HEARTBEAT).  With ``--gcs URL`` the companion is also a router: vehicle
+messages go to the ground station, the ground station's to the vehicle (its own answered here).
+
+Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
+parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
+from the vehicle's address.  Bad packets (CRC, framing, unknown ids) and bad values (non-finite
+fields, refused parameters) are counted, stale samples too, and all reported in a summary line on
+exit.  Link loss (no sensor data for 0.2 s, no vehicle heartbeat for 3 s, wall clock) is reported
+once and the companion keeps waiting; when data returns it says so and goes on (references reset
+if simulated time went on meanwhile).  Sensor time going back after a silence (or for 25 samples
+in a row) means the plant restarted: the flight starts again.
 """
 
 from __future__ import annotations
