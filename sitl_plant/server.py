@@ -628,9 +628,6 @@ class PlantServer:
     def _receive(self) -> None:
         """Read what is there (non-blocking) and handle every message of it, in order."""
         chunks = self.link.read()
-        if not self.link.datagram and self.link.lost:
-            self.link.lost = False
-            self._reset_parser()
         mav = self.mav
         for data, addr in chunks:
             try:
@@ -646,6 +643,9 @@ class PlantServer:
             if msgs:
                 for m in msgs:
                     self._dispatch(m, addr)
+        if not self.link.datagram and self.link.lost:  # a new connection starts a new stream
+            self.link.lost = False
+            self._reset_parser()
 
     def _dispatch(self, m, addr) -> None:
         handler = self._handlers.get(m.get_msgId())
