@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -209,7 +210,7 @@ def run_fly(args) -> int:
                 _preload()
                 preloaded = True
             try:
-                rc = companion.proc.wait(0.2)
+                rc = companion.proc.wait(0.02)
             except subprocess.TimeoutExpired:
                 pass
             if plant.proc.poll() is not None and rc is None:
@@ -268,6 +269,13 @@ def _report(args, scenario, airframe, result_path, companion_rc, wall, companion
         return 1
     crashed = bool(scalars.get("crashed", False))
     landed = bool(scalars.get("landed_disarmed", False))
+    flown, flight_rtf = _companion_summary(companion_lines)
+    if flown is not None:
+        # The flight is what the companion flew: not the plant's wait (and, stopped only after
+        # the companion exits, its real-time failsafe) until SIGTERM.
+        keep = data["time"] <= data["time"][0] + flown + 0.005
+        if keep.any():
+            data = {k: v[keep] for k, v in data.items()}
     flight = Flight(scenario, airframe, args.controller, data=data, crashed=crashed,
                     landed=landed, steps=len(data["time"]) - 1)
     try:
@@ -280,10 +288,10 @@ def _report(args, scenario, airframe, result_path, companion_rc, wall, companion
               f"crashed {crashed}")
     sim = float(data["time"][-1] - data["time"][0])
     mode = "lockstep" if args.lockstep else "real time"
-    flight_rtf = _companion_rtf(companion_lines)
-    extra = f"; flight loop {flight_rtf}" if flight_rtf else ""
-    print(f"{mode}: {sim:.2f} s simulated in {wall:.2f} s wall: real-time factor "
-          f"{sim / wall:.2f}{extra}")
+    extra = (f"; flight loop alone (first sensor to disarm) {flight_rtf}x" if flight_rtf
+             else "")
+    print(f"{mode}: {sim:.2f} s simulated in {wall:.2f} s wall (process start to exit): "
+          f"real-time factor {sim / wall:.2f}{extra}")
     lands = scenario.setpoints[-1].land
     print(f"companion exit {companion_rc}, crashed {crashed}, landed and disarmed {landed}"
           + ("" if lands else " (no landing in this scenario)")
@@ -295,11 +303,14 @@ def _report(args, scenario, airframe, result_path, companion_rc, wall, companion
     return 0 if ok else 1
 
 
-def _companion_rtf(lines) -> str | None:
+def _companion_summary(lines) -> tuple[float | None, str | None]:
+    """Simulated seconds flown and the loop's real-time factor from the companion's summary."""
     for line in reversed(lines):
-        if "summary:" in line and "real time)" in line:
-            return line[line.rfind("(") + 1:line.rfind(")")]
-    return None
+        m = re.search(r"summary:.*; sim ([0-9.]+) s in [0-9.]+ s wall \(([0-9.]+)x real time",
+                      line)
+        if m:
+            return float(m.group(1)), m.group(2)
+    return None, None
 
 
 def plot(data: dict, path: str, title: str) -> None:
