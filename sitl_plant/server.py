@@ -587,9 +587,11 @@ class PlantServer:
             nxt = min(nxt, due)
         if t_us >= self._next_counters:
             self._next_counters += COUNTER_REPORT_US
-            if self.bad_packets or self.bad_values or self.unknown:
-                self._say(M.MAV_SEVERITY_WARNING, f"link errors: bad packets {self.bad_packets}, "
-                          f"bad values {self.bad_values}, unknown {self.unknown}")
+            if self.bad_packets or self.bad_values:  # STATUSTEXT holds 50 characters
+                self._say(M.MAV_SEVERITY_WARNING, f"link errors: {self.bad_packets} bad packets, "
+                          f"{self.bad_values} bad values")
+            if self.unknown:
+                self._say(M.MAV_SEVERITY_NOTICE, f"link: {self.unknown} unknown messages")
         self._next_any = min(nxt, self._next_counters)
 
     def _sensors(self) -> None:
@@ -887,7 +889,6 @@ class PlantServer:
             return
         self.awaiting = self._usec()
         deadline = time.perf_counter() + self.actuator_timeout
-        self._receive()
         while not self.answered and not self.stop:
             remaining = deadline - time.perf_counter()
             if remaining <= 0:

@@ -541,7 +541,7 @@ def test_bad_input_while_flying(tmp_path):
         c.wait_for(lambda m: sent >= 10_000, timeout=40.0)
         c.before_answer = None
         text = c.wait_for(statustext("link errors"), timeout=10.0).text
-        assert "bad packets" in text
+        assert "bad packets" in text and "bad values" in text
         # Still in lockstep and still armed (the disarms were for other systems).
         n = len(c.answered)
         c.wait_for(lambda m: len(c.answered) >= n + 50)
