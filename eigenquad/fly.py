@@ -206,8 +206,9 @@ def run_fly(args) -> int:
         while rc is None:
             if not preloaded and companion.lines and plant.lines:
                 # Both started (their imports done): import what the result table needs while
-                # they fly (in lockstep on one CPU, this one has another to itself).
-                _preload()
+                # they fly (in lockstep on one CPU, this one has another to itself), in a thread:
+                # this loop must stop the plant the moment the companion is done.
+                threading.Thread(target=_preload, daemon=True).start()
                 preloaded = True
             try:
                 rc = companion.proc.wait(0.02)
