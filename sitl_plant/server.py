@@ -483,9 +483,12 @@ class PlantServer:
         """
         q = self._queue
         if q:
-            send = self.link.send
-            for buf in q:
-                send(buf)
+            if self.link.datagram:
+                send = self.link.send
+                for buf in q:
+                    send(buf)
+            else:  # a byte stream has no message boundaries to keep: one write
+                self.link.send(b"".join(q))
             q.clear()
 
     def _reply(self, msg, addr) -> None:
