@@ -687,7 +687,7 @@ class Node:
         if self.gcs is not None and from_vehicle:
             self.gcs.send(m.get_msgbuf())
         if mid == _ID_HIL_SENSOR:
-            if from_vehicle:
+            if from_vehicle and m.id == 0:  # the primary IMU (PX4 keys lockstep on it too)
                 self._sensor(m)
             else:
                 self.ignored += 1
