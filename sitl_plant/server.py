@@ -13,6 +13,8 @@ Lockstep protocol (the default; simulated time is the only clock)
   time starts at 0 with that heartbeat.
 * At every physics step of 1/rate s the plant sends what is due, in this order: HEARTBEAT, the
   telemetry streams, HIL_GPS, and last the step's HIL_SENSOR (at the IMU rate, so each step).
+  Between ticks nothing waits for them: they are held and sent in order, one datagram each, just
+  before the tick's wait (one wake-up of the peer per tick instead of one per message).
 * A *control tick* is every 1/control_rate s of simulated time (default 250 Hz, every 4 ms): the
   tick's HIL_SENSOR is the one whose ``time_usec`` is a multiple of the control period (4000 µs).
   After sending it the plant blocks until a HIL_ACTUATOR_CONTROLS with the same ``time_usec``
