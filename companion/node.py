@@ -67,7 +67,7 @@ import traceback
 import numpy as np
 
 from eigenquad import link
-from eigenquad.config import ConfigError
+from eigenquad.config import UsageError
 
 mavlink = link.mavlink
 
@@ -1118,17 +1118,6 @@ def _param_name(raw) -> str:
 
 
 # --- command line ------------------------------------------------------------------------------
-
-class UsageError(ConfigError):
-    """A one-line user error (exit 2).
-
-    A ConfigError, because ``python -m eigenquad.cli`` runs cli.py as ``__main__``: its
-    ``except UserError`` names that module's class, not ``eigenquad.cli.UserError``.
-    """
-
-    def __init__(self, text: str):
-        Exception.__init__(self, text)
-        self.path, self.key, self.problem = "", "", text
 
 
 def add_parser(subparsers) -> None:

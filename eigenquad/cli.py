@@ -9,14 +9,9 @@ from __future__ import annotations
 import argparse
 import sys
 
-from eigenquad.config import ConfigError
+from eigenquad.config import ConfigError, UsageError
 
 EXIT_USAGE = 2
-
-
-class UserError(Exception):
-    """A problem with what the user asked for: printed as one line, exit status 2."""
-
 
 def _sim_parser(sub) -> None:
     p = sub.add_parser("sim", help="fly a scenario in-process (plant, controller and mixer)",
@@ -72,7 +67,7 @@ def _run_sim(args) -> int:
     control_rate = args.control_rate or args.rate
     every = round(args.rate / control_rate)
     if every < 1 or abs(every * control_rate - args.rate) > 1e-6 * args.rate:
-        raise UserError(f"--control-rate {control_rate:g} must divide --rate {args.rate:g}")
+        raise UsageError(f"--control-rate {control_rate:g} must divide --rate {args.rate:g}")
     flight = fly(scenario, airframe, seed=args.seed, log=args.log, noise=not args.no_noise,
                  config=config, rate=args.rate, control_every=every)
     print(format_table([evaluate(flight)]))
@@ -132,7 +127,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args) or 0
-    except (ConfigError, UserError) as exc:
+    except (ConfigError, UsageError) as exc:
         print(f"eigenquad {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except KeyboardInterrupt:

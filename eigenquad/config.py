@@ -24,6 +24,14 @@ class ConfigError(Exception):
         self.path, self.key, self.problem = path, key, problem
 
 
+class UsageError(Exception):
+    """A command-line value that cannot be used: printed as one line, exit status 2.
+
+    It lives here rather than in :mod:`eigenquad.cli`: under ``python -m eigenquad.cli`` that
+    module runs as ``__main__``, and a class defined there would not be the one others raise.
+    """
+
+
 def resolve(value: str, package: str, folder: str, kind: str) -> Path:
     """Find a shipped description by NAME, or a file by PATH.
 

@@ -28,22 +28,11 @@ from pathlib import Path
 
 import numpy as np
 
-from eigenquad.config import ConfigError
+from eigenquad.config import UsageError
 
 ROOT = Path(__file__).resolve().parent.parent
 PLANT_STOP_TIMEOUT = 10.0  # s for the plant to write its result after SIGTERM
 
-
-class UsageError(ConfigError):
-    """A one-line user error (exit 2).
-
-    A ConfigError, because ``python -m eigenquad.cli`` runs cli.py as ``__main__``: its
-    ``except UserError`` names that module's class, not ``eigenquad.cli.UserError``.
-    """
-
-    def __init__(self, text: str):
-        Exception.__init__(self, text)
-        self.path, self.key, self.problem = "", "", text
 
 
 def add_parser(subparsers) -> None:

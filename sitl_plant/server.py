@@ -56,21 +56,10 @@ import numpy as np
 
 from eigenquad import link
 from eigenquad import quaternion as quat
-from eigenquad.config import ConfigError
+from eigenquad.config import UsageError
 
 M = link.mavlink
 
-
-class UserError(ConfigError):
-    """A one-line user error (exit 2).
-
-    A ConfigError, because ``python -m eigenquad.cli`` runs cli.py as ``__main__``, whose
-    ``except UserError`` names that module's class, not ``eigenquad.cli.UserError``.
-    """
-
-    def __init__(self, text: str):
-        Exception.__init__(self, text)
-        self.path, self.key, self.problem = "", "", text
 
 
 DEFAULT_CONNECT = {"mavlink": "udpin:127.0.0.1:14560", "px4-sim": "tcpin:0.0.0.0:4560"}
@@ -313,21 +302,21 @@ def _open(url: str, sysid: int, baud: int):
         except OSError:
             is_serial = False
         if not is_serial:
-            raise UserError(f"--connect {url}: not udpin:/udpout:/udp:/tcpin:/tcp:HOST:PORT "
+            raise UsageError(f"--connect {url}: not udpin:/udpout:/udp:/tcpin:/tcp:HOST:PORT "
                             "or a serial device")
         kind = "serial"
     if kind != "serial":
         hostport = url.split(":", 1)[1]
         host, _, port = hostport.rpartition(":")
         if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-            raise UserError(f"--connect {url}: expected HOST:PORT after the scheme")
+            raise UsageError(f"--connect {url}: expected HOST:PORT after the scheme")
     from pymavlink import mavutil
 
     try:
         conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=1,
                                           dialect="common", baud=baud, retries=3)
     except Exception as exc:  # OSError (address in use, refused), serial errors
-        raise UserError(f"--connect {url}: {exc}") from None
+        raise UsageError(f"--connect {url}: {exc}") from None
     conn.mav.robust_parsing = True
     if kind in ("udpin", "udpout"):
         return conn, _Datagrams(conn, server=kind == "udpin")
@@ -373,11 +362,11 @@ class PlantServer:
             control_rate = control_rate or DEFAULT_CONTROL_RATE
             control_every = rate / control_rate
             if abs(control_every - round(control_every)) > 1e-9 or round(control_every) < 1:
-                raise UserError(f"--control-rate {control_rate:g}: must divide the physics rate "
+                raise UsageError(f"--control-rate {control_rate:g}: must divide the physics rate "
                                 f"{rate:g} Hz")
             control_every = round(control_every)
             if control_every % plant.imu_every:
-                raise UserError(f"--control-rate {control_rate:g}: every control tick must fall "
+                raise UsageError(f"--control-rate {control_rate:g}: every control tick must fall "
                                 f"on an IMU sample ({rate / plant.imu_every:g} Hz)")
         self.control_every = control_every
         self.control_rate = rate / control_every
@@ -1093,7 +1082,7 @@ def add_parser(sub) -> None:
 
 def _positive(value, option: str) -> float:
     if value is None or not math.isfinite(value) or value <= 0:
-        raise UserError(f"{option} {value}: must be a positive number")
+        raise UsageError(f"{option} {value}: must be a positive number")
     return value
 
 
@@ -1103,9 +1092,10 @@ def _parse_home(text: str | None):
     try:
         lat, lon, alt = (float(x) for x in text.split(","))
     except ValueError:
-        raise UserError(f"--home {text}: expected LAT,LON,ALT (degrees, degrees, metres)") from None
+        raise UsageError(f"--home {text}: expected LAT,LON,ALT (degrees, degrees, metres)"
+                         ) from None
     if not (all(map(math.isfinite, (lat, lon, alt))) and -90 < lat < 90 and -180 <= lon <= 180):
-        raise UserError(f"--home {text}: out of range")
+        raise UsageError(f"--home {text}: out of range")
     return lat, lon, alt
 
 
@@ -1121,23 +1111,23 @@ def run_plant(args) -> int:
     if args.duration is not None:
         _positive(args.duration, "--duration")
     if not 1 <= args.sysid <= 255:
-        raise UserError(f"--sysid {args.sysid}: must be 1..255")
+        raise UsageError(f"--sysid {args.sysid}: must be 1..255")
     if not (math.isfinite(args.noise) and 0 <= args.noise <= 100):
-        raise UserError(f"--noise {args.noise}: must be 0..100")
+        raise UsageError(f"--noise {args.noise}: must be 0..100")
     home = _parse_home(args.home)
     if args.result:
         folder = os.path.dirname(os.path.abspath(args.result))
         if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
-            raise UserError(f"--result {args.result}: folder {folder} is not writable")
+            raise UsageError(f"--result {args.result}: folder {folder} is not writable")
     airframe = load_airframe(args.airframe)
     scenario = load_scenario(args.scenario)
     if airframe.imu.rate > 1000.0 or len(airframe.rotors) > 8:
-        raise UserError(f"airframe {args.airframe}: at most 8 rotors and a 1 kHz IMU")
+        raise UsageError(f"airframe {args.airframe}: at most 8 rotors and a 1 kHz IMU")
     plant = plant_for(scenario, airframe, args.seed)
     if args.protocol == "px4-sim" and args.control_rate is not None:
         imu_rate = plant.rate / plant.imu_every
         if abs(args.control_rate - imu_rate) > 1e-9:
-            raise UserError(f"--control-rate {args.control_rate:g}: px4-sim answers every "
+            raise UsageError(f"--control-rate {args.control_rate:g}: px4-sim answers every "
                             f"HIL_SENSOR ({imu_rate:g} Hz)")
     url = args.connect or DEFAULT_CONNECT[args.protocol]
     conn, transport = _open(url, args.sysid, args.baud)
