@@ -60,8 +60,6 @@ from eigenquad.config import UsageError
 
 M = link.mavlink
 
-
-
 DEFAULT_CONNECT = {"mavlink": "udpin:127.0.0.1:14560", "px4-sim": "tcpin:0.0.0.0:4560"}
 DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # deg, deg, m MSL (PX4 SITL's default home)
 DEFAULT_CONTROL_RATE = 250.0  # Hz
@@ -303,7 +301,7 @@ def _open(url: str, sysid: int, baud: int):
             is_serial = False
         if not is_serial:
             raise UsageError(f"--connect {url}: not udpin:/udpout:/udp:/tcpin:/tcp:HOST:PORT "
-                            "or a serial device")
+                             "or a serial device")
         kind = "serial"
     if kind != "serial":
         hostport = url.split(":", 1)[1]
@@ -363,11 +361,11 @@ class PlantServer:
             control_every = rate / control_rate
             if abs(control_every - round(control_every)) > 1e-9 or round(control_every) < 1:
                 raise UsageError(f"--control-rate {control_rate:g}: must divide the physics rate "
-                                f"{rate:g} Hz")
+                                 f"{rate:g} Hz")
             control_every = round(control_every)
             if control_every % plant.imu_every:
                 raise UsageError(f"--control-rate {control_rate:g}: every control tick must fall "
-                                f"on an IMU sample ({rate / plant.imu_every:g} Hz)")
+                                 f"on an IMU sample ({rate / plant.imu_every:g} Hz)")
         self.control_every = control_every
         self.control_rate = rate / control_every
         self.record_every = max(1, round(rate / RECORD_RATE))
@@ -1092,8 +1090,8 @@ def _parse_home(text: str | None):
     try:
         lat, lon, alt = (float(x) for x in text.split(","))
     except ValueError:
-        raise UsageError(f"--home {text}: expected LAT,LON,ALT (degrees, degrees, metres)"
-                         ) from None
+        raise UsageError(f"--home {text}: expected LAT,LON,ALT (degrees, degrees, metres)") \
+            from None
     if not (all(map(math.isfinite, (lat, lon, alt))) and -90 < lat < 90 and -180 <= lon <= 180):
         raise UsageError(f"--home {text}: out of range")
     return lat, lon, alt
@@ -1128,7 +1126,7 @@ def run_plant(args) -> int:
         imu_rate = plant.rate / plant.imu_every
         if abs(args.control_rate - imu_rate) > 1e-9:
             raise UsageError(f"--control-rate {args.control_rate:g}: px4-sim answers every "
-                            f"HIL_SENSOR ({imu_rate:g} Hz)")
+                             f"HIL_SENSOR ({imu_rate:g} Hz)")
     url = args.connect or DEFAULT_CONNECT[args.protocol]
     conn, transport = _open(url, args.sysid, args.baud)
     server = PlantServer(plant, conn, transport, sysid=args.sysid, protocol=args.protocol,
