@@ -24,6 +24,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from eigenquad import quaternion as quat
 from eigenquad.environment import EARTH_FIELD_NED
 
@@ -91,6 +93,22 @@ class Estimator:
         self.p, self.v = list(position), [0.0, 0.0, 0.0]
         self.time = self.last_imu_time = imu.time
         self.started = True
+
+    def start_for(self, scenario, seed: int, imu, position) -> None:
+        """Start as a flight of ``scenario`` begins: at rest, or warm from its initial state.
+
+        A scenario that starts on the ground (motors "stopped") is a cold start from the samples.
+        One that starts in the air (a flip, a tumble) models an upset in flight: the estimator was
+        tracking before t = 0, so it starts from the state the scenario declares, its random parts
+        drawn from the same seed as the plant's (``default_rng([seed, 1])``), never from the
+        plant's state.
+        """
+        init = scenario.initial
+        if init.motors == "stopped":
+            self.start_at_rest(imu, position)
+        else:
+            attitude, _ = init.realize(np.random.default_rng([seed, 1]))
+            self.start_at(imu.time, attitude, init.position, init.velocity)
 
     # -- prediction -----------------------------------------------------------------------------
 

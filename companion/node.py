@@ -64,8 +64,6 @@ import sys
 import time
 import traceback
 
-import numpy as np
-
 from eigenquad import link
 from eigenquad.config import UsageError
 
@@ -958,14 +956,8 @@ class Node:
                 mid, us, 0, 0, 0, 0, 0))
 
     def _start_estimator(self, imu, fix) -> None:
-        """As eigenquad.sim.start_estimator: at rest from the samples, or warm from the scenario."""
         f = self.flight
-        init = self.scenario.initial
-        if init.motors == "stopped":
-            f.estimator.start_at_rest(imu, fix.position)
-        else:
-            attitude, _ = init.realize(np.random.default_rng([self.args.seed, 1]))
-            f.estimator.start_at(imu.time, attitude, init.position, init.velocity)
+        f.estimator.start_for(self.scenario, self.args.seed, imu, fix.position)
         f.started = True
         f.fc.reset(f.estimator.estimate())
 

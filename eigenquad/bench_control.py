@@ -13,15 +13,16 @@ import time
 
 from eigenquad.metrics import evaluate, format_table
 from eigenquad.scenario import load_scenario
-from eigenquad.sim import fly, plant_for
+from eigenquad.sim import fly
 from mixer.airframe import load_airframe
+from sitl_plant.plant import Plant
 
 SCENARIOS = ("hover", "step", "takeoff", "flip", "yaw", "tumble", "attitude")
 
 
 def physics_steps_per_second(airframe, seconds: float = 1.0) -> float:
     """Bare plant speed (RK4 step + IMU sample, no controller): the baseline."""
-    plant = plant_for(load_scenario("hover"), airframe, seed=0)
+    plant = Plant.from_scenario(load_scenario("hover"), airframe, seed=0)
     n, t0 = 0, time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         for _ in range(500):

@@ -39,31 +39,6 @@ class Flight:
     steps: int = 0
 
 
-def plant_for(scenario: Scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
-              noise: bool = True) -> Plant:
-    """A plant placed at the scenario's initial state (random parts drawn from the seed)."""
-    plant = Plant(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground)
-    attitude, rates = scenario.initial.realize(np.random.default_rng([seed, 1]))
-    init = scenario.initial
-    plant.reset(init.position, init.velocity, attitude, rates, init.motors)
-    return plant
-
-
-def start_estimator(estimator: Estimator, scenario: Scenario, seed: int, imu, position) -> None:
-    """Cold start at rest on the ground, or warm start from the scenario's initial state.
-
-    A scenario that starts in the air (a flip, a tumble) models an upset in flight: the estimator
-    was tracking before t = 0, so it starts from the state the scenario declares (its random parts
-    drawn from the same seed as the plant's), never from the plant's.
-    """
-    init = scenario.initial
-    if init.motors == "stopped":
-        estimator.start_at_rest(imu, position.position)
-    else:
-        attitude, _ = init.realize(np.random.default_rng([seed, 1]))
-        estimator.start_at(imu.time, attitude, init.position, init.velocity)
-
-
 def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis", seed: int = 0,
         log: str | None = None, rate: float = 1000.0, control_every: int = 1,
         noise: bool = True, config: ControllerConfig | None = None) -> Flight:
@@ -86,7 +61,7 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
         Sensor noise on (default) or off.
     """
     config = config or ControllerConfig(kind=controller)
-    plant = plant_for(scenario, airframe, seed, rate, noise)
+    plant = Plant.from_scenario(scenario, airframe, seed, rate, noise)
     dt_control = control_every / rate
     fc = FlightController(airframe, dt_control, config)
     estimator = Estimator(airframe.gravity)
@@ -105,7 +80,7 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
             imu = plant.sample_imu() if plant.imu_due else None
             pos = plant.sample_position() if plant.position_due else None
             if not estimator.started and imu is not None and pos is not None:
-                start_estimator(estimator, scenario, seed, imu, pos)
+                estimator.start_for(scenario, seed, imu, pos.position)
                 fc.reset(estimator.estimate())
             if estimator.started:
                 if imu is not None:

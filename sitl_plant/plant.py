@@ -69,6 +69,17 @@ class Plant:
                                    [0.0] * self.n)
         self.on_ground = True
 
+    @classmethod
+    def from_scenario(cls, scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
+                      noise: bool = True) -> Plant:
+        """A plant placed at a scenario's initial state, its random parts drawn from the seed
+        (``default_rng([seed, 1])``; the sensor noise has its own generator from the seed)."""
+        plant = cls(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground)
+        attitude, rates = scenario.initial.realize(np.random.default_rng([seed, 1]))
+        init = scenario.initial
+        plant.reset(init.position, init.velocity, attitude, rates, init.motors)
+        return plant
+
     # -- set-up -------------------------------------------------------------------------------
 
     def reset(self, position, velocity, attitude, body_rates, motors: str = "hover") -> None:

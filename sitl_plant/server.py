@@ -1099,8 +1099,8 @@ def _parse_home(text: str | None):
 
 def run_plant(args) -> int:
     from eigenquad.scenario import load_scenario
-    from eigenquad.sim import plant_for
     from mixer.airframe import load_airframe
+    from sitl_plant.plant import Plant
 
     lockstep = True if args.lockstep is None else args.lockstep
     timeout = _positive(args.actuator_timeout, "--actuator-timeout")
@@ -1121,7 +1121,7 @@ def run_plant(args) -> int:
     scenario = load_scenario(args.scenario)
     if airframe.imu.rate > 1000.0 or len(airframe.rotors) > 8:
         raise UsageError(f"airframe {args.airframe}: at most 8 rotors and a 1 kHz IMU")
-    plant = plant_for(scenario, airframe, args.seed)
+    plant = Plant.from_scenario(scenario, airframe, args.seed)
     if args.protocol == "px4-sim" and args.control_rate is not None:
         imu_rate = plant.rate / plant.imu_every
         if abs(args.control_rate - imu_rate) > 1e-9:
