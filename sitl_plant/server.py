@@ -394,6 +394,11 @@ class PlantServer:
         self.bad_values = 0
         self.unknown = 0
         self.stale = 0
+        # Wall-clock timing, for the benchmark (never in a payload): when each HIL_SENSOR left,
+        # and how long each control tick's sensor waited for its motor command.
+        self.imu_sent: list[float] = []
+        self.latency: list[float] = []
+        self._tick_sent: dict[int, float] = {}
         self.other_targets = 0
         self.handler_errors = 0  # exceptions in a handler other than LinkError (bugs): reported
         self.failsafe_events = 0
@@ -600,6 +605,13 @@ class PlantServer:
             alt = self.home[2] + s.pressure_alt
             self._send(link.hil_sensor(t, s.gyro, s.accel, s.mag,
                                        link.pressure_from_altitude(alt), alt, TEMPERATURE))
+            if self._queue is None:  # sent now (real time): when it left
+                now = time.perf_counter()
+                self.imu_sent.append(now)
+                if p.steps % self.control_every == 0:
+                    if len(self._tick_sent) > 1000:  # unanswered ticks (a dead companion)
+                        self._tick_sent.clear()
+                    self._tick_sent[p.steps] = now
 
     def _record(self) -> None:
         p, r = self.plant, self.rec
@@ -691,6 +703,10 @@ class PlantServer:
                 self.stale += 1
                 return
             self.answered = True
+        elif not sact and self._tick_sent:
+            sent = self._tick_sent.pop(round(m.time_usec * 1e-6 * self.plant.rate), None)
+            if sent is not None:
+                self.latency.append(time.perf_counter() - sent)
         self._accept(commands, armed_flag)
 
     def _accept(self, commands, armed_flag) -> None:
@@ -995,6 +1011,9 @@ class PlantServer:
             "unknown_messages": np.int64(self.unknown), "stale_commands": np.int64(self.stale),
             "bad_commands": np.int64(self.plant.bad_commands),
             "ticks": np.int64(self.ticks), "steps": np.int64(self.plant.steps),
+            "latency": np.array(self.latency), "imu_sent": np.array(self.imu_sent),
+            "wall_time": np.float64((self.wall_end or time.perf_counter()) - self.wall_start
+                                    if self.wall_start is not None else 0.0),
         }
 
     def summary(self) -> str:
