@@ -167,7 +167,7 @@ def test_truth_estimator_and_set_actuator_control_target_fly_hover(tmp_path, pro
         result = tmp_path / f"r{port}.npz"
         plant = procs(*plant_args(port, sc, result))
         comp = procs(*companion_args(port, sc, *extra))
-        assert comp.wait(60) == 0, comp.text
+        assert comp.wait(90) == 0, comp.text
         assert plant.terminate() == 0, plant.text
         r = load_result(result)
         assert not r["crashed"]
@@ -194,7 +194,7 @@ def test_plant_killed_and_restarted(tmp_path, procs):
     assert sum("link lost: no sensor data" in line for line in comp.lines) == 1
     plant2 = procs(*plant_args(port, sc, result, "--realtime"))
     comp.wait_for(r"restarted|link restored", 30)
-    assert comp.wait(60) == 0, comp.text
+    assert comp.wait(90) == 0, comp.text
     assert plant2.terminate() == 0, plant2.text
     r = load_result(result)
     assert not r["crashed"] and r["time"][-1] >= 3.9
@@ -212,7 +212,7 @@ def test_px4_simulator_protocol_over_tcp(tmp_path, procs):
                   "--scenario", sc, "--result", str(result))
     comp = procs("companion", "--protocol", "px4-sim", "--connect", f"tcp:127.0.0.1:{port}",
                  "--scenario", sc)
-    assert comp.wait(60) == 0, comp.text
+    assert comp.wait(90) == 0, comp.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
     assert not r["crashed"] and r["time"][-1] >= 2.9
@@ -280,7 +280,7 @@ def test_ground_station_params_and_arming(tmp_path, procs):
             armed = bool(p1)
             _recv(gcs, "HEARTBEAT", 3, lambda m, armed=armed: m.get_srcComponent() == 1 and bool(
                 m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed)
-        assert comp.wait(60) == 0, comp.text
+        assert comp.wait(90) == 0, comp.text
         assert "parameter EQ_POS_V = 0.8" in comp.text
     finally:
         gcs.close()
@@ -332,9 +332,9 @@ def _garbage(rng: random.Random, templates: list[bytes], mav) -> bytes:
 
 
 def test_garbage_datagrams_while_flying(tmp_path, procs):
-    """10,000 random and mutated datagrams at the companion's port: it keeps flying, exits 0,
+    """100,000 random and mutated datagrams at the companion's port: it keeps flying, exits 0,
     counts the bad packets and values, and never sends a non-finite motor command."""
-    sc = scenario_file(tmp_path, "hover", 5.0)
+    sc = scenario_file(tmp_path, "hover", 14.0)
     port = free_port()
     result = tmp_path / "r.npz"
     plant = procs(*plant_args(port, sc, result, "--realtime"))
@@ -357,13 +357,13 @@ def test_garbage_datagrams_while_flying(tmp_path, procs):
     ]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
-        for i in range(10_000):
+        for i in range(100_000):
             sock.sendto(_garbage(rng, templates, fake), ("127.0.0.1", cport))
-            if i % 500 == 499:
-                time.sleep(0.1)  # spread over ~2 s of flight
+            if i % 1000 == 999:
+                time.sleep(0.08)  # spread over ~10 s of flight
     finally:
         sock.close()
-    assert comp.wait(60) == 0, comp.text
+    assert comp.wait(90) == 0, comp.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
     assert not r["crashed"]

@@ -505,6 +505,9 @@ def _fuzz(rng: random.Random, mav, t_us: int, valid: list[bytes], harmless: list
                    rng.randrange(256))
 
 
+FUZZ_DATAGRAMS = 100_000
+
+
 def test_bad_input_while_flying(tmp_path):
     result = tmp_path / "fuzz.npz"
     plant = PlantProcess(tmp_path, "--scenario", "hover", "--result", str(result))
@@ -529,7 +532,7 @@ def test_bad_input_while_flying(tmp_path):
 
         def before_answer(t_us):
             nonlocal sent
-            for _ in range(3):
+            for _ in range(30):
                 data = _fuzz(rng, c.mav, t_us, valid, harmless)
                 if rng.random() < 0.1:
                     other.sendto(data, c.dst)
@@ -538,7 +541,7 @@ def test_bad_input_while_flying(tmp_path):
                 sent += 1
 
         c.before_answer = before_answer
-        c.wait_for(lambda m: sent >= 10_000, timeout=40.0)
+        c.wait_for(lambda m: sent >= FUZZ_DATAGRAMS, timeout=180.0)
         c.before_answer = None
         text = c.wait_for(statustext("link errors"), timeout=10.0).text
         assert "bad packets" in text and "bad values" in text
@@ -551,7 +554,7 @@ def test_bad_input_while_flying(tmp_path):
         assert np.all(np.diff(c.sensor_times) == 1000)
     finally:
         assert plant.stop() == 0
-    assert sent >= 10_000
+    assert sent >= FUZZ_DATAGRAMS
     counts = summary_counts(plant.stderr)
     assert counts["bad packets"] > 1000 and counts["bad values"] > 1000
     assert counts["failsafe events"] == 0  # every tick answered in time
