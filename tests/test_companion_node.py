@@ -383,3 +383,35 @@ def test_command_line_errors_are_one_line(procs):
     p = procs("companion", "--connect", "udpout:127.0.0.1:notaport")
     assert p.wait(30) == 2
     assert len(p.lines) == 1 and "expected udpout:HOST:PORT" in p.lines[0], p.text
+
+
+def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
+    """Real time: kill the companion mid-flight and the plant's failsafe engages within 0.6 s;
+    start a new companion and control resumes (failsafe off, the fall arrested, hover regained)."""
+    src = (ROOT / "eigenquad" / "scenarios" / "hover.toml").read_text()
+    high = tmp_path / "high.toml"  # high enough to fall through a failsafe and a restart
+    high.write_text(src.replace("-10.0", "-300.0").replace("duration = 10.0", "duration = 14.0"))
+    port = free_port()
+    result = tmp_path / "r.npz"
+    plant = procs(*plant_args(port, str(high), result, "--realtime"))
+    first = procs(*companion_args(port, str(high)))
+    first.wait_for(r"companion: link ", 30)  # started
+    time.sleep(3.0)  # flying
+    first.proc.kill()
+    killed = time.monotonic()
+    line = plant.wait_for(r"failsafe on", 5)
+    engaged = time.monotonic() - killed
+    assert engaged < 0.6, (engaged, line)
+    second = procs(*companion_args(port, str(high)))
+    plant.wait_for(r"failsafe off", 30)
+    assert second.wait(90) == 0, second.text
+    assert plant.terminate() == 0, plant.text
+    r = load_result(result)
+    assert not r["crashed"] and int(r["failsafe_events"]) >= 1
+    # Under control again: the fall was arrested and the vehicle hovers near its set-point.
+    t, z, vz = r["time"], r["position"][:, 2], r["velocity"][:, 2]
+    flying = np.nonzero(r["commands"].max(axis=1) > 0.1)[0]
+    end = t[flying[-1]]  # the second companion's disarm at its scenario's end
+    last = (t > end - 2.0) & (t < end - 0.05)
+    assert np.all(np.abs(vz[last]) < 1.0)
+    assert np.all(np.abs(z[last] + 300.0) < 10.0)
