@@ -138,10 +138,10 @@ def pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     return buf
 
 
-def _usec(time_s: float) -> int:
-    """Seconds to ``time_usec`` (uint64), rounded; negative or non-finite times are an error."""
+def _ticks(time_s: float, per_second: float) -> int:
+    """Seconds to a whole number of clock ticks; negative or non-finite times are an error."""
     try:
-        t = round(time_s * 1e6)
+        t = round(time_s * per_second)
     except (ValueError, OverflowError):
         raise LinkError(f"time {time_s!r} s is not finite") from None
     if t < 0:
@@ -149,15 +149,14 @@ def _usec(time_s: float) -> int:
     return t
 
 
+def _usec(time_s: float) -> int:
+    """Seconds to ``time_usec`` (uint64), rounded."""
+    return _ticks(time_s, 1e6)
+
+
 def _ms(time_s: float) -> int:
     """Seconds to ``time_boot_ms`` (uint32, wraps after 49.7 days)."""
-    try:
-        t = round(time_s * 1e3)
-    except (ValueError, OverflowError):
-        raise LinkError(f"time {time_s!r} s is not finite") from None
-    if t < 0:
-        raise LinkError(f"time {time_s!r} s is negative")
-    return t & _UINT32_MASK
+    return _ticks(time_s, 1e3) & _UINT32_MASK
 
 
 def _int(x: float, lo: int, hi: int, what: str) -> int:
