@@ -17,7 +17,7 @@ from eigenquad.sim import fly
 from mixer.airframe import load_airframe
 from sitl_plant.plant import Plant
 
-SCENARIOS = ("hover", "step", "takeoff", "flip", "yaw", "tumble", "attitude")
+SCENARIOS = ("hover", "step", "takeoff", "flip", "yaw", "tumble", "attitude", "attitude-large")
 
 
 def physics_steps_per_second(airframe, seconds: float = 1.0) -> float:

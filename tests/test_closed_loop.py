@@ -63,11 +63,13 @@ def test_tumbling_start_recovers(seed):
     assert m["level_time"] < 4.0
 
 
-@pytest.mark.parametrize("scenario", ("attitude", "yaw"))
-def test_eigenaxis_rotation_path_is_the_shortest(scenario):
+@pytest.mark.parametrize("airframe", AIRFRAMES)
+@pytest.mark.parametrize("scenario", ("attitude", "attitude-large", "yaw"))
+def test_eigenaxis_rotation_path_is_the_shortest(scenario, airframe):
     """∫|ω|dt to within 2° over the initial angle: under 1.1 for the eigenaxis controller."""
-    _, m = flown(scenario)
+    _, m = flown(scenario, airframe)
     assert m["path_ratio"] < 1.1
+    assert m["final_attitude_error"] < 2.0
 
 
 def test_euler_baseline_takes_a_longer_path_on_a_mixed_axis_manoeuvre():
@@ -75,6 +77,15 @@ def test_euler_baseline_takes_a_longer_path_on_a_mixed_axis_manoeuvre():
     _, euler = flown("attitude", controller="euler")
     assert euler["path_ratio"] > 1.3
     assert euler["path_ratio"] > eigen["path_ratio"] + 0.3
+
+
+def test_euler_baseline_does_not_reach_a_large_mixed_axis_target():
+    """Per-axis Euler errors far from level are not rotations: 3 s is not enough (the paper's
+    case against the avionic approach); the eigenaxis controller settles in under 1.5 s."""
+    _, eigen = flown("attitude-large")
+    _, euler = flown("attitude-large", controller="euler")
+    assert eigen["settle_time"] < 1.5
+    assert euler["final_attitude_error"] > 20.0
 
 
 def test_one_seed_one_flight():
