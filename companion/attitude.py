@@ -67,6 +67,8 @@ class AttitudeController:
         self.reference_rate = (0.0, 0.0, 0.0)
         self.accel_state = [0.0, 0.0, 0.0]  # model of the rotors' angular acceleration, rad/s²
         self.integral = [0.0, 0.0, 0.0]
+        # Per axis, the share of a step the rotor-lag model covers in one tick: 1 − e^(−dt/τ).
+        self._lag_step = tuple(1.0 - math.exp(-dt / g.time_constant) for g in gains)
 
     def reset(self, attitude: quat.Quat, rates) -> None:
         """Start the reference at the vehicle's own attitude and rates (no jump, no windup)."""
@@ -127,6 +129,6 @@ class AttitudeController:
 
     def achieved(self, accel) -> None:
         """Tell the actuator model what the mixer actually delivered (rad/s², per axis)."""
-        for i, g in enumerate(self.gains):
-            a = self.accel_state[i]
-            self.accel_state[i] = a + (accel[i] - a) * (1.0 - math.exp(-self.dt / g.time_constant))
+        state = self.accel_state
+        for i, k in enumerate(self._lag_step):
+            state[i] += (accel[i] - state[i]) * k

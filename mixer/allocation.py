@@ -23,7 +23,6 @@ is always finite and inside the limits.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,22 +87,34 @@ class Allocation:
 
     def forward(self, thrusts) -> tuple[float, float, float, float]:
         """Rotor thrusts (N) to ``(T, Mx, My, Mz)``: (16), general form."""
-        rows = self._rows
-        return tuple(sum(r[i] * t for i, t in enumerate(thrusts)) for r in rows)
+        out = []
+        for row in self._rows:
+            total = 0.0
+            for a, t in zip(row, thrusts):
+                total += a * t
+            out.append(total)
+        return tuple(out)
 
     def thrusts(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
         """Rotor thrusts (N) for a wrench request, with saturation (see module docstring).
 
         Non-finite requests count as zero.  Every output lies in ``0..max_thrust``.
         """
-        thrust, mx, my, mz = (min(max(v, -_LARGEST), _LARGEST) if math.isfinite(v) else 0.0
-                              for v in (thrust, mx, my, mz))
+        thrust, mx, my, mz = _sane(thrust), _sane(mx), _sane(my), _sane(mz)
         d, cx, cy, cz = self._cols
         tmax = self.max_thrust
         n = len(d)
         exact = [d[i] * thrust + cx[i] * mx + cy[i] * my + cz[i] * mz for i in range(n)]
-        if all(0.0 <= exact[i] <= tmax[i] for i in range(n)):
-            return exact
+        for i in range(n):
+            if not 0.0 <= exact[i] <= tmax[i]:
+                return self._saturated(thrust, mx, my, mz)
+        return exact
+
+    def _saturated(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
+        """The priority order of the module docstring, for a request that does not fit."""
+        d, cx, cy, cz = self._cols
+        tmax = self.max_thrust
+        n = len(d)
         rp = [cx[i] * mx + cy[i] * my for i in range(n)]
         # Largest scale of roll/pitch for which some collective fits all rotors.
         ratio = [rp[i] / d[i] for i in range(n)]
@@ -112,7 +123,9 @@ class Allocation:
             for j in range(n):
                 spread = ratio[j] - ratio[i]
                 if spread > 0.0:
-                    scale = min(scale, tmax[j] / d[j] / spread)
+                    room = tmax[j] / d[j] / spread
+                    if room < scale:
+                        scale = room
         lo = max(-scale * ratio[i] for i in range(n))
         hi = min((tmax[i] - scale * rp[i]) / d[i] for i in range(n))
         collective = min(max(thrust, lo), max(lo, hi))
@@ -127,6 +140,15 @@ class Allocation:
                 fraction = min(fraction, -base[i] / yaw[i])
         fraction = max(fraction, 0.0)
         return [min(max(base[i] + fraction * yaw[i], 0.0), tmax[i]) for i in range(n)]
+
+
+def _sane(v: float) -> float:
+    """A request component clipped to ±_LARGEST, non-finite as zero."""
+    if -_LARGEST <= v <= _LARGEST:
+        return v
+    if v != v:  # NaN
+        return 0.0
+    return _LARGEST if v > 0.0 else -_LARGEST
 
 
 class Mixer:
