@@ -86,7 +86,11 @@ class AttitudeController:
         if angle > 1e-9:
             axis = (err[0] / angle, err[1] / angle, err[2] / angle)
             amax = lim.accel_fraction * self.authority(axis)
-            speed = min(lim.max_rate, math.sqrt(2.0 * amax * angle), lim.bandwidth * angle)
+            # Braking curve for the angle left once the rate's own lag (rate_time) has passed:
+            # otherwise the reference brakes late and overshoots by about |ω| rate_time.
+            rate = math.sqrt(wr[0] ** 2 + wr[1] ** 2 + wr[2] ** 2)
+            ahead = max(angle - rate * lim.rate_time, 0.0)
+            speed = min(lim.max_rate, math.sqrt(2.0 * amax * ahead), lim.bandwidth * angle)
             want = (axis[0] * speed, axis[1] * speed, axis[2] * speed)
         else:
             amax = lim.accel_fraction * self.authority((1.0, 0.0, 0.0))
