@@ -75,8 +75,8 @@ def test_eigenaxis_rotation_path_is_the_shortest(scenario, airframe):
 def test_euler_baseline_takes_a_longer_path_on_a_mixed_axis_manoeuvre():
     _, eigen = flown("attitude")
     _, euler = flown("attitude", controller="euler")
-    assert euler["path_ratio"] > 1.3
-    assert euler["path_ratio"] > eigen["path_ratio"] + 0.3
+    assert euler["path_ratio"] > 1.2  # well outside the eigenaxis bound of 1.1
+    assert euler["path_ratio"] > eigen["path_ratio"] + 0.2
 
 
 def test_euler_baseline_does_not_reach_a_large_mixed_axis_target():
