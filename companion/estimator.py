@@ -40,7 +40,8 @@ class EstimatorGains:
     velocity_time: float = 0.25  # s
     tilt_time: float = 1.0  # s
     heading_time: float = 2.0  # s
-    bias_time: float = 20.0  # s
+    bias_time: float = 5.0  # s
+    accel_bias_time: float = 5.0  # s
 
 
 @dataclass
@@ -63,6 +64,7 @@ class Estimator:
         self.p = [0.0, 0.0, 0.0]
         self.v = [0.0, 0.0, 0.0]
         self.bias = [0.0, 0.0, 0.0]
+        self.accel_bias = [0.0, 0.0, 0.0]  # m/s², body
         self.rates = (0.0, 0.0, 0.0)
         self.f_ned = (0.0, 0.0, -gravity)  # last specific force, NED
         self.time = 0.0
@@ -124,7 +126,9 @@ class Estimator:
             return  # first sample or a gap: nothing to integrate over
         self.q = quat.normalize(quat.mul(self.q, quat.from_rotation_vector(
             (w[0] * dt, w[1] * dt, w[2] * dt))))
-        f = quat.rotate(self.q, imu.accel)
+        ab = self.accel_bias
+        f = quat.rotate(self.q, (imu.accel[0] - ab[0], imu.accel[1] - ab[1],
+                                 imu.accel[2] - ab[2]))
         self.f_ned = f
         a = (f[0], f[1], f[2] + self.gravity)
         p, v = self.p, self.v
@@ -155,6 +159,13 @@ class Estimator:
         kp, kv = 1.0 / max(dt, g.position_time), 1.0 / max(dt, g.velocity_time)
         self._p_rate = [kp * e for e in nu_p]
         self._v_rate = [kv * e for e in nu_v]
+        # An accelerometer bias b makes the predicted acceleration wrong by R b; the innovation
+        # then holds ν_v ≈ τ_v R b.  In steady hover it cannot be told from tilt; once the
+        # vehicle turns, a body-fixed bias and an NED tilt error part ways, and this sees it.
+        kb = dt / (g.velocity_time * g.accel_bias_time)
+        body = quat.rotate_inverse(self.q, nu_v)
+        for i in range(3):
+            self.accel_bias[i] -= kb * body[i]
         f = self.f_ned
         f2 = f[0] ** 2 + f[1] ** 2 + f[2] ** 2
         if f2 < 1.0:

@@ -23,7 +23,7 @@ class PositionLimits:
 
     position_scale: float = 0.5  # m: Bryson scale of the position error
     velocity_scale: float = 1.0  # m/s
-    integral_scale: float = 5.0  # m s
+    integral_scale: float = 2.0  # m s
     accel_scale: float = 2.0  # m/s²
     max_tilt: float = math.radians(35.0)  # rad
     max_horizontal_accel: float = 5.0  # m/s²
@@ -31,7 +31,8 @@ class PositionLimits:
     max_down_accel: float = 4.0  # m/s²
     max_error: float = 2.5  # m, position error clip (per axis)
     integral_limit: float = 1.0  # m s
-    integral_window: float = 0.3  # m: integrate only inside this error (no windup on moves)
+    integral_window: float = 0.3  # m: integrate only inside this error (no windup on moves) ...
+    integral_speed: float = 0.2  # m/s: ... and while slower than this (the trim is learnt at rest)
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:
@@ -64,7 +65,8 @@ class PositionController:
         accel = []
         for i in range(3):
             e = min(max(position[i] - target[i], -lim.max_error), lim.max_error)
-            if integrate and abs(e) < lim.integral_window:
+            moving = abs(velocity[i] - target_velocity[i]) > lim.integral_speed
+            if integrate and abs(e) < lim.integral_window and not moving:
                 z = self.integral[i] + e * self.dt
                 self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
             accel.append(-kp * e - kv * (velocity[i] - target_velocity[i])

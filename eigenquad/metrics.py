@@ -2,8 +2,9 @@
 
 All figures refer to the scenario's *last* set-point change (t = 0 with only one set-point):
 
-- ``settle_time``, s: from the change until the position stays within 5 cm of the set-point and
-  the heading within 2° (attitude set-points: the attitude within 2°).
+- ``settle_time``, s: from the change until the position stays within 5 cm of the set-point
+  (attitude set-points: the attitude within 2°).
+- ``heading_settle``, s: until the heading stays within 2° of the set-point's yaw.
 - ``overshoot``, %: of a position step, travelled beyond the set-point along the step.
 - ``altitude_loss``, m: the largest descent below the starting height.
 - ``level_time``, s: until the tilt stays within 5° of level (position set-points).
@@ -68,9 +69,9 @@ def evaluate(flight) -> dict:
     target = np.array([sp.position for sp in (sc.setpoint_at(ti) for ti in t)], dtype=float)
     perr = np.linalg.norm(pos - target, axis=1)
     yaw_err = np.abs(np.remainder(_yaw(att) - last.yaw + math.pi, 2 * math.pi) - math.pi)
-    settle = max(_stays_within(t, perr, POSITION_BAND, t0),
-                 _stays_within(t, yaw_err, ATTITUDE_BAND, t0))
-    row.update(settle_time=settle, position_rms=float(np.sqrt(np.mean(perr**2))),
+    row.update(settle_time=_stays_within(t, perr, POSITION_BAND, t0),
+               heading_settle=_stays_within(t, yaw_err, ATTITUDE_BAND, t0),
+               position_rms=float(np.sqrt(np.mean(perr**2))),
                final_position_error=float(perr[-1]), final_attitude_error=math.degrees(yaw_err[-1]),
                level_time=_stays_within(t, _tilt(att), LEVEL_BAND, 0.0))
     if len(sps) > 1 and sps[-2].position is not None:
@@ -97,6 +98,7 @@ def _path_ratio(t, rates, angle_error, i0) -> float:
 
 COLUMNS = (("scenario", "scenario", "{}"), ("controller", "controller", "{}"),
            ("airframe", "airframe", "{}"), ("settle_time", "settle s", "{:.2f}"),
+           ("heading_settle", "heading s", "{:.2f}"),
            ("overshoot", "overshoot %", "{:.1f}"), ("altitude_loss", "alt loss m", "{:.2f}"),
            ("level_time", "level s", "{:.2f}"), ("path_ratio", "path ratio", "{:.3f}"),
            ("position_rms", "pos rms m", "{:.3f}"),

@@ -31,7 +31,8 @@ def test_hover_holds_within_5_cm_rms(airframe):
 @pytest.mark.parametrize("airframe", AIRFRAMES)
 def test_two_metre_step_settles_in_3_s_without_overshoot(airframe):
     _, m = flown("step", airframe)
-    assert m["settle_time"] <= 3.0  # to 5 cm (and heading to 2°), from the step
+    assert m["settle_time"] <= 3.0  # to 5 cm, from the step
+    assert m["heading_settle"] <= 3.0  # the 90° turn that comes with it, to 2°
     assert m["overshoot"] < 10.0
 
 
@@ -46,7 +47,7 @@ def test_flip_recovers_level_in_1_5_s_losing_under_8_m(airframe):
 @pytest.mark.parametrize("airframe", AIRFRAMES)
 def test_179_degree_yaw_step_settles_to_2_degrees_in_2_5_s(airframe):
     _, m = flown("yaw", airframe)
-    assert m["settle_time"] <= 2.5
+    assert m["heading_settle"] <= 2.5
 
 
 def test_take_off_from_the_ground_reaches_5_m():
