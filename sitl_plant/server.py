@@ -47,8 +47,6 @@ import math
 import os
 import select
 import signal
-import socket
-import stat
 import sys
 import time
 
@@ -57,6 +55,7 @@ import numpy as np
 from eigenquad import link
 from eigenquad import quaternion as quat
 from eigenquad.config import UsageError
+from eigenquad.transport import open_link, param_name, reset_parser
 
 M = link.mavlink
 
@@ -66,7 +65,6 @@ DEFAULT_CONTROL_RATE = 250.0  # Hz
 RECORD_RATE = 100.0  # Hz, true-state rows in the result file
 COUNTER_REPORT_US = 10_000_000  # simulated µs between error-counter STATUSTEXTs
 MAX_LAG = 0.2  # s: real time more than this late re-anchors the clock instead of bursting
-PEER_EXPIRY = 5.0  # s (wall): a UDP peer silent this long stops receiving (one always stays)
 LANDED_AFTER = 0.5  # s airborne before a touchdown counts as a landing (not a bounce)
 TEMPERATURE = 20.0  # °C, HIL_SENSOR / HIGHRES_IMU temperature
 
@@ -96,231 +94,6 @@ _STREAMS = {
 _FIXED = (M.MAVLINK_MSG_ID_HIL_SENSOR, M.MAVLINK_MSG_ID_HIL_GPS)
 
 
-# --- the link ---------------------------------------------------------------------------------
-
-
-class _Datagrams:
-    """A UDP link: one datagram holds whole packets.
-
-    For a server socket (``udpin:``/``udp:``) the peers are the addresses that sent a valid
-    HEARTBEAT (pymavlink's own client list would add any sender of garbage); replies also go to
-    the sender of the request.  For ``udpout:`` the peer is the fixed destination.
-    """
-
-    datagram = True
-
-    def __init__(self, conn, server: bool):
-        self.sock = conn.port
-        self.server = server
-        self.talks_first = not server
-        self.sock.setblocking(True)  # sends may block briefly rather than drop; reads don't wait
-        try:
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-        except OSError:
-            pass
-        self.peers: dict[tuple, float] = {}
-        if not server:
-            host, port = conn.destination_addr
-            self.peers[(socket.gethostbyname(host), port)] = math.inf
-        self.send_errors = 0
-
-    def fileno(self) -> int:
-        return self.sock.fileno()
-
-    def read(self, limit: int = 256) -> list:
-        out = []
-        recv = self.sock.recvfrom
-        for _ in range(limit):
-            try:
-                out.append(recv(65535, socket.MSG_DONTWAIT))
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:  # ECONNREFUSED after sending to a closed port, and the like
-                break
-        return out
-
-    def send(self, buf) -> None:
-        sendto = self.sock.sendto
-        for addr in self.peers:
-            try:
-                sendto(buf, addr)
-            except OSError:
-                self.send_errors += 1
-
-    def reply(self, buf, addr) -> None:
-        self.send(buf)
-        if addr is not None and addr not in self.peers:
-            try:
-                self.sock.sendto(buf, addr)
-            except OSError:
-                self.send_errors += 1
-
-    def heard(self, addr) -> None:
-        """A valid HEARTBEAT came from ``addr``."""
-        if self.server and addr is not None:
-            if addr not in self.peers:
-                self.expire()
-            self.peers[addr] = time.monotonic()
-
-    def expire(self) -> None:
-        if not self.server or len(self.peers) < 2:
-            return
-        now = time.monotonic()
-        newest = max(self.peers, key=self.peers.get)
-        for addr, seen in list(self.peers.items()):
-            if addr != newest and now - seen > PEER_EXPIRY:
-                del self.peers[addr]
-
-    def close(self) -> None:
-        pass
-
-
-class _Stream:
-    """A byte-stream link: TCP server (one client at a time), TCP client, or serial port."""
-
-    datagram = False
-
-    def __init__(self, conn, kind: str):
-        self.conn, self.kind = conn, kind
-        self.talks_first = kind != "tcpin"
-        self.sock = None
-        self.lost = False  # set when the connection closed (the parser must start afresh)
-        if kind == "tcp":
-            self._attach(conn.port)
-        self.send_errors = 0
-
-    def _attach(self, sock) -> None:
-        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sock.setblocking(False)
-        self.sock = sock
-
-    def fileno(self) -> int:
-        if self.kind == "serial":
-            return self.conn.port.fileno()
-        if self.sock is not None:
-            return self.sock.fileno()
-        if self.kind == "tcp":
-            raise ValueError("TCP connection closed")  # _wait_io sleeps instead
-        return self.conn.listen.fileno()
-
-    def read(self, limit: int = 64) -> list:
-        if self.kind == "serial":
-            data = self.conn.port.read(65536)
-            return [(data, None)] if data else []
-        if self.sock is None:
-            if self.kind != "tcpin":
-                return []
-            try:
-                sock, _ = self.conn.listen.accept()
-            except OSError:
-                return []
-            self._attach(sock)
-        out = []
-        for _ in range(limit):
-            try:
-                data = self.sock.recv(65536, socket.MSG_DONTWAIT)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError:
-                data = b""
-            if not data:
-                self._drop()
-                break
-            out.append((data, None))
-        return out
-
-    def _drop(self) -> None:
-        try:
-            self.sock.close()
-        except OSError:
-            pass
-        self.sock = None
-        self.lost = True
-
-    def send(self, buf) -> None:
-        if self.kind == "serial":
-            self.conn.write(buf)
-            return
-        if self.sock is None:
-            return
-        try:
-            _send_all(self.sock, buf)
-        except OSError:
-            self.send_errors += 1
-            self._drop()
-
-    def reply(self, buf, addr) -> None:
-        self.send(buf)
-
-    def heard(self, addr) -> None:
-        pass
-
-    def expire(self) -> None:
-        pass
-
-    def close(self) -> None:
-        if self.sock is not None and self.kind == "tcpin":
-            try:
-                self.sock.close()
-            except OSError:
-                pass
-
-
-def _send_all(sock, buf, timeout: float = 2.0) -> None:
-    """Write all of ``buf`` to a non-blocking stream socket, waiting up to ``timeout`` s for room
-    (TimeoutError after that: a peer that does not read is dropped)."""
-    view = memoryview(buf)
-    deadline = None
-    while view:
-        try:
-            view = view[sock.send(view):]
-        except (BlockingIOError, InterruptedError):
-            now = time.monotonic()
-            if deadline is None:
-                deadline = now + timeout
-            elif now > deadline:
-                raise TimeoutError("peer does not read") from None
-            select.select([], [sock], [], 0.1)
-
-
-def _open(url: str, sysid: int, baud: int):
-    """The pymavlink connection and our transport over it."""
-    if url.startswith(("udpin:", "udp:")):
-        kind = "udpin"
-    elif url.startswith("udpout:"):
-        kind = "udpout"
-    elif url.startswith("tcpin:"):
-        kind = "tcpin"
-    elif url.startswith("tcp:"):
-        kind = "tcp"
-    else:
-        device = url.split(",")[0]
-        try:
-            is_serial = stat.S_ISCHR(os.stat(device).st_mode)
-        except OSError:
-            is_serial = False
-        if not is_serial:
-            raise UsageError(f"--connect {url}: not udpin:/udpout:/udp:/tcpin:/tcp:HOST:PORT "
-                             "or a serial device")
-        kind = "serial"
-    if kind != "serial":
-        hostport = url.split(":", 1)[1]
-        host, _, port = hostport.rpartition(":")
-        if not host or not port.isdigit() or not 0 <= int(port) <= 65535:
-            raise UsageError(f"--connect {url}: expected HOST:PORT after the scheme")
-    from pymavlink import mavutil
-
-    try:
-        conn = mavutil.mavlink_connection(url, source_system=sysid, source_component=1,
-                                          dialect="common", baud=baud, retries=3)
-    except Exception as exc:  # OSError (address in use, refused), serial errors
-        raise UsageError(f"--connect {url}: {exc}") from None
-    conn.mav.robust_parsing = True
-    if kind in ("udpin", "udpout"):
-        return conn, _Datagrams(conn, server=kind == "udpin")
-    return conn, _Stream(conn, kind)
-
-
 # --- parameters ---------------------------------------------------------------------------------
 
 
@@ -339,13 +112,13 @@ class _Param:
 class PlantServer:
     """One plant on one MAVLink connection; :meth:`run` until signalled or ``duration``."""
 
-    def __init__(self, plant, conn, transport, *, sysid: int = 1, protocol: str = "mavlink",
+    def __init__(self, plant, transport, *, sysid: int = 1, protocol: str = "mavlink",
                  lockstep: bool = True, control_rate: float | None = None,
                  actuator_timeout: float = 0.5, home=DEFAULT_HOME, duration: float | None = None,
                  armed: bool = False, noise_scale: float = 1.0, seed: int = 0,
                  out=sys.stderr):
-        self.plant, self.conn, self.link = plant, conn, transport
-        self.mav = conn.mav
+        self.plant, self.link = plant, transport
+        self.mav = link.make_mav(sysid, 1)
         self.sysid, self.protocol, self.lockstep = sysid, protocol, lockstep
         self.px4 = protocol == "px4-sim"
         self.home = home
@@ -624,13 +397,6 @@ class PlantServer:
 
     # -- receiving -------------------------------------------------------------------------------
 
-    def _reset_parser(self) -> None:
-        mav = self.mav
-        mav.buf = bytearray()
-        mav.buf_index = 0
-        mav.expected_length = M.HEADER_LEN_V1 + 2
-        mav.have_prefix_error = False
-
     def _receive(self) -> None:
         """Read what is there (non-blocking) and handle every message of it, in order."""
         chunks = self.link.read()
@@ -640,18 +406,18 @@ class PlantServer:
                 msgs = mav.parse_buffer(data)
             except Exception:  # pymavlink should not raise with robust parsing; count if it does
                 self.bad_packets += 1
-                self._reset_parser()
+                reset_parser(mav)
                 continue
             if self.link.datagram and mav.buf_len():
                 # A datagram ends with a packet cut short: drop it, the next datagram starts afresh.
                 self.bad_packets += 1
-                self._reset_parser()
+                reset_parser(mav)
             if msgs:
                 for m in msgs:
                     self._dispatch(m, addr)
         if not self.link.datagram and self.link.lost:  # a new connection starts a new stream
             self.link.lost = False
-            self._reset_parser()
+            reset_parser(mav)
 
     def _dispatch(self, m, addr) -> None:
         handler = self._handlers.get(m.get_msgId())
@@ -807,19 +573,19 @@ class PlantServer:
     def _on_param_read(self, m, addr) -> None:
         if not self._for_us(m):
             return
-        i = m.param_index if m.param_index >= 0 else self._param_index.get(_name(m.param_id))
+        i = m.param_index if m.param_index >= 0 else self._param_index.get(param_name(m.param_id))
         if i is not None and 0 <= i < len(self.params):
             self._reply(self._param_value(i), addr)
 
     def _on_param_set(self, m, addr) -> None:
         if not self._for_us(m):
             return
-        i = self._param_index.get(_name(m.param_id))
+        i = self._param_index.get(param_name(m.param_id))
         if i is None:
             return
         value = m.param_value
         if not math.isfinite(value):
-            raise link.LinkError(f"PARAM_SET {_name(m.param_id)} = {value!r}")
+            raise link.LinkError(f"PARAM_SET {param_name(m.param_id)} = {value!r}")
         p = self.params[i]
         if p.set is not None and p.lo <= value <= p.hi:
             p.set(value)
@@ -863,9 +629,11 @@ class PlantServer:
 
     def _wait_io(self, timeout: float) -> None:
         """Block until input, a signal or ``timeout`` s; handle whatever arrived."""
+        fd = self.link.fileno()  # None: a TCP client link that lost its connection
         try:
-            ready, _, _ = select.select([self.link.fileno(), self._wake_r], [], [],
-                                        max(timeout, 0.0))
+            if fd is None:
+                raise ValueError("not connected")
+            ready, _, _ = select.select([fd, self._wake_r], [], [], max(timeout, 0.0))
         except (OSError, ValueError):
             ready = []
             time.sleep(min(max(timeout, 0.0), 0.01))
@@ -1036,12 +804,6 @@ class PlantServer:
                 f"{'on the ground' if self.plant.on_ground else 'in the air'}")
 
 
-def _name(param_id) -> str:
-    if isinstance(param_id, bytes):
-        param_id = param_id.decode("ascii", "replace")
-    return param_id.split("\x00", 1)[0]
-
-
 def write_result(path: str, data: dict) -> None:
     """numpy savez to ``path`` atomically (a temporary file in the same folder, then rename)."""
     tmp = f"{path}.tmp{os.getpid()}"
@@ -1147,8 +909,9 @@ def run_plant(args) -> int:
             raise UsageError(f"--control-rate {args.control_rate:g}: px4-sim answers every "
                              f"HIL_SENSOR ({imu_rate:g} Hz)")
     url = args.connect or DEFAULT_CONNECT[args.protocol]
-    conn, transport = _open(url, args.sysid, args.baud)
-    server = PlantServer(plant, conn, transport, sysid=args.sysid, protocol=args.protocol,
+    transport = open_link(url, baud=args.baud, peers="heartbeat", blocking_send=True,
+                          connect_tries=3)
+    server = PlantServer(plant, transport, sysid=args.sysid, protocol=args.protocol,
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,
                          armed=scenario.initial.motors == "hover", noise_scale=args.noise,
@@ -1185,8 +948,4 @@ def serve(server: PlantServer, url: str, result: str | None) -> int:
         finally:
             print(server.summary(), file=server.out, flush=True)
             server.link.close()
-            try:
-                server.conn.close()
-            except Exception:
-                pass
     return 0
