@@ -59,13 +59,13 @@ import math
 import os
 import select
 import signal
-import socket
 import sys
 import time
 import traceback
 
 from eigenquad import link
 from eigenquad.config import UsageError
+from eigenquad.transport import Link, open_link, param_name, reset_parser
 
 mavlink = link.mavlink
 
@@ -168,220 +168,6 @@ def with_param(config, p: Param, value: float):
     return dataclasses.replace(config, **{p.section: section})
 
 
-# --- transports --------------------------------------------------------------------------------
-
-class Transport:
-    """One MAVLink byte link from a pymavlink-style URL: ``udpout:H:P``, ``udpin:H:P``,
-    ``tcp:H:P`` (client, reconnecting), ``tcpin:H:P`` (server, one client) or a serial device.
-
-    ``read()`` returns every chunk available now as ``(bytes, address)``; datagram links (UDP)
-    carry whole packets per chunk, stream links (TCP, serial) do not.
-    """
-
-    def __init__(self, url: str, baud: int = 57600, report=print):
-        self.url, self.report = url, report
-        self.sock: socket.socket | None = None
-        self.listener: socket.socket | None = None
-        self.serial = None
-        self.peer = None  # where udpin answers: the last address a vehicle message came from
-        self.next_connect = 0.0
-        self.waiting_reported = False
-        self.generation = 0  # bumps on every (re)connection of a stream link
-        kind, _, rest = url.partition(":")
-        known = ("udpout", "udpin", "udp", "tcp", "tcpin")
-        self.kind = kind if rest and kind in known else "serial"
-        if self.kind == "udp":
-            self.kind = "udpin"
-        self.datagram = self.kind in ("udpout", "udpin")
-        if self.kind == "serial":
-            self._open_serial(url, baud)
-            return
-        host, _, port = rest.rpartition(":")
-        try:
-            self.address = (host or "127.0.0.1", int(port))
-        except ValueError:
-            raise ValueError(f"{url!r}: expected {kind}:HOST:PORT") from None
-        if self.kind in ("udpout", "tcp"):
-            try:
-                self.address = (socket.gethostbyname(self.address[0]), self.address[1])
-            except OSError as exc:
-                raise ValueError(f"{url!r}: {exc}") from None
-        if self.datagram:
-            self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            try:  # room for bursts (the kernel caps it at net.core.rmem_max)
-                self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-            except OSError:
-                pass
-        if self.kind == "udpout":
-            local = "127.0.0.1" if self.address[0] in ("127.0.0.1", "localhost") else ""
-            self.sock.bind((local, 0))
-            self.sock.setblocking(False)
-            self.peer = self.address
-        elif self.kind == "udpin":
-            self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.sock.bind(self.address)
-            self.sock.setblocking(False)
-        elif self.kind == "tcpin":
-            self.listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            self.listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.listener.bind(self.address)
-            self.listener.listen(1)
-            self.listener.setblocking(False)
-
-    def _open_serial(self, device: str, baud: int) -> None:
-        from pymavlink import mavutil
-
-        try:
-            self.serial = mavutil.mavlink_connection(device, baud=baud, dialect="common")
-        except Exception as exc:
-            raise ValueError(f"{device!r}: cannot open: {exc}") from None
-        port = getattr(self.serial, "port", None)
-        if port is not None and hasattr(port, "timeout"):
-            port.timeout = 0
-
-    @property
-    def local(self) -> str:
-        """The local address, ``host:port`` (the fuzz tests aim at it)."""
-        for s in (self.sock, self.listener):
-            if s is not None:
-                try:
-                    host, port = s.getsockname()[:2]
-                    return f"{host}:{port}"
-                except OSError:
-                    pass
-        return self.url
-
-    def fileno(self):
-        """What to select on now, or None (a stream link not connected yet)."""
-        if self.serial is not None:
-            return self.serial.fd
-        if self.sock is not None:
-            return self.sock
-        return self.listener
-
-    def poll(self, now: float) -> None:
-        """Connect a TCP client link when it is down (every 0.5 s)."""
-        if self.kind != "tcp" or self.sock is not None or now < self.next_connect:
-            return
-        self.next_connect = now + 0.5
-        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        s.settimeout(0.5)
-        try:
-            s.connect(self.address)
-        except OSError as exc:
-            s.close()
-            if not self.waiting_reported:
-                self.report(f"waiting for {self.url} ({exc.strerror or exc})")
-                self.waiting_reported = True
-            return
-        s.setblocking(False)
-        s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        self.sock = s
-        self.generation += 1
-        self.waiting_reported = False
-        self.report(f"connected to {self.url}")
-
-    def _drop(self, why: str) -> None:
-        if self.sock is not None:
-            try:
-                self.sock.close()
-            except OSError:
-                pass
-        self.sock = None
-        self.report(f"{self.url}: {why}")
-
-    def read(self) -> list:
-        """Every chunk available now, as (bytes, address)."""
-        out = []
-        if self.serial is not None:
-            try:
-                data = self.serial.recv(4096)
-            except Exception:
-                return out
-            if data:
-                out.append((bytes(data), None))
-            return out
-        if self.listener is not None and self.sock is None:
-            try:
-                conn, addr = self.listener.accept()
-            except OSError:
-                return out
-            conn.setblocking(False)
-            conn.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self.sock, self.peer = conn, addr
-            self.generation += 1
-            self.report(f"{self.url}: client {addr[0]}:{addr[1]}")
-            return out
-        s = self.sock
-        if s is None:
-            return out
-        if self.datagram:
-            while True:
-                try:
-                    data, addr = s.recvfrom(65535)
-                except (BlockingIOError, InterruptedError):
-                    break
-                except OSError:  # e.g. ICMP port unreachable surfacing as ECONNREFUSED
-                    break
-                out.append((data, addr))
-            return out
-        while True:
-            try:
-                data = s.recv(65536)
-            except (BlockingIOError, InterruptedError):
-                break
-            except OSError as exc:
-                self._drop(f"connection lost ({exc.strerror or exc})")
-                break
-            if not data:
-                self._drop("connection closed by the peer")
-                break
-            out.append((data, self.peer))
-        return out
-
-    def send(self, buf: bytes) -> bool:
-        try:
-            if self.serial is not None:
-                self.serial.write(buf)
-            elif self.datagram:
-                if self.peer is None:
-                    return False
-                self.sock.sendto(buf, self.peer)
-            elif self.sock is not None:
-                self.sock.sendall(buf)
-            else:
-                return False
-        except (BlockingIOError, InterruptedError):
-            return False
-        except OSError as exc:
-            if not self.datagram and self.serial is None:
-                self._drop(f"send failed ({exc.strerror or exc})")
-            return False
-        return True
-
-    def close(self) -> None:
-        for s in (self.sock, self.listener):
-            if s is not None:
-                try:
-                    s.close()
-                except OSError:
-                    pass
-        if self.serial is not None:
-            try:
-                self.serial.close()
-            except Exception:
-                pass
-        self.sock = self.listener = self.serial = None
-
-
-def _reset_parser(mav) -> None:
-    """Forget a partial packet (UDP: a datagram never continues in the next one)."""
-    mav.buf = bytearray()
-    mav.buf_index = 0
-    mav.expected_length = mavlink.HEADER_LEN_V1 + 2
-    mav.have_prefix_error = False
-
-
 # --- one flight --------------------------------------------------------------------------------
 
 class Flight:
@@ -431,11 +217,12 @@ class Node:
         # Component 191 on both protocols (PX4 itself sends from component 1, which a simulator
         # sharing system id 1 and component 1 could take for its own echo).
         self.mav = link.make_mav(COMPANION_SYSTEM, COMPANION_COMPONENT)
-        self.vehicle = Transport(args.connect, args.baud, self.report)
+        self.vehicle = open_link(args.connect, baud=args.baud, peers="last", report=self.report)
         self.vehicle.parser = link.make_mav(255, 0)
         self.gcs = None
         if args.gcs:
-            self.gcs = Transport(args.gcs, args.baud, self.report)
+            self.gcs = open_link(args.gcs, baud=args.baud, peers="last", report=self.report,
+                                 option="--gcs")
             self.gcs.parser = link.make_mav(255, 0)
         self.tlog = link.TlogWriter(args.log, self.mav) if args.log else None
         self.log_time = 0.0  # s, time_usec of the latest HIL_SENSOR: the tlog's clock
@@ -615,7 +402,7 @@ class Node:
                 and now - f.finish_wall > PX4_END_WALL):
             self.exit_code = 0
 
-    def _chunk(self, t: Transport, data: bytes, addr) -> None:
+    def _chunk(self, t: Link, data: bytes, addr) -> None:
         parser = t.parser
         if t.datagram:
             n = len(data)
@@ -637,12 +424,12 @@ class Node:
                     self.once(f"error:{type(exc).__name__}",
                               f"error handling {m.get_type()}: {exc!r}\n{traceback.format_exc()}")
                 return
-            _reset_parser(parser)
+            reset_parser(parser)
         try:
             m = parser.parse_char(data)
         except Exception:
             self.bad_packets += 1
-            _reset_parser(parser)
+            reset_parser(parser)
             return
         while m is not None:
             try:
@@ -660,7 +447,7 @@ class Node:
                 m = parser.parse_char(b"")
             except Exception:
                 self.bad_packets += 1
-                _reset_parser(parser)
+                reset_parser(parser)
                 return
 
     # -- messages from the vehicle link ----------------------------------------------------------
@@ -723,7 +510,7 @@ class Node:
         if target[0] in (0, COMPANION_SYSTEM) or mine:
             self._addressed(m, self.gcs)
 
-    def _addressed(self, m, reply_to: Transport) -> None:
+    def _addressed(self, m, reply_to: Link) -> None:
         """Parameter and command messages addressed to the companion."""
         mid = m.get_msgId()
         if mid not in (_ID_PARAM_REQUEST_LIST, _ID_PARAM_REQUEST_READ, _ID_PARAM_SET,
@@ -747,25 +534,25 @@ class Node:
         elif mid == _ID_PARAM_REQUEST_READ:
             index = m.param_index
             if index < 0:
-                index = PARAM_INDEX.get(_param_name(m.param_id), -1)
+                index = PARAM_INDEX.get(param_name(m.param_id), -1)
             if 0 <= index < len(PARAMS):
                 self._param_value(index, reply_to)
             elif component == me:
                 self._statustext(mavlink.MAV_SEVERITY_WARNING,
-                                 f"no parameter {_param_name(m.param_id)!r}")
+                                 f"no parameter {param_name(m.param_id)!r}")
         else:
             self._param_set(m, reply_to)
 
     # -- parameters -----------------------------------------------------------------------------
 
-    def _param_value(self, index: int, to: Transport) -> None:
+    def _param_value(self, index: int, to: Link) -> None:
         p = PARAMS[index]
         self._send(mavlink.MAVLink_param_value_message(
             p.name.encode(), param_value(self.config, p), mavlink.MAV_PARAM_TYPE_REAL32,
             len(PARAMS), index), to)
 
-    def _param_set(self, m, to: Transport) -> None:
-        name = _param_name(m.param_id)
+    def _param_set(self, m, to: Link) -> None:
+        name = param_name(m.param_id)
         index = PARAM_INDEX.get(name)
         if index is None:
             if m.target_component != 0:
@@ -794,7 +581,7 @@ class Node:
 
     # -- commands -------------------------------------------------------------------------------
 
-    def _command(self, m, to: Transport) -> None:
+    def _command(self, m, to: Link) -> None:
         result = mavlink.MAV_RESULT_UNSUPPORTED
         if (m.command == mavlink.MAV_CMD_REQUEST_MESSAGE and m.get_msgId() == _ID_COMMAND_LONG
                 and m.param1 == _ID_HEARTBEAT):
@@ -1101,12 +888,6 @@ class Node:
             self._heartbeat()
         else:
             self._command_long(_ARM, 0.0)
-
-
-def _param_name(raw) -> str:
-    if isinstance(raw, bytes | bytearray):
-        raw = raw.decode("ascii", "replace")
-    return str(raw).split("\x00", 1)[0].strip()
 
 
 # --- command line ------------------------------------------------------------------------------
