@@ -133,8 +133,6 @@ def open_link(url: str, *, baud: int = 57600, peers: str = "heartbeat", blocking
         link = StreamLink(url, kind, address, report=report)
     except OSError as exc:  # unknown host, address in use, permission
         raise UsageError(f"{option} {url}: {exc.strerror or exc}") from None
-    except UsageError:
-        raise
     except Exception as exc:  # serial errors
         raise UsageError(f"{option} {url}: {exc}") from None
     for attempt in range(connect_tries if kind == "tcp" else 0):
@@ -322,7 +320,8 @@ class DatagramLink(Link):
             raise
         # Sends may block briefly rather than fail (blocking_send); reads never wait.
         sock.setblocking(blocking_send)
-        self.send = self._send_all_peers if learn else self._send_peer
+        if learn:  # chosen once: the send path tests nothing per call
+            self.send = self._send_all_peers
 
     def fileno(self) -> int:
         """What to select on.
@@ -357,7 +356,8 @@ class DatagramLink(Link):
         return out
 
     def send(self, buf) -> bool:
-        """Send one datagram to the peer(s).
+        """Send one datagram to :attr:`peer` (peer-learning mode: to every one of
+        :attr:`peers`).
 
         Parameters
         ----------
@@ -370,7 +370,15 @@ class DatagramLink(Link):
             False when there was nobody to send to or a send failed (counted in
             :attr:`send_errors`).
         """
-        raise NotImplementedError  # replaced per instance by _send_all_peers / _send_peer
+        peer = self.peer
+        if peer is None:
+            return False
+        try:
+            self.sock.sendto(buf, peer)
+        except OSError:
+            self.send_errors += 1
+            return False
+        return True
 
     def _send_all_peers(self, buf) -> bool:
         ok = bool(self.peers)
@@ -382,17 +390,6 @@ class DatagramLink(Link):
                 self.send_errors += 1
                 ok = False
         return ok
-
-    def _send_peer(self, buf) -> bool:
-        peer = self.peer
-        if peer is None:
-            return False
-        try:
-            self.sock.sendto(buf, peer)
-        except OSError:
-            self.send_errors += 1
-            return False
-        return True
 
     def reply(self, buf, addr) -> bool:
         """Send an answer: to the peer(s), and to the requester ``addr`` if it is not one.
