@@ -334,6 +334,9 @@ class Node:
                         if self.exit_code is not None:
                             break  # done: what comes after the disarm's ACK is not ours to log
                         self._chunk(t, data, addr)
+                    if getattr(t, "lost", False):  # a new connection starts a new byte stream
+                        t.lost = False
+                        reset_parser(t.parser)
         except KeyboardInterrupt:
             self.exit_code = 130
         finally:
