@@ -390,7 +390,7 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     start a new companion and control resumes (failsafe off, the fall arrested, hover regained)."""
     src = (ROOT / "eigenquad" / "scenarios" / "hover.toml").read_text()
     high = tmp_path / "high.toml"  # high enough to fall through a failsafe and a restart
-    high.write_text(src.replace("-10.0", "-300.0").replace("duration = 10.0", "duration = 14.0"))
+    high.write_text(src.replace("-10.0", "-300.0").replace("duration = 10.0", "duration = 20.0"))
     port = free_port()
     result = tmp_path / "r.npz"
     plant = procs(*plant_args(port, str(high), result, "--realtime"))
