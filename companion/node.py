@@ -455,13 +455,19 @@ class Node:
 
     # -- messages from the vehicle link ----------------------------------------------------------
 
-    def _vehicle_message(self, m, addr) -> None:
-        mid = m.get_msgId()
-        if mid in _BAD_IDS:
+    def _intake(self, m) -> bool:
+        """Count a bad packet, or log a good one; True for a message to handle."""
+        if m.get_msgId() in _BAD_IDS:
             self.bad_packets += 1
-            return
+            return False
         if self.tlog is not None:
             self.tlog.write_bytes(self.log_time, m.get_msgbuf())
+        return True
+
+    def _vehicle_message(self, m, addr) -> None:
+        if not self._intake(m):
+            return
+        mid = m.get_msgId()
         from_vehicle = self.px4 or (m.get_srcSystem() == VEHICLE_SYSTEM
                                     and m.get_srcComponent() == VEHICLE_COMPONENT)
         v = self.vehicle
@@ -498,12 +504,8 @@ class Node:
             self._addressed(m, self.vehicle)
 
     def _gcs_message(self, m, addr) -> None:
-        mid = m.get_msgId()
-        if mid in _BAD_IDS:
-            self.bad_packets += 1
+        if not self._intake(m):
             return
-        if self.tlog is not None:
-            self.tlog.write_bytes(self.log_time, m.get_msgbuf())
         if self.gcs.kind == "udpin" and addr is not None:
             self.gcs.peer = addr
         target = (getattr(m, "target_system", None), getattr(m, "target_component", None))
