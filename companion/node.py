@@ -159,6 +159,7 @@ PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 
 
 def param_value(config, p: Param) -> float:
+    """The value parameter p has in a controller configuration, in its MAVLink units."""
     return getattr(getattr(config, p.section), p.field) * p.scale
 
 
@@ -899,6 +900,7 @@ class Node:
 
 
 def add_parser(subparsers) -> None:
+    """Add the ``companion`` subcommand."""
     from eigenquad.cli import add_flight_options
 
     p = subparsers.add_parser(
@@ -928,6 +930,7 @@ def add_parser(subparsers) -> None:
 
 
 def run_companion(args) -> int:
+    """Run the companion node from parsed arguments; its exit status."""
     from companion.controller import ControllerConfig
     from eigenquad.scenario import load_scenario
     from mixer.airframe import load_airframe

@@ -33,6 +33,7 @@ def physics_steps_per_second(airframe, seconds: float = 1.0) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the control benchmark and print its figures; exit status 0."""
     p = argparse.ArgumentParser(prog="eigenquad bench control", description=__doc__.split("\n")[0])
     p.add_argument("--airframe", default="default", metavar="NAME|PATH")
     p.add_argument("--scenarios", default=",".join(SCENARIOS),

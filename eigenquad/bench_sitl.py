@@ -68,11 +68,13 @@ def run_pair(scenario: str, duration: float, control_rate: float, lockstep: bool
 
 
 def lockstep_factor(control_rate: float, duration: float) -> float:
+    """Lockstep real-time factor: simulated s per wall s of the plant's loop, hover scenario."""
     r = run_pair("hover", duration, control_rate, lockstep=True)
     return float(r["steps"]) / 1000.0 / float(r["wall_time"])
 
 
 def realtime_timing(duration: float) -> dict[str, float]:
+    """Real-time tick latency (median, p99) and IMU stream period statistics, in µs."""
     r = run_pair("hover", duration, 250.0, lockstep=False)
     latency = np.sort(r["latency"]) * 1e6
     gaps = np.diff(r["imu_sent"]) * 1e6
@@ -85,6 +87,7 @@ def realtime_timing(duration: float) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the SITL benchmark and print its figures; exit status 0."""
     p = argparse.ArgumentParser(prog="eigenquad bench sitl", description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=9.0,
                    help="simulated s per flight (the hover scenario lasts 10 s)")

@@ -98,6 +98,7 @@ def register(parser_function) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every registered subcommand."""
     parser = argparse.ArgumentParser(
         prog="eigenquad",
         description="Eigenaxis quadrotor control: SITL plant, companion controller, tools.")
@@ -123,6 +124,7 @@ def _load_networked() -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run ``eigenquad``; the exit status (2 for a one-line user error)."""
     _load_networked()
     args = build_parser().parse_args(argv)
     try:

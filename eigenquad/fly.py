@@ -36,6 +36,7 @@ PLANT_STOP_TIMEOUT = 10.0  # s for the plant to write its result after SIGTERM
 
 
 def add_parser(subparsers) -> None:
+    """Add the ``fly`` subcommand."""
     from eigenquad.cli import add_flight_options
 
     p = subparsers.add_parser(
@@ -145,6 +146,7 @@ class Child:
 
 
 def run_fly(args) -> int:
+    """Fly plant and companion as two processes from parsed arguments; the exit status."""
     from eigenquad.scenario import load_scenario
     from mixer.airframe import load_airframe
 

@@ -59,6 +59,8 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
         Physics steps per control tick.
     noise : bool
         Sensor noise on (default) or off.
+    config : ControllerConfig, optional
+        The controller's configuration; by default ``ControllerConfig(kind=controller)``.
     """
     config = config or ControllerConfig(kind=controller)
     plant = Plant.from_scenario(scenario, airframe, seed, rate, noise)

@@ -44,6 +44,8 @@ class Plant:
         False for noise-free sensors (tests of equilibria).
     ground : float
         NED z of the ground plane, m.
+    options : DynamicsOptions
+        Physics switches for tests (aerodynamic torques, thrust, gravity); flight uses the defaults.
     """
 
     def __init__(self, airframe: Airframe, *, rate: float = 1000.0, seed: int = 0,

@@ -820,6 +820,7 @@ def write_result(path: str, data: dict) -> None:
 
 
 def add_parser(sub) -> None:
+    """Add the ``plant`` subcommand."""
     p = sub.add_parser(
         "plant", help="run the SITL plant as a MAVLink vehicle (or PX4 simulator)",
         description="A simulated quadrotor (physics and IMU at 1 kHz) on a MAVLink 2 link: streams "
@@ -879,6 +880,7 @@ def _parse_home(text: str | None):
 
 
 def run_plant(args) -> int:
+    """Run the plant from parsed arguments; its exit status."""
     from eigenquad.scenario import load_scenario
     from mixer.airframe import load_airframe
     from sitl_plant.plant import Plant
