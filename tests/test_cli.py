@@ -126,3 +126,23 @@ def test_log_is_a_tlog_in_simulated_time(tmp_path):
     assert counts["ATTITUDE_QUATERNION"] >= 100 and counts["LOCAL_POSITION_NED"] >= 100
     assert counts["HIL_SENSOR"] == 1001  # 1 kHz IMU, t = 0 .. 1 s
     assert counts["HIL_ACTUATOR_CONTROLS"] == 1001  # every command the controller produced
+
+
+def test_bench_control_prints_figures_and_the_baseline_ratio():
+    run = eigenquad("bench", "control", "--scenarios", "yaw")
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    assert lines[0].split()[:3] == ["scenario", "controller", "airframe"]
+    assert [ln.split()[1] for ln in lines[1:3]] == ["eigenaxis", "euler"]
+    assert any(ln.startswith("closed loop, in-process:") and "steps/s" in ln for ln in lines)
+    assert any(ln.startswith("ratio closed/bare:") for ln in lines)
+
+
+def test_bench_sitl_prints_every_figure_beside_the_transport_bound():
+    run = eigenquad("bench", "sitl", "--duration", "2")
+    assert run.returncode == 0, run.stderr
+    out = run.stdout
+    for figure in ("round trips/s", "control  250 Hz:", "control 1000 Hz:",
+                   "motor command latency: median", "ratio to the bare round trip",
+                   "IMU stream: mean period"):
+        assert figure in out, out
