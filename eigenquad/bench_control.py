@@ -8,9 +8,9 @@ with the eigenaxis controller and the Euler baseline on one airframe, prints the
 
 from __future__ import annotations
 
-import argparse
 import time
 
+from eigenquad.cli import OneLineParser
 from eigenquad.metrics import evaluate, format_table
 from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
@@ -34,7 +34,7 @@ def physics_steps_per_second(airframe, seconds: float = 1.0) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the control benchmark and print its figures; exit status 0."""
-    p = argparse.ArgumentParser(prog="eigenquad bench control", description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="eigenquad bench control", description=__doc__.split("\n")[0])
     p.add_argument("--airframe", default="default", metavar="NAME|PATH")
     p.add_argument("--scenarios", default=",".join(SCENARIOS),
                    help="comma-separated scenario names or paths")

@@ -12,7 +12,6 @@
 
 from __future__ import annotations
 
-import argparse
 import os
 import subprocess
 import sys
@@ -21,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eigenquad.cli import OneLineParser
 from eigenquad.fly import free_udp_port
 from eigenquad.transport_bound import ping_pong
 
@@ -88,7 +88,7 @@ def realtime_timing(duration: float) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     """Run the SITL benchmark and print its figures; exit status 0."""
-    p = argparse.ArgumentParser(prog="eigenquad bench sitl", description=__doc__.split("\n")[0])
+    p = OneLineParser(prog="eigenquad bench sitl", description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=9.0,
                    help="simulated s per flight (the hover scenario lasts 10 s)")
     args = p.parse_args(argv)

@@ -13,6 +13,16 @@ from eigenquad.config import ConfigError, UsageError
 
 EXIT_USAGE = 2
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line (what is wrong, where to look), exit 2.
+
+    Its subcommands' parsers are of the same class (argparse makes them with ``type(self)``).
+    """
+
+    def error(self, message: str):
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _sim_parser(sub) -> None:
     p = sub.add_parser("sim", help="fly a scenario in-process (plant, controller and mixer)",
                        description="Fly a scenario with plant, estimator, controller and mixer in "
@@ -99,7 +109,7 @@ def register(parser_function) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every registered subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="eigenquad",
         description="Eigenaxis quadrotor control: SITL plant, companion controller, tools.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

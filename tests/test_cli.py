@@ -90,10 +90,11 @@ def test_bad_scenario_is_one_line_exit_2(tmp_path, case):
 
 
 def test_bad_command_line_values():
-    assert eigenquad("sim", "--seed", "abc").returncode == 2
+    _one_line_error(eigenquad("sim", "--seed", "abc"), "--seed", "abc")
+    _one_line_error(eigenquad("fly", "--controller", "pid"), "--controller", "pid")
+    _one_line_error(eigenquad("no-such-command"), "no-such-command")
     for bad in ("-5", "nan", "inf", "fast"):
-        run = eigenquad("sim", "--rate", bad)
-        assert run.returncode == 2 and "Traceback" not in run.stderr and "--rate" in run.stderr
+        _one_line_error(eigenquad("sim", "--rate", bad), "--rate")
     _one_line_error(eigenquad("sim", "--rate", "1000", "--control-rate", "300"),
                     "--control-rate")
     _one_line_error(eigenquad("sim", "--scenario", "no-such-scenario"), "no-such-scenario",
