@@ -65,6 +65,7 @@ import traceback
 
 from eigenquad import link
 from eigenquad.config import UsageError
+from eigenquad.samples import ImuSample, PositionSample
 from eigenquad.transport import Link, open_link, param_name, reset_parser
 
 mavlink = link.mavlink
@@ -99,24 +100,6 @@ _ID_PARAM_SET = mavlink.MAVLINK_MSG_ID_PARAM_SET
 _BAD_IDS = (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN)
 _ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 _ARMED_BASE_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-
-
-class ImuSample:
-    """One HIL_SENSOR in SI (what Estimator.predict reads)."""
-
-    __slots__ = ("time", "gyro", "accel", "mag")
-
-    def __init__(self, time_s, gyro, accel, mag):
-        self.time, self.gyro, self.accel, self.mag = time_s, gyro, accel, mag
-
-
-class PositionSample:
-    """One position fix in SI, NED (what Estimator.correct_position reads)."""
-
-    __slots__ = ("time", "position", "velocity", "usec")
-
-    def __init__(self, usec, time_s, position, velocity):
-        self.usec, self.time, self.position, self.velocity = usec, time_s, position, velocity
 
 
 # --- parameters --------------------------------------------------------------------------------
@@ -185,7 +168,8 @@ class Flight:
         self.mission = Mission(node.scenario)
         self.fc = FlightController(node.airframe, node.period_us * 1e-6, node.config)
         self.origin = None  # (lat, lon, alt) of the first position fix
-        self.pending: list[PositionSample] = []  # position fixes newer than the last sensor
+        # Position fixes newer than the last sensor, as (time_usec, sample).
+        self.pending: list[tuple[int, PositionSample]] = []
         self.last_fix_us: int | None = None
         self.truth = None  # latest Estimate from HIL_STATE_QUATERNION (--estimator truth)
         self.armed = False  # what we ask for (HIL_ACTUATOR_CONTROLS mode, PX4 heartbeat)
@@ -633,7 +617,7 @@ class Node:
                 return
         self.backward_run = 0
         try:
-            _, gyro, accel, mag, _ = link.decode_hil_sensor(m)
+            _, gyro, accel, mag, pressure_alt = link.decode_hil_sensor(m)
         except link.LinkError:
             self.bad_values += 1
             if tick:
@@ -658,20 +642,20 @@ class Node:
         f.sim_end = t
         if not self.truth_mode:
             est = f.estimator
-            imu = ImuSample(t, gyro, accel, mag)
+            imu = ImuSample(t, gyro, accel, mag, pressure_alt)
             pending = f.pending
             if not f.started:
                 fix = None
-                for s in pending:
-                    if s.usec <= t_us:
+                for usec, s in pending:
+                    if usec <= t_us:
                         fix = s
                 if fix is not None or self.scenario.initial.motors != "stopped":
                     self._start_estimator(imu, fix)
             if f.started:
                 est.predict(imu)
-                while pending and pending[0].usec <= t_us:
-                    s = pending.pop(0)
-                    s.time = (s.usec - f.t0_us) * 1e-6
+                while pending and pending[0][0] <= t_us:
+                    usec, s = pending.pop(0)
+                    s.time = (usec - f.t0_us) * 1e-6
                     est.correct_position(s)
         if t >= f.next_heartbeat:
             f.next_heartbeat += 1.0
@@ -706,8 +690,8 @@ class Node:
         self.restarts += 1
         self.sim_total += self.flight.sim_end
         self.flight = Flight(self)
-        self.flight.pending = sorted((s for s in self.orphans if s.usec <= t_us),
-                                     key=lambda s: s.usec)
+        self.flight.pending = sorted((fix for fix in self.orphans if fix[0] <= t_us),
+                                     key=lambda fix: fix[0])
         self.orphans = []
         self.command = None
         self.last_sensor_us = None
@@ -779,16 +763,16 @@ class Node:
             return
         if f.last_fix_us is not None and t_us <= f.last_fix_us:
             self.stale += 1
-            self.orphans = (self.orphans + [PositionSample(t_us, 0.0, (lat, lon, alt), vel)])[-8:]
+            self.orphans = (self.orphans + [(t_us, PositionSample(0.0, (lat, lon, alt), vel))])[-8:]
             return
         f.last_fix_us = t_us
-        sample = PositionSample(t_us, 0.0, self._fix_position(lat, lon, alt), vel)
+        sample = PositionSample(0.0, self._fix_position(lat, lon, alt), vel)
         if f.t0_us is not None and self.last_sensor_us is not None and \
                 t_us <= self.last_sensor_us and f.started:
             sample.time = (t_us - f.t0_us) * 1e-6
             f.estimator.correct_position(sample)  # late: correct now
         else:
-            f.pending.append(sample)
+            f.pending.append((t_us, sample))
             if len(f.pending) > 64:
                 del f.pending[0]
 

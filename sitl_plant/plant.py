@@ -13,9 +13,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from eigenquad import quaternion as quat
+from eigenquad.samples import ImuSample, PositionSample
 from mixer.airframe import Airframe
 from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, initial_state
-from sitl_plant.sensors import GaussianStream, Imu, ImuSample, PositionSample, PositionSensor
+from sitl_plant.sensors import GaussianStream, Imu, PositionSensor
 
 CRASH_SPEED = 2.0  # m/s: touching the ground faster than this is a crash
 

@@ -13,12 +13,12 @@ sample would cost more than the physics step, and drawing blocks keeps one seed 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from eigenquad import quaternion as quat
 from eigenquad.environment import EARTH_FIELD_NED
+from eigenquad.samples import ImuSample, PositionSample
 from mixer.airframe import ImuParams, PositionSensorParams
 
 
@@ -40,26 +40,6 @@ class GaussianStream:
     def vec3(self, sigma: float) -> tuple[float, float, float]:
         n = self.next
         return (sigma * n(), sigma * n(), sigma * n())
-
-
-@dataclass(frozen=True)
-class ImuSample:
-    """One IMU reading, body FRD."""
-
-    time: float  # s
-    gyro: tuple[float, float, float]  # rad/s
-    accel: tuple[float, float, float]  # m/s², specific force
-    mag: tuple[float, float, float]  # gauss
-    pressure_alt: float  # m, up
-
-
-@dataclass(frozen=True)
-class PositionSample:
-    """One position-sensor reading, NED."""
-
-    time: float  # s
-    position: tuple[float, float, float]  # m
-    velocity: tuple[float, float, float]  # m/s
 
 
 def _add(a, b):
