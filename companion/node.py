@@ -224,7 +224,9 @@ class Node:
         self.last_sensor_us: int | None = None
         self.backward_run = 0
         self.backward_last: int | None = None
-        self.orphans: list = []  # position fixes older than the flight's (a restarted plant)
+        # Position fixes older than the flight's (a restarted plant), as (time_usec, sample) with
+        # the sample's position still (lat, lon, alt).
+        self.orphans: list[tuple[int, PositionSample]] = []
         self.vehicle_armed: bool | None = None
         self.command: dict | None = None  # the COMMAND_LONG waiting for its ACK
         self.exit_code: int | None = None
@@ -690,8 +692,11 @@ class Node:
         self.restarts += 1
         self.sim_total += self.flight.sim_end
         self.flight = Flight(self)
-        self.flight.pending = sorted((fix for fix in self.orphans if fix[0] <= t_us),
-                                     key=lambda fix: fix[0])
+        # Fixes that arrived before this restart was recognised belong to the new flight; they
+        # were kept geodetic (no origin yet), and become NED relative to the new flight's origin.
+        self.flight.pending = [
+            (usec, PositionSample(0.0, self._fix_position(*geo.position), geo.velocity))
+            for usec, geo in sorted(self.orphans, key=lambda fix: fix[0]) if usec <= t_us]
         self.orphans = []
         self.command = None
         self.last_sensor_us = None
