@@ -141,8 +141,7 @@ class FlightController:
         achieved = self.mixer.allocation.forward(self.thrusts)
         self.attitude.achieved(tuple((achieved[k + 1] - self._ff[k]) / self.inertia[k]
                                      for k in range(3)))
-        return [min(max(m.command_for_thrust(t), 0.0), 1.0)
-                for m, t in zip(self.mixer.motors, self.thrusts)]
+        return self.mixer.commands_for(self.thrusts)
 
     def _moment(self, accel, rates) -> tuple[float, float, float]:
         """Body moment: I v plus feed-forward of ω × (I ω + h), the gyroscopic moments (12)."""

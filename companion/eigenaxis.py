@@ -63,7 +63,7 @@ def desired_attitude(accel, yaw: float, gravity: float,
     z_des = (-accel[0], -accel[1], gravity - accel[2])
     if z_des[0] ** 2 + z_des[1] ** 2 + z_des[2] ** 2 < 1e-12:
         z_des = _E3  # free fall commanded: any direction serves, keep level
-    q_yaw = (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
+    q_yaw = quat.from_yaw(yaw)
     q_tilt = quat.from_two_vectors(_E3, z_des)
     if composition == "tilt_yaw":
         return quat.mul(q_tilt, q_yaw)
@@ -72,7 +72,7 @@ def desired_attitude(accel, yaw: float, gravity: float,
 
 def heading_frame(accel_ned, yaw: float) -> quat.Vec3:
     """An NED vector expressed in the heading frame (NED turned by ψ about down)."""
-    return quat.rotate_inverse((math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw)), accel_ned)
+    return quat.rotate_inverse(quat.from_yaw(yaw), accel_ned)
 
 
 def desired_thrust(accel, gravity: float, mass: float, attitude: quat.Quat,

@@ -90,8 +90,7 @@ class Estimator:
         tilt = quat.from_two_vectors(down_body, (0.0, 0.0, 1.0))  # body -> level frame
         m = quat.rotate(tilt, imu.mag)
         heading = math.atan2(m[1], m[0]) - _FIELD_HEADING
-        yaw = (math.cos(-0.5 * heading), 0.0, 0.0, math.sin(-0.5 * heading))
-        self.q = quat.normalize(quat.mul(yaw, tilt))
+        self.q = quat.normalize(quat.mul(quat.from_yaw(-heading), tilt))
         self.p, self.v = list(position), [0.0, 0.0, 0.0]
         self.time = self.last_imu_time = imu.time
         self.started = True

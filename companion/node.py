@@ -64,6 +64,7 @@ import time
 import traceback
 
 from eigenquad import link
+from eigenquad import quaternion as quat
 from eigenquad.config import UsageError
 from eigenquad.samples import ImuSample, PositionSample
 from eigenquad.transport import Link, open_link, param_name, reset_parser
@@ -791,11 +792,10 @@ class Node:
         except link.LinkError:
             self.bad_values += 1
             return
-        norm = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-        if not 0.5 < norm < 1.5 or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+        if not 0.5 < quat.norm(q) < 1.5 or not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             self.bad_values += 1
             return
-        q = (q[0] / norm, q[1] / norm, q[2] / norm, q[3] / norm)
+        q = quat.normalize(q)
         f = self.flight
         if f.truth is not None and m.time_usec < f.truth[0]:
             self.stale += 1

@@ -34,9 +34,14 @@ def conj(q: Quat) -> Quat:
     return (q[0], -q[1], -q[2], -q[3])
 
 
+def norm(q: Quat) -> float:
+    """Euclidean norm |q| (1 for a rotation)."""
+    return math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+
+
 def normalize(q: Quat) -> Quat:
     """Scale to unit norm; the identity for a zero or non-finite quaternion."""
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    n = norm(q)
     if not n > 0.0 or not math.isfinite(n):
         return IDENTITY
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
@@ -95,6 +100,11 @@ def as_rotation_vector(q: Quat) -> Vec3:
         return (2.0 * x, 2.0 * y, 2.0 * z)
     k = 2.0 * math.atan2(s, w) / s
     return (k * x, k * y, k * z)
+
+
+def from_yaw(yaw: float) -> Quat:
+    """Rotation by yaw (rad) about NED down: ``from_euler(0, 0, yaw)`` at a third of the cost."""
+    return (math.cos(0.5 * yaw), 0.0, 0.0, math.sin(0.5 * yaw))
 
 
 def from_euler(roll: float, pitch: float, yaw: float) -> Quat:

@@ -167,5 +167,8 @@ class Mixer:
 
     def commands(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
         """Motor commands in 0..1 for collective thrust (N) and body moments (N m)."""
-        t = self.allocation.thrusts(thrust, mx, my, mz)
-        return [min(max(m.command_for_thrust(ti), 0.0), 1.0) for m, ti in zip(self.motors, t)]
+        return self.commands_for(self.allocation.thrusts(thrust, mx, my, mz))
+
+    def commands_for(self, thrusts) -> list[float]:
+        """Motor commands in 0..1 that hold the given rotor thrusts (N) at steady state."""
+        return [min(max(m.command_for_thrust(t), 0.0), 1.0) for m, t in zip(self.motors, thrusts)]

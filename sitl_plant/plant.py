@@ -147,7 +147,7 @@ class Plant:
         s[3:6] = [0.0, 0.0, 0.0]
         s[10:13] = [0.0, 0.0, 0.0]
         _, _, yaw = quat.as_euler((s[6], s[7], s[8], s[9]))
-        s[6:10] = list(quat.from_euler(0.0, 0.0, yaw))
+        s[6:10] = list(quat.from_yaw(yaw))
 
     # -- what the vehicle knows about itself ----------------------------------------------------
 
