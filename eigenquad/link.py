@@ -192,6 +192,12 @@ def _check_type(msg: mavlink.MAVLink_message, msg_id: int, name: str) -> None:
 # --- encoders: SI to message objects ------------------------------------------------------------
 
 
+def _imu_fields(gyro, accel, mag, abs_pressure_hpa, pressure_alt_m, temperature_c) -> tuple:
+    """The IMU fields HIL_SENSOR and HIGHRES_IMU share, in their wire order (diff_pressure 0)."""
+    return (accel[0], accel[1], accel[2], gyro[0], gyro[1], gyro[2], mag[0], mag[1], mag[2],
+            abs_pressure_hpa, 0.0, pressure_alt_m, temperature_c)
+
+
 def hil_sensor(
     time_s: float,
     gyro: Vec3,
@@ -210,14 +216,10 @@ def hil_sensor(
     ``temperature_c`` °C; ``time_s`` simulated seconds (to ``time_usec``).  ``imu_id`` 0 is the
     primary IMU (PX4 keys lockstep on it).  diff_pressure is 0.
     """
-    return _HilSensor(
-        _usec(time_s),
-        accel[0], accel[1], accel[2],
-        gyro[0], gyro[1], gyro[2],
-        mag[0], mag[1], mag[2],
-        abs_pressure_hpa, 0.0, pressure_alt_m, temperature_c,
-        fields_updated, imu_id,
-    )  # fmt: skip
+    return _HilSensor(_usec(time_s),
+                      *_imu_fields(gyro, accel, mag, abs_pressure_hpa, pressure_alt_m,
+                                   temperature_c),
+                      fields_updated, imu_id)
 
 
 def hil_gps(
@@ -381,14 +383,10 @@ def highres_imu(
     temperature_c: float,
 ) -> mavlink.MAVLink_highres_imu_message:
     """HIGHRES_IMU (105), units and frames as :func:`hil_sensor` (all fields flagged updated)."""
-    return _HighresImu(
-        _usec(time_s),
-        accel[0], accel[1], accel[2],
-        gyro[0], gyro[1], gyro[2],
-        mag[0], mag[1], mag[2],
-        abs_pressure_hpa, 0.0, pressure_alt_m, temperature_c,
-        ALL_SENSOR_FIELDS, 0,
-    )  # fmt: skip
+    return _HighresImu(_usec(time_s),
+                       *_imu_fields(gyro, accel, mag, abs_pressure_hpa, pressure_alt_m,
+                                    temperature_c),
+                       ALL_SENSOR_FIELDS, 0)
 
 
 def heartbeat(

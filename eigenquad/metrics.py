@@ -35,6 +35,10 @@ def _stays_within(t: np.ndarray, err: np.ndarray, band: float, t0: float) -> flo
     return float(t[last + 1] - t0) if last + 1 < len(t) else math.nan
 
 
+# Array forms of eigenquad.quaternion's angle_between, as_euler (yaw) and the tilt: a flight's
+# figures are computed over all its rows at once, where the scalar functions would loop.
+
+
 def _angles(attitude: np.ndarray, target) -> np.ndarray:
     w = np.abs(attitude @ np.asarray(target, dtype=float))
     return 2.0 * np.arccos(np.minimum(w, 1.0))
