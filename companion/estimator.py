@@ -11,7 +11,9 @@ A velocity-aided complementary filter, the kind a flight controller runs without
   ``δ⊥ ≈ f_ned × ν̇_v / |f|²``.  Unlike "the accelerometer points down", this holds while the
   vehicle accelerates, which a quadrotor's accelerometer alone cannot tell from tilt.
 - The magnetometer corrects heading only (its horizontal projection), so a disturbed field cannot
-  tilt the estimate.
+  tilt the estimate.  That projection points to magnetic north;
+  :meth:`Estimator.set_declination` (the world magnetic model's declination at the position fix,
+  as PX4's EKF2 takes it) makes the heading refer to true north.
 - The gyro bias is the integral of the corrections (Mahony's integral term).
 
 The estimator never sees the plant's state: it is built from sensor samples, and starts either from
@@ -27,9 +29,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from eigenquad import quaternion as quat
-from eigenquad.environment import EARTH_FIELD_NED
-
-_FIELD_HEADING = math.atan2(EARTH_FIELD_NED[1], EARTH_FIELD_NED[0])
 
 
 @dataclass(frozen=True)
@@ -71,9 +70,21 @@ class Estimator:
         self.last_imu_time: float | None = None
         self.last_position_time: float | None = None
         self.started = False
+        self.field_heading = 0.0  # rad: true heading of the horizontal field (the declination)
         self._correction = (0.0, 0.0, 0.0)  # NED rotation rate from the last aiding, rad/s
         self._p_rate = [0.0, 0.0, 0.0]  # position correction rate, m/s
         self._v_rate = [0.0, 0.0, 0.0]  # velocity correction rate, m/s²
+
+    def set_declination(self, declination: float) -> None:
+        """Refer the magnetometer's heading to true north from now on.
+
+        Parameters
+        ----------
+        declination : float
+            The field's declination at the vehicle, rad, east positive (magnetic north is this
+            far clockwise from true north): :class:`eigenquad.environment.DeclinationCache`.
+        """
+        self.field_heading = declination
 
     # -- start ----------------------------------------------------------------------------------
 
@@ -89,7 +100,7 @@ class Estimator:
         down_body = (-imu.accel[0], -imu.accel[1], -imu.accel[2])  # gravity direction, body
         tilt = quat.from_two_vectors(down_body, (0.0, 0.0, 1.0))  # body -> level frame
         m = quat.rotate(tilt, imu.mag)
-        heading = math.atan2(m[1], m[0]) - _FIELD_HEADING
+        heading = math.atan2(m[1], m[0]) - self.field_heading
         self.q = quat.normalize(quat.mul(quat.from_yaw(-heading), tilt))
         self.p, self.v = list(position), [0.0, 0.0, 0.0]
         self.time = self.last_imu_time = imu.time
@@ -138,7 +149,7 @@ class Estimator:
         # Aiding (tilt, as a rate) and heading corrections, applied as one small rotation.
         c = self._correction
         m = quat.rotate(self.q, imu.mag)
-        heading = math.remainder(math.atan2(m[1], m[0]) - _FIELD_HEADING, 2.0 * math.pi)
+        heading = math.remainder(math.atan2(m[1], m[0]) - self.field_heading, 2.0 * math.pi)
         self._correct((c[0] * dt, c[1] * dt, c[2] * dt - heading * dt / self.gains.heading_time))
 
     # -- corrections ----------------------------------------------------------------------------

@@ -4,6 +4,9 @@ A scenario TOML file holds the initial state of the vehicle and a list of set-po
 its time ``t`` until the next one.  :func:`load_scenario` reads and checks it; everything else takes
 the frozen :class:`Scenario` it returns.  Angles are degrees in the file and radians (or unit
 quaternions, scalar first) inside.  See ``eigenquad/scenarios/*.toml`` for every key with its unit.
+The optional ``home = [lat, lon, alt]`` (degrees, degrees, metres MSL) places the NED origin on the
+Earth: the magnetic field (and so the declination) both processes assume is the world magnetic
+model's there (:mod:`eigenquad.environment`); without it, PX4 SITL's default home.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import numpy
 
 from eigenquad import quaternion
 from eigenquad.config import ConfigError, Table, read_toml, resolve
+from eigenquad.environment import DEFAULT_HOME
 
 Quat = quaternion.Quat
 Vec3 = quaternion.Vec3
@@ -88,6 +92,7 @@ class Scenario:
     initial: InitialState
     setpoints: tuple[Setpoint, ...]  # times non-decreasing, the first at t <= 0
     source: str  # the file it was read from
+    home: tuple[float, float, float] = DEFAULT_HOME  # deg lat, deg lon, m MSL of the NED origin
 
     def setpoint_at(self, t: float) -> Setpoint:
         """The set-point in force at time ``t`` (s).
@@ -114,6 +119,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         raise top.error("name", "must not be empty")
     duration = top.number("duration", positive=True)
     ground = top.number("ground", 0.0)
+    home = _home(top)
     initial_table = top.table("initial")
     initial = _initial(initial_table, ground)
     initial_table.done()
@@ -123,7 +129,20 @@ def load_scenario(name_or_path: str) -> Scenario:
         table.done()
         _check_time(table, setpoints, i, duration)
     top.done()
-    return Scenario(name, duration, ground, initial, tuple(setpoints), str(path))
+    return Scenario(name, duration, ground, initial, tuple(setpoints), str(path), home)
+
+
+def _home(top: Table) -> tuple[float, float, float]:
+    """``home = [lat, lon, alt]``: degrees north, degrees east, metres MSL."""
+    lat, lon, alt = top.vector("home", 3, DEFAULT_HOME)
+    if not -90.0 <= lat <= 90.0:
+        raise top.error("home", f"latitude {lat:g} deg is outside -90..90")
+    if not -180.0 <= lon <= 180.0:
+        raise top.error("home", f"longitude {lon:g} deg is outside -180..180")
+    if not -1000.0 <= alt <= 850e3:
+        raise top.error("home", f"altitude {alt:g} m is outside the magnetic model's "
+                                "-1000 m..850 km")
+    return lat, lon, alt
 
 
 def _initial(table: Table, ground: float) -> InitialState:

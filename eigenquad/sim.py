@@ -18,6 +18,7 @@ from companion.controller import ControllerConfig, FlightController
 from companion.estimator import Estimator
 from companion.mission import Mission
 from eigenquad import link
+from eigenquad.environment import DeclinationCache
 from eigenquad.scenario import Scenario
 from mixer.airframe import Airframe
 from sitl_plant.plant import Plant
@@ -67,6 +68,7 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
     dt_control = control_every / rate
     fc = FlightController(airframe, dt_control, config)
     estimator = Estimator(airframe.gravity)
+    declination = DeclinationCache()  # the model at the fix: the scenario's home + the NED fix
     mission = Mission(scenario)
     flight = Flight(scenario, airframe, config.kind)
     writer = _LogWriter(log) if log else None
@@ -81,6 +83,9 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
             t = plant.time
             imu = plant.sample_imu() if plant.imu_due else None
             pos = plant.sample_position() if plant.position_due else None
+            if pos is not None:
+                estimator.set_declination(declination.at(
+                    *link.ned_to_geodetic(pos.position, *scenario.home)))
             if not estimator.started and imu is not None and pos is not None:
                 estimator.start_for(scenario, seed, imu, pos.position)
                 fc.reset(estimator.estimate())

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from eigenquad import environment
 from eigenquad import quaternion as quat
 from eigenquad.samples import ImuSample, PositionSample
 from mixer.airframe import Airframe
@@ -47,19 +48,24 @@ class Plant:
         NED z of the ground plane, m.
     options : DynamicsOptions
         Physics switches for tests (aerodynamic torques, thrust, gravity); flight uses the defaults.
+    home : tuple of 3 float
+        Latitude (deg), longitude (deg), altitude (m MSL) of the NED origin: the magnetometer
+        measures the world magnetic model's field there.
     """
 
     def __init__(self, airframe: Airframe, *, rate: float = 1000.0, seed: int = 0,
                  noise: bool = True, ground: float = 0.0,
-                 options: DynamicsOptions = DynamicsOptions()):
+                 options: DynamicsOptions = DynamicsOptions(),
+                 home: tuple[float, float, float] = environment.DEFAULT_HOME):
         self.airframe = airframe
+        self.home = tuple(home)
         self.dynamics = Dynamics(airframe, options)
         self.n = self.dynamics.n
         self.rate = rate
         self.dt = 1.0 / rate
         self.ground = ground
         stream = GaussianStream(np.random.default_rng(seed)) if noise else None
-        self.imu = Imu(airframe.imu, stream)
+        self.imu = Imu(airframe.imu, stream, environment.field_ned(*home))
         self.position_sensor = PositionSensor(airframe.position_sensor, stream)
         self.imu_every = max(1, round(rate / airframe.imu.rate))
         self.position_every = max(1, round(rate / airframe.position_sensor.rate))
@@ -74,10 +80,12 @@ class Plant:
 
     @classmethod
     def from_scenario(cls, scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
-                      noise: bool = True) -> Plant:
+                      noise: bool = True, home=None) -> Plant:
         """A plant placed at a scenario's initial state, its random parts drawn from the seed
-        (``default_rng([seed, 1])``; the sensor noise has its own generator from the seed)."""
-        plant = cls(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground)
+        (``default_rng([seed, 1])``; the sensor noise has its own generator from the seed), at
+        ``home`` (lat deg, lon deg, alt m MSL; default: the scenario's home)."""
+        plant = cls(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground,
+                    home=home or scenario.home)
         attitude, rates = scenario.initial.realize(np.random.default_rng([seed, 1]))
         init = scenario.initial
         plant.reset(init.position, init.velocity, attitude, rates, init.motors)

@@ -1,8 +1,9 @@
 """IMU and position-sensor models, fed from one seeded random generator.
 
 The IMU measures, in body FRD axes: body rates (gyro, rad/s), specific force (accelerometer,
-m/s², ``R^T (a − g e3)``: level at rest it reads ``(0, 0, −g)``), the Earth's magnetic field (gauss)
-and pressure altitude (m, barometer).  Gyro and accelerometer carry white noise (density ·
+m/s², ``R^T (a − g e3)``: level at rest it reads ``(0, 0, −g)``), the Earth's magnetic field (gauss,
+the world magnetic model's at the plant's home: :mod:`eigenquad.environment`) and pressure altitude
+(m, barometer).  Gyro and accelerometer carry white noise (density ·
 √rate per sample), a bias random walk (density · √dt per sample) and a turn-on bias drawn once.
 The position sensor (mocap- or GPS-like) measures NED position and velocity with white noise.
 
@@ -16,8 +17,8 @@ import math
 
 import numpy as np
 
+from eigenquad import environment
 from eigenquad import quaternion as quat
-from eigenquad.environment import EARTH_FIELD_NED
 from eigenquad.samples import ImuSample, PositionSample
 from mixer.airframe import ImuParams, PositionSensorParams
 
@@ -47,10 +48,15 @@ def _add(a, b):
 
 
 class Imu:
-    """Gyro, accelerometer, magnetometer and barometer with noise and drifting biases."""
+    """Gyro, accelerometer, magnetometer and barometer with noise and drifting biases.
 
-    def __init__(self, params: ImuParams, noise: GaussianStream | None):
+    ``field_ned`` is the Earth's field (gauss, NED) the magnetometer measures; by default the
+    world magnetic model's at :data:`eigenquad.environment.DEFAULT_HOME`.
+    """
+
+    def __init__(self, params: ImuParams, noise: GaussianStream | None, field_ned=None):
         self.params, self.noise = params, noise
+        self.field_ned = tuple(field_ned or environment.field_ned(*environment.DEFAULT_HOME))
         dt = 1.0 / params.rate
         self._gyro_sigma = params.gyro_noise_density * math.sqrt(params.rate)
         self._accel_sigma = params.accel_noise_density * math.sqrt(params.rate)
@@ -67,7 +73,7 @@ class Imu:
         """Measure, given the true attitude, body rates, NED acceleration (m/s²) and altitude."""
         specific = quat.rotate_inverse(attitude, (accel_ned[0], accel_ned[1],
                                                   accel_ned[2] - gravity))
-        mag = quat.rotate_inverse(attitude, EARTH_FIELD_NED)
+        mag = quat.rotate_inverse(attitude, self.field_ned)
         n = self.noise
         if n is None:
             return ImuSample(time, tuple(rates), specific, mag, altitude)

@@ -55,12 +55,12 @@ import numpy as np
 from eigenquad import link
 from eigenquad import quaternion as quat
 from eigenquad.config import UsageError
+from eigenquad.environment import DEFAULT_HOME
 from eigenquad.transport import open_link, param_name, reset_parser
 
 M = link.mavlink
 
 DEFAULT_CONNECT = {"mavlink": "udpin:127.0.0.1:14560", "px4-sim": "tcpin:0.0.0.0:4560"}
-DEFAULT_HOME = (47.397742, 8.545594, 488.0)  # deg, deg, m MSL (PX4 SITL's default home)
 DEFAULT_CONTROL_RATE = 250.0  # Hz
 RECORD_RATE = 100.0  # Hz, true-state rows in the result file
 COUNTER_REPORT_US = 10_000_000  # simulated µs between error-counter STATUSTEXTs
@@ -114,14 +114,17 @@ class PlantServer:
 
     def __init__(self, plant, transport, *, sysid: int = 1, protocol: str = "mavlink",
                  lockstep: bool = True, control_rate: float | None = None,
-                 actuator_timeout: float = 0.5, home=DEFAULT_HOME, duration: float | None = None,
+                 actuator_timeout: float = 0.5, home=None, duration: float | None = None,
                  armed: bool = False, noise_scale: float = 1.0, seed: int = 0,
-                 out=sys.stderr):
+                 state_rates: str = "frd", out=sys.stderr):
         self.plant, self.link = plant, transport
         self.mav = link.make_mav(sysid, 1)
         self.sysid, self.protocol, self.lockstep = sysid, protocol, lockstep
         self.px4 = protocol == "px4-sim"
-        self.home = home
+        self.home = tuple(home or plant.home)  # lat deg, lon deg, alt m MSL of the NED origin
+        # HIL_STATE_QUATERNION's body rates in FRD (ours, PX4's) or FLU (a test aid: a simulator
+        # with another body convention, for the companion's truth mode to notice).
+        self.flu_rates = state_rates == "flu"
         self.duration = duration
         self.out = out
         self.seed = seed
@@ -294,8 +297,10 @@ class PlantServer:
         a = p.acceleration()
         q = p.attitude
         specific = quat.rotate_inverse(q, (a[0], a[1], a[2] - p.dynamics.gravity))
-        return link.hil_state_quaternion(t_us * 1e-6, q, p.body_rates, lat, lon, alt, p.velocity,
-                                         specific)
+        w = p.body_rates
+        if self.flu_rates:
+            w = (w[0], -w[1], -w[2])
+        return link.hil_state_quaternion(t_us * 1e-6, q, w, lat, lon, alt, p.velocity, specific)
 
     def _attitude_quaternion(self, t_us):
         return link.attitude_quaternion(t_us * 1e-6, self.plant.attitude, self.plant.body_rates)
@@ -849,14 +854,18 @@ def add_parser(sub) -> None:
                    help="failsafe after this long without a motor command (default 0.5 s)")
     p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
     p.add_argument("--home", metavar="LAT,LON,ALT",
-                   help="home position, deg, deg, m MSL (default {:g},{:g},{:g})".format(
-                       *DEFAULT_HOME))
+                   help="home position, deg, deg, m MSL; the magnetometer measures the world "
+                        "magnetic model's field there (default: the scenario's home, else "
+                        "{:g},{:g},{:g})".format(*DEFAULT_HOME))
     p.add_argument("--result", metavar="FILE.npz", help="write the true state (100 Hz) at exit")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop after S s of simulated time (default: run until signalled)")
     p.add_argument("--noise", type=float, default=1.0, metavar="SCALE",
                    help="sensor noise scale, SIM_NOISE (default 1; 0 for noise-free sensors)")
+    p.add_argument("--state-rates", choices=("frd", "flu"), default="frd",
+                   help="test aid: body axes of HIL_STATE_QUATERNION's rates (default frd; flu "
+                        "emulates a simulator with another body convention)")
     p.set_defaults(func=run_plant)
 
 
@@ -866,9 +875,9 @@ def _positive(value, option: str) -> float:
     return value
 
 
-def _parse_home(text: str | None):
+def _parse_home(text: str | None, default):
     if text is None:
-        return DEFAULT_HOME
+        return default
     try:
         lat, lon, alt = (float(x) for x in text.split(","))
     except ValueError:
@@ -895,16 +904,16 @@ def run_plant(args) -> int:
         raise UsageError(f"--sysid {args.sysid}: must be 1..255")
     if not (math.isfinite(args.noise) and 0 <= args.noise <= 100):
         raise UsageError(f"--noise {args.noise}: must be 0..100")
-    home = _parse_home(args.home)
     if args.result:
         folder = os.path.dirname(os.path.abspath(args.result))
         if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
             raise UsageError(f"--result {args.result}: folder {folder} is not writable")
     airframe = load_airframe(args.airframe)
     scenario = load_scenario(args.scenario)
+    home = _parse_home(args.home, scenario.home)
     if airframe.imu.rate > 1000.0 or len(airframe.rotors) > 8:
         raise UsageError(f"airframe {args.airframe}: at most 8 rotors and a 1 kHz IMU")
-    plant = Plant.from_scenario(scenario, airframe, args.seed)
+    plant = Plant.from_scenario(scenario, airframe, args.seed, home=home)
     if args.protocol == "px4-sim" and args.control_rate is not None:
         imu_rate = plant.rate / plant.imu_every
         if abs(args.control_rate - imu_rate) > 1e-9:
@@ -917,7 +926,7 @@ def run_plant(args) -> int:
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,
                          armed=scenario.initial.motors == "hover", noise_scale=args.noise,
-                         seed=args.seed)
+                         seed=args.seed, state_rates=args.state_rates)
     return serve(server, url, args.result)
 
 
