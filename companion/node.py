@@ -33,7 +33,11 @@ The estimator starts like the in-process loop's: at rest from the first samples 
 motors are "stopped", otherwise from the scenario's initial state realized with
 ``np.random.default_rng([seed, 1])``.  Positions are HIL_GPS (or, for ``--estimator truth``,
 HIL_STATE_QUATERNION) lat/lon/alt relative to the flight's first one, which is placed at the
-scenario's initial position.
+scenario's initial position.  Each HIL_GPS fix also gives the estimator the world magnetic model's
+declination there (:class:`eigenquad.environment.DeclinationCache`): heading refers to true north.
+Truth mode takes attitude, position and velocity from HIL_STATE_QUATERNION but body rates from the
+HIL_SENSOR gyro, and says once (a line, a STATUSTEXT) when the state message's rates disagree
+with it (:mod:`companion.truth`).
 
 Parameters: the controller's gains and limits (:data:`PARAMS`, ``EQ_*``) answer PARAM_REQUEST_LIST
 / READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
@@ -63,9 +67,11 @@ import sys
 import time
 import traceback
 
+from companion.truth import RateCheck
 from eigenquad import link
 from eigenquad import quaternion as quat
 from eigenquad.config import UsageError
+from eigenquad.environment import DeclinationCache
 from eigenquad.samples import ImuSample, PositionSample
 from eigenquad.transport import Link, open_link, param_name, reset_parser
 
@@ -173,6 +179,7 @@ class Flight:
         self.pending: list[tuple[int, PositionSample]] = []
         self.last_fix_us: int | None = None
         self.truth = None  # latest Estimate from HIL_STATE_QUATERNION (--estimator truth)
+        self.gyro = None  # latest HIL_SENSOR gyro, rad/s: truth mode's body rates
         self.armed = False  # what we ask for (HIL_ACTUATOR_CONTROLS mode, PX4 heartbeat)
         self.finished = False  # disarm asked for: the flight is over
         self.finish_us: int | None = None
@@ -233,6 +240,8 @@ class Node:
         self.exit_code: int | None = None
         self.stop_signal: int | None = None
         self.reported: set[str] = set()
+        self.declination = DeclinationCache()  # the magnetic model at the fixes (HIL_GPS)
+        self.rate_check = RateCheck()  # truth mode: state message rates against the gyro
         self.flight = Flight(self)
         self.sim_total = 0.0
         self.wall_first = None
@@ -660,6 +669,8 @@ class Node:
                     usec, s = pending.pop(0)
                     s.time = (usec - f.t0_us) * 1e-6
                     est.correct_position(s)
+        else:
+            self._truth_gyro(t_us, gyro)
         if t >= f.next_heartbeat:
             f.next_heartbeat += 1.0
             self._heartbeat()
@@ -740,6 +751,8 @@ class Node:
 
     def _start_estimator(self, imu, fix) -> None:
         f = self.flight
+        if self.declination.value is not None:  # fixes held over a plant restart
+            f.estimator.set_declination(self.declination.value)
         f.estimator.start_for(self.scenario, self.args.seed, imu, fix.position)
         f.started = True
         f.fc.reset(f.estimator.estimate())
@@ -767,6 +780,7 @@ class Node:
             return
         if self.truth_mode:
             return
+        f.estimator.set_declination(self.declination.at(lat, lon, alt))  # heading: true north
         if f.last_fix_us is not None and t_us <= f.last_fix_us:
             self.stale += 1
             self.orphans = (self.orphans + [(t_us, PositionSample(0.0, (lat, lon, alt), vel))])[-8:]
@@ -805,8 +819,24 @@ class Node:
     def _estimate(self):
         f = self.flight
         if self.truth_mode:
-            return f.truth[1] if f.truth is not None else None
+            if f.truth is None or f.gyro is None:
+                return None
+            from companion.estimator import Estimate
+
+            e = f.truth[1]  # attitude, position, velocity; the rates are the gyro's
+            return Estimate(e.time, e.attitude, f.gyro, e.position, e.velocity)
         return f.estimator.estimate() if f.started else None
+
+    def _truth_gyro(self, t_us: int, gyro) -> None:
+        """Truth mode: keep the gyro, and say once when the state message's rates disagree."""
+        f = self.flight
+        f.gyro = gyro
+        truth = f.truth
+        if truth is not None and 0 <= t_us - truth[0] <= self.period_us and \
+                self.rate_check.update(truth[1].rates, gyro):
+            self.report("truth mode: HIL_STATE_QUATERNION body rates disagree with the "
+                        "HIL_SENSOR gyro (another body convention?): flying on the gyro's rates")
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, "state msg rates disagree with gyro")
 
     # -- control ticks --------------------------------------------------------------------------
 
@@ -847,10 +877,10 @@ class Node:
         zeros = [0.0] * self.n
         if f.finished or not f.armed:
             return zeros
-        if self.truth_mode and f.truth is not None and not f.started:
-            f.started = True
-            f.fc.reset(f.truth[1])
         est = self._estimate()
+        if self.truth_mode and est is not None and not f.started:
+            f.started = True
+            f.fc.reset(est)
         if est is None:
             return zeros  # no position yet: the estimator waits for its first fix
         if f.reset_refs:
@@ -903,7 +933,8 @@ def add_parser(subparsers) -> None:
                    help="mavlink (companion of the eigenquad plant) or px4-sim (flight-stack "
                         "side of PX4's simulator protocol)")
     p.add_argument("--estimator", choices=("onboard", "truth"), default="onboard",
-                   help="onboard (HIL_SENSOR + HIL_GPS) or truth (HIL_STATE_QUATERNION)")
+                   help="onboard (HIL_SENSOR + HIL_GPS) or truth (HIL_STATE_QUATERNION's attitude, "
+                        "position, velocity; the HIL_SENSOR gyro's rates)")
     add_flight_options(p, scenario_default="mission")
     p.add_argument("--control-rate", type=float, default=250.0, metavar="HZ",
                    help="control ticks per second (default 250, up to the IMU rate)")
