@@ -240,7 +240,8 @@ class Node:
         self.exit_code: int | None = None
         self.stop_signal: int | None = None
         self.reported: set[str] = set()
-        self.declination = DeclinationCache()  # the magnetic model at the fixes (HIL_GPS)
+        # The magnetic model at the fixes (HIL_GPS), or the scenario's declination if it sets one.
+        self.declination = DeclinationCache(scenario.declination)
         self.rate_check = RateCheck()  # truth mode: state message rates against the gyro
         self.flight = Flight(self)
         self.sim_total = 0.0

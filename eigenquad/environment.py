@@ -35,7 +35,8 @@ def _evaluate(lat_deg: float, lon_deg: float, alt_m: float):
     return _model().calculate(glat=lat_deg, glon=lon_deg, alt=alt_m * 1e-3, time=MODEL_YEAR)
 
 
-def field_ned(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
+def field_ned(lat_deg: float, lon_deg: float, alt_m: float,
+              declination: float | None = None) -> tuple[float, float, float]:
     """The Earth's magnetic field (gauss, NED: north, east, down) at a place.
 
     Parameters
@@ -44,6 +45,9 @@ def field_ned(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, floa
         Geodetic latitude and longitude, degrees (north and east positive).
     alt_m : float
         Altitude, m above mean sea level.
+    declination : float, optional
+        rad, east positive: the model's field turned about the vertical to this declination
+        (its strength and inclination kept); None for the model's own.
 
     Returns
     -------
@@ -52,7 +56,10 @@ def field_ned(lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, floa
     """
     r = _evaluate(lat_deg, lon_deg, alt_m)
     k = 1.0 / NANOTESLA_PER_GAUSS
-    return (r.x * k, r.y * k, r.z * k)
+    if declination is None:
+        return (r.x * k, r.y * k, r.z * k)
+    h = math.hypot(r.x, r.y) * k
+    return (h * math.cos(declination), h * math.sin(declination), r.z * k)
 
 
 def declination(lat_deg: float, lon_deg: float, alt_m: float) -> float:
@@ -78,11 +85,14 @@ class DeclinationCache:
     """The declination at a moving position fix, evaluated only when the fix has moved far.
 
     The first call evaluates the model; later calls return the same value until the fix is more
-    than :data:`REEVALUATE_AFTER` metres (horizontally) from where it was last evaluated.
+    than :data:`REEVALUATE_AFTER` metres (horizontally) from where it was last evaluated.  A
+    ``fixed`` declination (rad; a scenario's ``declination`` key, like PX4's EKF2_MAG_DECL set by
+    hand) is returned instead of the model's.
     """
 
-    def __init__(self):
-        self.value: float | None = None  # rad, None before the first fix
+    def __init__(self, fixed: float | None = None):
+        self.fixed = fixed
+        self.value: float | None = fixed  # rad, None before the first fix
         self._at: tuple[float, float] | None = None  # lat, lon (deg) of the last evaluation
 
     def at(self, lat_deg: float, lon_deg: float, alt_m: float) -> float:
@@ -100,6 +110,8 @@ class DeclinationCache:
         float
             Declination, rad.
         """
+        if self.fixed is not None:
+            return self.fixed
         last = self._at
         if last is not None:
             dn = math.radians(lat_deg - last[0])

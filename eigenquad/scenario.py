@@ -6,7 +6,9 @@ the frozen :class:`Scenario` it returns.  Angles are degrees in the file and rad
 quaternions, scalar first) inside.  See ``eigenquad/scenarios/*.toml`` for every key with its unit.
 The optional ``home = [lat, lon, alt]`` (degrees, degrees, metres MSL) places the NED origin on the
 Earth: the magnetic field (and so the declination) both processes assume is the world magnetic
-model's there (:mod:`eigenquad.environment`); without it, PX4 SITL's default home.
+model's there (:mod:`eigenquad.environment`); without it, PX4 SITL's default home.  The optional
+``declination`` (degrees, east positive, -180..180) turns that field to another declination, for
+both processes (the companion then takes it instead of the model's, as PX4 takes EKF2_MAG_DECL).
 """
 
 from __future__ import annotations
@@ -93,6 +95,7 @@ class Scenario:
     setpoints: tuple[Setpoint, ...]  # times non-decreasing, the first at t <= 0
     source: str  # the file it was read from
     home: tuple[float, float, float] = DEFAULT_HOME  # deg lat, deg lon, m MSL of the NED origin
+    declination: float | None = None  # rad, east positive; None: the magnetic model's
 
     def setpoint_at(self, t: float) -> Setpoint:
         """The set-point in force at time ``t`` (s).
@@ -120,6 +123,12 @@ def load_scenario(name_or_path: str) -> Scenario:
     duration = top.number("duration", positive=True)
     ground = top.number("ground", 0.0)
     home = _home(top)
+    declination = None
+    if top.has("declination"):
+        declination = top.number("declination")
+        if not -180.0 <= declination <= 180.0:
+            raise top.error("declination", f"{declination:g} deg is outside -180..180")
+        declination = math.radians(declination)
     initial_table = top.table("initial")
     initial = _initial(initial_table, ground)
     initial_table.done()
@@ -129,7 +138,8 @@ def load_scenario(name_or_path: str) -> Scenario:
         table.done()
         _check_time(table, setpoints, i, duration)
     top.done()
-    return Scenario(name, duration, ground, initial, tuple(setpoints), str(path), home)
+    return Scenario(name, duration, ground, initial, tuple(setpoints), str(path), home,
+                    declination)
 
 
 def _home(top: Table) -> tuple[float, float, float]:

@@ -68,7 +68,8 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
     dt_control = control_every / rate
     fc = FlightController(airframe, dt_control, config)
     estimator = Estimator(airframe.gravity)
-    declination = DeclinationCache()  # the model at the fix: the scenario's home + the NED fix
+    # The model at the fix (the scenario's home + the NED fix), or the scenario's declination.
+    declination = DeclinationCache(scenario.declination)
     mission = Mission(scenario)
     flight = Flight(scenario, airframe, config.kind)
     writer = _LogWriter(log) if log else None

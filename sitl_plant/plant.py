@@ -51,12 +51,15 @@ class Plant:
     home : tuple of 3 float
         Latitude (deg), longitude (deg), altitude (m MSL) of the NED origin: the magnetometer
         measures the world magnetic model's field there.
+    declination : float, optional
+        rad, east positive: that field turned to this declination (None: the model's own).
     """
 
     def __init__(self, airframe: Airframe, *, rate: float = 1000.0, seed: int = 0,
                  noise: bool = True, ground: float = 0.0,
                  options: DynamicsOptions = DynamicsOptions(),
-                 home: tuple[float, float, float] = environment.DEFAULT_HOME):
+                 home: tuple[float, float, float] = environment.DEFAULT_HOME,
+                 declination: float | None = None):
         self.airframe = airframe
         self.home = tuple(home)
         self.dynamics = Dynamics(airframe, options)
@@ -65,7 +68,7 @@ class Plant:
         self.dt = 1.0 / rate
         self.ground = ground
         stream = GaussianStream(np.random.default_rng(seed)) if noise else None
-        self.imu = Imu(airframe.imu, stream, environment.field_ned(*home))
+        self.imu = Imu(airframe.imu, stream, environment.field_ned(*home, declination))
         self.position_sensor = PositionSensor(airframe.position_sensor, stream)
         self.imu_every = max(1, round(rate / airframe.imu.rate))
         self.position_every = max(1, round(rate / airframe.position_sensor.rate))
@@ -83,9 +86,10 @@ class Plant:
                       noise: bool = True, home=None) -> Plant:
         """A plant placed at a scenario's initial state, its random parts drawn from the seed
         (``default_rng([seed, 1])``; the sensor noise has its own generator from the seed), at
-        ``home`` (lat deg, lon deg, alt m MSL; default: the scenario's home)."""
+        ``home`` (lat deg, lon deg, alt m MSL; default: the scenario's home) and with the
+        scenario's declination if it sets one."""
         plant = cls(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground,
-                    home=home or scenario.home)
+                    home=home or scenario.home, declination=scenario.declination)
         attitude, rates = scenario.initial.realize(np.random.default_rng([seed, 1]))
         init = scenario.initial
         plant.reset(init.position, init.velocity, attitude, rates, init.motors)

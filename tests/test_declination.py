@@ -95,6 +95,22 @@ def test_in_process_heading_is_true_north_where_the_declination_is_15_degrees(ho
     assert np.max(np.abs(_wrap_deg(true_yaw))) <= 1.0  # the vehicle holds the set-point's yaw 0
 
 
+def test_a_scenario_declination_turns_the_field_for_both_processes():
+    """``declination = -40`` (degrees): the plant's field turned there, strength and inclination
+    kept; the estimator takes it instead of the model's, and heading stays true north."""
+    scenario = dataclasses.replace(_takeoff_at(environment.DEFAULT_HOME),
+                                   declination=math.radians(-40.0))
+    airframe = load_airframe("default")
+    field = Plant.from_scenario(scenario, airframe, 0).imu.field_ned
+    model = environment.field_ned(*environment.DEFAULT_HOME)
+    assert math.degrees(math.atan2(field[1], field[0])) == pytest.approx(-40.0, abs=1e-9)
+    assert math.dist(field, (0, 0, 0)) == pytest.approx(math.dist(model, (0, 0, 0)), rel=1e-12)
+    assert field[2] == model[2]
+    flight = fly(scenario, airframe, seed=0)
+    late = flight.data["time"] >= HOLD_FROM
+    assert np.max(np.abs(_wrap_deg(_yaw_deg(flight.data["attitude"][late])))) <= 1.0
+
+
 def test_networked_heading_is_true_north_where_the_declination_is_15_degrees(tmp_path):
     """The real plant and companion processes read one scenario with ``home`` in Seattle: the
     plant measures the field there, the companion takes the declination at its HIL_GPS fixes."""
@@ -147,15 +163,24 @@ BAD_HOMES = {
 }
 
 
+BAD_DECLINATIONS = {
+    "above 180": ("181.0", "outside"),
+    "below -180": ("-180.5", "outside"),
+    "text": ('"east"', "number"),
+}
+BAD = {**{f"home {k}": ("home", *v) for k, v in BAD_HOMES.items()},
+       **{f"declination {k}": ("declination", *v) for k, v in BAD_DECLINATIONS.items()}}
+
+
 @pytest.mark.parametrize("command", ["sim", "plant"])
-@pytest.mark.parametrize("case", sorted(BAD_HOMES))
-def test_bad_home_is_one_line_naming_file_and_key_exit_2(tmp_path, command, case):
-    value, problem = BAD_HOMES[case]
+@pytest.mark.parametrize("case", sorted(BAD))
+def test_bad_home_or_declination_is_one_line_naming_file_and_key_exit_2(tmp_path, command, case):
+    key, value, problem = BAD[case]
     path = tmp_path / "bad.toml"
-    path.write_text(HOVER.replace("ground = 0.0", f"home = {value}\nground = 0.0", 1))
+    path.write_text(HOVER.replace("ground = 0.0", f"{key} = {value}\nground = 0.0", 1))
     run = subprocess.run([sys.executable, "-m", "eigenquad.cli", command, "--scenario",
                           str(path)], capture_output=True, text=True, timeout=120,
                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
     lines = run.stderr.strip().splitlines()
     assert run.returncode == 2 and len(lines) == 1, run.stderr
-    assert str(path) in lines[0] and "home" in lines[0] and problem in lines[0]
+    assert str(path) in lines[0] and key in lines[0] and problem in lines[0]
