@@ -13,6 +13,15 @@ A velocity-aided complementary filter, the kind a flight controller runs without
 - The magnetometer corrects heading only (its horizontal projection), so a disturbed field cannot
   tilt the estimate.
 - The gyro bias is the integral of the corrections (Mahony's integral term).
+- Delayed fixes (a GNSS fix is 0.1-0.25 s old when it arrives): with ``position_delay`` > 0 the
+  filter keeps a short history (its whole state after each IMU step, plain tuples, and the IMU
+  sample), fuses a fix against the state at the time the fix was measured (arrival time minus
+  ``position_delay``), and re-propagates the stored IMU samples from there to now, rewriting the
+  history on the way.  The replay is the exact delayed-state correction for this filter: its
+  corrections are rates spread over the samples after a fix, and attitude, biases and velocity
+  are coupled, so no closed-form shift of the present state would be exact; replaying costs
+  ``delay x IMU rate`` prediction steps per fix (200 at 0.2 s and 1 kHz), against nothing per
+  IMU step but the snapshot.  Without a delay nothing is stored and a fix corrects the present.
 
 The estimator never sees the plant's state: it is built from sensor samples, and starts either from
 a known state (a vehicle already flying: :meth:`Estimator.start_at`) or from the first samples at
@@ -22,6 +31,7 @@ rest (accelerometer and magnetometer, :meth:`Estimator.start_at_rest`).
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -55,11 +65,30 @@ class Estimate:
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, NED
 
 
-class Estimator:
-    """Velocity-aided complementary filter (see module docstring)."""
+HISTORY_MARGIN = 0.05  # s of history kept beyond the assumed fix delay
 
-    def __init__(self, gravity: float, gains: EstimatorGains = EstimatorGains()):
+
+class Estimator:
+    """Velocity-aided complementary filter (see module docstring).
+
+    Parameters
+    ----------
+    gravity : float
+        m/s², along +z NED.
+    gains : EstimatorGains
+        Correction time constants.
+    position_delay : float
+        s, the assumed age of a position fix when it arrives (EQ_POS_DELAY); 0 fuses each fix
+        against the present state.
+    """
+
+    def __init__(self, gravity: float, gains: EstimatorGains = EstimatorGains(),
+                 position_delay: float = 0.0):
         self.gravity, self.gains = gravity, gains
+        self.position_delay = position_delay
+        # (IMU time, IMU sample, state after it), oldest first: only with a position delay.
+        self._history: list[tuple[float, object, tuple]] = []
+        self.replayed = 0  # IMU samples re-propagated after delayed fixes (for the benchmark)
         self.q = quat.IDENTITY
         self.p = [0.0, 0.0, 0.0]
         self.v = [0.0, 0.0, 0.0]
@@ -83,6 +112,7 @@ class Estimator:
         self.p, self.v = list(position), list(velocity)
         self.time = self.last_imu_time = time
         self.started = True
+        self._history.clear()
 
     def start_at_rest(self, imu, position) -> None:
         """Start at rest: tilt from the accelerometer, heading from the magnetometer."""
@@ -94,6 +124,7 @@ class Estimator:
         self.p, self.v = list(position), [0.0, 0.0, 0.0]
         self.time = self.last_imu_time = imu.time
         self.started = True
+        self._history.clear()
 
     def start_for(self, scenario, seed: int, imu, position) -> None:
         """Start as a flight of ``scenario`` begins: at rest, or warm from its initial state.
@@ -115,6 +146,15 @@ class Estimator:
 
     def predict(self, imu) -> None:
         """Propagate with one IMU sample (gyro rad/s, accel m/s², body FRD)."""
+        self._propagate(imu)
+        if self.position_delay > 0.0:
+            h = self._history
+            h.append((imu.time, imu, self._save()))
+            if len(h) > 64 and h[0][0] < imu.time - 2.0 * (self.position_delay + HISTORY_MARGIN):
+                oldest = imu.time - self.position_delay - HISTORY_MARGIN
+                del h[:bisect_right(h, oldest, key=_entry_time)]
+
+    def _propagate(self, imu) -> None:
         dt = imu.time - self.last_imu_time if self.last_imu_time is not None else 0.0
         self.last_imu_time = imu.time
         self.time = imu.time
@@ -144,10 +184,42 @@ class Estimator:
     # -- corrections ----------------------------------------------------------------------------
 
     def correct_position(self, sample) -> None:
-        """Correct with one position-sensor sample (NED position m, velocity m/s)."""
-        dt = (sample.time - self.last_position_time
+        """Correct with one position fix (NED position m, velocity m/s).
+
+        ``sample.time`` is when the fix arrived; it was measured ``position_delay`` s earlier, and
+        is fused against the state of that time, then the stored IMU samples are replayed to now.
+        """
+        measured = sample.time - self.position_delay
+        h = self._history
+        if self.position_delay <= 0.0 or not h or measured >= h[-1][0]:
+            self._fuse(sample, measured)
+            return
+        i = max(0, bisect_right(h, measured, key=_entry_time) - 1)  # last state at or before it
+        self._load(h[i][2])
+        self._fuse(sample, measured)
+        for j in range(i + 1, len(h)):
+            t, imu, _ = h[j]
+            self._propagate(imu)
+            h[j] = (t, imu, self._save())
+        self.replayed += len(h) - i - 1
+
+    def _save(self) -> tuple:
+        """The whole filter state, as plain immutable values."""
+        return (self.q, tuple(self.p), tuple(self.v), tuple(self.bias), tuple(self.accel_bias),
+                self.rates, self.f_ned, self.time, self.last_imu_time, self.last_position_time,
+                self._correction, tuple(self._p_rate), tuple(self._v_rate))
+
+    def _load(self, state: tuple) -> None:
+        (self.q, p, v, bias, accel_bias, self.rates, self.f_ned, self.time, self.last_imu_time,
+         self.last_position_time, self._correction, p_rate, v_rate) = state
+        self.p, self.v, self.bias, self.accel_bias = list(p), list(v), list(bias), list(accel_bias)
+        self._p_rate, self._v_rate = list(p_rate), list(v_rate)
+
+    def _fuse(self, sample, time: float) -> None:
+        """The correction of one fix measured at ``time`` (s), against the present state."""
+        dt = (time - self.last_position_time
               if self.last_position_time is not None else 0.0)
-        self.last_position_time = sample.time
+        self.last_position_time = time
         g = self.gains
         nu_p = [sample.position[i] - self.p[i] for i in range(3)]
         nu_v = [sample.velocity[i] - self.v[i] for i in range(3)]
@@ -188,3 +260,7 @@ class Estimator:
 
     def estimate(self) -> Estimate:
         return Estimate(self.time, self.q, self.rates, tuple(self.p), tuple(self.v))
+
+
+def _entry_time(entry) -> float:
+    return entry[0]

@@ -1,5 +1,10 @@
 """The in-process loop: plant, estimator, controller and mixer in one process, no network.
 
+A scenario that starts on the ground waits for the first 3D position fix when the airframe's
+position sensor has a time to first fix or a delay (motors stopped, as the companion does), and its
+time starts with the flight: set-points keep their meaning, ``Flight.fix_wait`` says how long the
+wait was.  The estimator assumes the airframe's fix delay unless told another (``position_delay``).
+
 Each physics step: the plant's due sensors feed the estimator, the controller (every
 ``control_every`` steps) turns the estimate and the scenario's target into motor commands, and the
 plant integrates one step with them.  Simulated time is the only clock.
@@ -37,11 +42,20 @@ class Flight:
     landed: bool = False
     bad_commands: int = 0
     steps: int = 0
+    fix_wait: float = 0.0  # s of plant time spent waiting for the first fix before the flight
+
+
+class NoFix(RuntimeError):
+    """No 3D position fix within the wait allowed before a ground start."""
+
+
+FIX_WAIT_LIMIT = 600.0  # s of simulated time a ground start waits for its first fix
 
 
 def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis", seed: int = 0,
         log: str | None = None, rate: float = 1000.0, control_every: int = 1,
-        noise: bool = True, config: ControllerConfig | None = None) -> Flight:
+        noise: bool = True, config: ControllerConfig | None = None,
+        position_delay: float | None = None) -> Flight:
     """Fly a scenario in-process and return the recorded flight.
 
     Parameters
@@ -61,12 +75,22 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
         Sensor noise on (default) or off.
     config : ControllerConfig, optional
         The controller's configuration; by default ``ControllerConfig(kind=controller)``.
+    position_delay : float, optional
+        s, the fix delay the estimator assumes (EQ_POS_DELAY); by default the airframe's
+        ``[position_sensor] delay``.
+
+    Raises
+    ------
+    NoFix
+        A ground start saw no position fix within :data:`FIX_WAIT_LIMIT`.
     """
     config = config or ControllerConfig(kind=controller)
     plant = Plant.from_scenario(scenario, airframe, seed, rate, noise)
     dt_control = control_every / rate
     fc = FlightController(airframe, dt_control, config)
-    estimator = Estimator(airframe.gravity)
+    if position_delay is None:
+        position_delay = airframe.position_sensor.delay
+    estimator = Estimator(airframe.gravity, position_delay=position_delay)
     mission = Mission(scenario)
     flight = Flight(scenario, airframe, config.kind)
     writer = _LogWriter(log) if log else None
@@ -76,13 +100,26 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
     total = round(scenario.duration * rate)
     commands = list(plant.commands)
     target_q = None
+    in_air = scenario.initial.motors != "stopped"
+    first_fix = None
+    if not in_air and (plant.first_fix_steps or plant.position_delay_steps):
+        first_fix = _wait_for_fix(plant)
+        flight.fix_wait = plant.time
+    t0 = plant.time
     try:
         for step in range(total + 1):
-            t = plant.time
+            now = plant.time
+            t = now - t0
             imu = plant.sample_imu() if plant.imu_due else None
-            pos = plant.sample_position() if plant.position_due else None
-            if not estimator.started and imu is not None and pos is not None:
-                estimator.start_for(scenario, seed, imu, pos.position)
+            if first_fix is not None:
+                pos, first_fix = first_fix, None
+            else:
+                pos = plant.sample_position() if plant.position_due else None
+            if pos is not None:
+                pos.time = now  # a fix carries the time it arrived, as on the link
+            if not estimator.started and imu is not None and (pos is not None or in_air):
+                estimator.start_for(scenario, seed, imu,
+                                    pos.position if pos else scenario.initial.position)
                 fc.reset(estimator.estimate())
             if estimator.started:
                 if imu is not None:
@@ -113,6 +150,20 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
     flight.crashed, flight.landed = plant.crashed, mission.landed
     flight.bad_commands, flight.steps = plant.bad_commands, total
     return flight
+
+
+def _wait_for_fix(plant):
+    """Step the plant, motors stopped, until a fix is delivered; that fix (delivered now)."""
+    limit = round(FIX_WAIT_LIMIT * plant.rate)
+    while plant.steps < limit:
+        if plant.position_due:
+            fix = plant.sample_position()
+            if fix is not None:
+                return fix
+        if plant.imu_due:
+            plant.sample_imu()  # the IMU runs meanwhile: its biases wander
+        plant.step()
+    raise NoFix(f"no position fix within {FIX_WAIT_LIMIT:g} s")
 
 
 def _record(rec, t, plant, commands, estimator, target_q) -> None:

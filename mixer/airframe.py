@@ -60,11 +60,22 @@ class ImuParams:
 
 @dataclass(frozen=True)
 class PositionSensorParams:
-    """A mocap- or GPS-like position and velocity sensor."""
+    """A mocap- or GPS-like position and velocity sensor.
+
+    A fix is measured at time t and delivered at t + ``delay``, ``rate`` times a second; before
+    ``first_fix`` (s after power-up) the receiver reports "no fix", as a GNSS receiver does in its
+    first seconds.  The defaults are a mocap-like sensor: 50 Hz, no delay, a fix from t = 0.
+    GNSS-like: ``rate = 5``, ``delay = 0.1``..``0.25``, ``first_fix`` a few seconds, and a slowly
+    wandering position error (``position_drift`` with ``drift_time``) on top of the white noise.
+    """
 
     rate: float = 50.0  # Hz
     position_noise: float = 0.02  # m, standard deviation per axis per sample
     velocity_noise: float = 0.03  # m/s, standard deviation per axis per sample
+    delay: float = 0.0  # s, from the time a fix is measured to the time it is delivered
+    first_fix: float = 0.0  # s after start: time to first fix ("no fix" messages until then)
+    position_drift: float = 0.0  # m, standard deviation per axis of a Gauss-Markov wander
+    drift_time: float = 30.0  # s, correlation time of that wander
 
 
 @dataclass(frozen=True)
@@ -105,7 +116,8 @@ def _motor(table: Table, base: dict | None) -> MotorParams:
 def _sensor_table(top: Table, key: str, cls):
     table = top.table(key, {})
     defaults = cls()
-    values = {name: table.number(name, getattr(defaults, name), positive=name == "rate",
+    positive = ("rate", "drift_time")
+    values = {name: table.number(name, getattr(defaults, name), positive=name in positive,
                                  minimum=0.0)
               for name in cls.__dataclass_fields__}
     table.done()

@@ -8,6 +8,7 @@ counted in whole physics steps so that sensor schedules never drift.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -62,7 +63,13 @@ class Plant:
         self.imu = Imu(airframe.imu, stream)
         self.position_sensor = PositionSensor(airframe.position_sensor, stream)
         self.imu_every = max(1, round(rate / airframe.imu.rate))
-        self.position_every = max(1, round(rate / airframe.position_sensor.rate))
+        ps = airframe.position_sensor
+        self.position_every = 1
+        self.position_delay_steps = 0
+        self.first_fix_steps = 0
+        # Measured fixes on their way, as (delivery step, sample or None for "no fix").
+        self._fixes: deque[tuple[int, PositionSample | None]] = deque()
+        self.set_position_timing(ps.rate, ps.delay, ps.first_fix)
         self.steps = 0
         self.commands = [0.0] * self.n
         self.bad_commands = 0  # non-finite motor commands received (applied as 0)
@@ -71,6 +78,7 @@ class Plant:
         self.state = initial_state((0, 0, ground), (0, 0, 0), quat.IDENTITY, (0, 0, 0),
                                    [0.0] * self.n)
         self.on_ground = True
+        self._measure_position()
 
     @classmethod
     def from_scenario(cls, scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
@@ -96,6 +104,8 @@ class Plant:
         self.state = initial_state(position, velocity, attitude, body_rates, speeds)
         self.on_ground = position[2] >= self.ground - 1e-9 and motors != "hover"
         self.steps = 0
+        self._fixes.clear()
+        self._measure_position()
 
     # -- the loop ------------------------------------------------------------------------------
 
@@ -135,6 +145,7 @@ class Plant:
             self.on_ground = True
             self._rest(s)
         self.state = s
+        self._measure_position()
 
     def _lifting(self, s) -> bool:
         """On the ground, does the net vertical force point up?"""
@@ -184,13 +195,69 @@ class Plant:
     def imu_due(self) -> bool:
         return self.steps % self.imu_every == 0
 
+    def set_position_timing(self, rate: float, delay: float, first_fix: float) -> None:
+        """When position fixes are measured and delivered.
+
+        Parameters
+        ----------
+        rate : float
+            Fixes per second, Hz (> 0); rounded to whole physics steps.
+        delay : float
+            s from measurement to delivery (≥ 0); rounded to whole physics steps.
+        first_fix : float
+            s of simulated time before the first fix is measured; until then each delivery is
+            "no fix" (:meth:`sample_position` returns None).
+        """
+        self.position_every = max(1, round(self.rate / rate))
+        self.position_delay_steps = max(0, round(delay * self.rate))
+        self.first_fix_steps = max(0, round(first_fix * self.rate))
+        if self.position_delay_steps == 0:
+            self._fixes.clear()
+
+    @property
+    def position_delay(self) -> float:
+        """s from the measurement of a fix to its delivery."""
+        return self.position_delay_steps * self.dt
+
+    @property
+    def first_fix(self) -> float:
+        """s of simulated time before the first fix is measured."""
+        return self.first_fix_steps * self.dt
+
+    def _measure_position(self) -> None:
+        """With a delay, measure a due fix now and queue it for delivery (without one, a fix is
+        measured when it is read, which keeps the noise stream of a sensor without delay)."""
+        k = self.steps
+        if self.position_delay_steps == 0 or k % self.position_every:
+            return
+        fixes = self._fixes
+        while fixes and fixes[0][0] < k:
+            fixes.popleft()  # never read: a stale fix is no fix
+        sample = (self.position_sensor.sample(self.time, self.position, self.velocity)
+                  if k >= self.first_fix_steps else None)
+        fixes.append((k + self.position_delay_steps, sample))
+
     @property
     def position_due(self) -> bool:
-        return self.steps % self.position_every == 0
+        """A position message (a fix or "no fix") is to be delivered at this step."""
+        if self.position_delay_steps == 0:
+            return self.steps % self.position_every == 0
+        return bool(self._fixes) and self._fixes[0][0] <= self.steps
 
     def sample_imu(self) -> ImuSample:
         return self.imu.sample(self.time, self.attitude, self.body_rates, self.acceleration(),
                                self.dynamics.gravity, -self.state[2])
 
-    def sample_position(self) -> PositionSample:
-        return self.position_sensor.sample(self.time, self.position, self.velocity)
+    def sample_position(self) -> PositionSample | None:
+        """The fix delivered now, None for "no fix yet".
+
+        The sample's ``time`` is when it was measured (``position_delay`` before now); a receiver
+        does not say that on the link, where only the delivery time travels.
+        """
+        if self.position_delay_steps == 0:
+            if self.steps < self.first_fix_steps:
+                return None
+            return self.position_sensor.sample(self.time, self.position, self.velocity)
+        if not self.position_due:
+            return None
+        return self._fixes.popleft()[1]

@@ -4,7 +4,8 @@ The IMU measures, in body FRD axes: body rates (gyro, rad/s), specific force (ac
 m/s², ``R^T (a − g e3)``: level at rest it reads ``(0, 0, −g)``), the Earth's magnetic field (gauss)
 and pressure altitude (m, barometer).  Gyro and accelerometer carry white noise (density ·
 √rate per sample), a bias random walk (density · √dt per sample) and a turn-on bias drawn once.
-The position sensor (mocap- or GPS-like) measures NED position and velocity with white noise.
+The position sensor (mocap- or GPS-like) measures NED position and velocity with white noise and,
+GNSS-like, a slowly wandering position error.
 
 Normal deviates are drawn from the generator in blocks and handed out one by one: a numpy call per
 sample would cost more than the physics step, and drawing blocks keeps one seed one flight.
@@ -81,15 +82,33 @@ class Imu:
 
 
 class PositionSensor:
-    """NED position and velocity with white noise."""
+    """NED position and velocity with white noise, plus an optional slow position wander.
+
+    The wander is a first-order Gauss-Markov process per axis (standard deviation
+    ``position_drift``, correlation time ``drift_time``), the way a GNSS position error moves
+    with the satellite geometry and the atmosphere; with ``position_drift = 0`` no deviate is drawn
+    for it, so the noise stream is the one of a white-noise sensor.  When the fix is delivered
+    (``delay``, ``first_fix``) is the plant's business: this measures.
+    """
 
     def __init__(self, params: PositionSensorParams, noise: GaussianStream | None):
         self.params, self.noise = params, noise
+        self.drift = (0.0, 0.0, 0.0)  # m, NED, the wander now
+        a = math.exp(-1.0 / (params.rate * params.drift_time))
+        self._drift_decay, self._drift_sigma = a, params.position_drift * math.sqrt(1.0 - a * a)
+        if noise is not None and params.position_drift > 0.0:
+            self.drift = noise.vec3(params.position_drift)  # stationary from the start
 
     def sample(self, time: float, position, velocity) -> PositionSample:
+        """Measure position (m) and velocity (m/s), NED, at ``time`` (s)."""
         n = self.noise
         if n is None:
             return PositionSample(time, tuple(position), tuple(velocity))
         p = self.params
+        if p.position_drift > 0.0:
+            a, d = self._drift_decay, self.drift
+            w = n.vec3(self._drift_sigma)
+            self.drift = (a * d[0] + w[0], a * d[1] + w[1], a * d[2] + w[2])
+            position = _add(position, self.drift)
         return PositionSample(time, _add(position, n.vec3(p.position_noise)),
                               _add(velocity, n.vec3(p.velocity_noise)))

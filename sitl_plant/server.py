@@ -67,6 +67,7 @@ COUNTER_REPORT_US = 10_000_000  # simulated µs between error-counter STATUSTEXT
 MAX_LAG = 0.2  # s: real time more than this late re-anchors the clock instead of bursting
 LANDED_AFTER = 0.5  # s airborne before a touchdown counts as a landing (not a bounce)
 TEMPERATURE = 20.0  # °C, HIL_SENSOR / HIGHRES_IMU temperature
+NO_FIX = 1  # HIL_GPS fix_type before the first fix (0-1: no fix; 3: 3D fix)
 
 _ACCEPTED = M.MAV_RESULT_ACCEPTED
 _DENIED = M.MAV_RESULT_DENIED
@@ -216,7 +217,12 @@ class PlantServer:
             _Param("SIM_FS_CMD", lambda: self.fs_command, self._set_fs_command, 0.0, 1.0),
             _Param("SIM_NOISE", lambda: self.noise_scale, self._set_noise, 0.0, 100.0),
             _Param("SIM_IMU_RATE", lambda: plant.rate / plant.imu_every),
-            _Param("SIM_GPS_RATE", lambda: plant.rate / plant.position_every),
+            _Param("SIM_GPS_RATE", lambda: plant.rate / plant.position_every,
+                   lambda v: self._set_fix_timing(rate=v), 0.1, plant.rate),
+            _Param("SIM_GPS_DELAY", lambda: plant.position_delay,
+                   lambda v: self._set_fix_timing(delay=v), 0.0, 1.0),
+            _Param("SIM_GPS_FIRSTFIX", lambda: plant.first_fix,
+                   lambda v: self._set_fix_timing(first_fix=v), 0.0, 600.0),
             _Param("SIM_PHYS_RATE", lambda: plant.rate),
             _Param("SIM_CTRL_RATE", lambda: self.control_rate),
             _Param("SIM_LOCKSTEP", lambda: 1.0 if self.lockstep else 0.0),
@@ -370,8 +376,12 @@ class PlantServer:
         t = p.time
         if p.position_due:
             s = p.sample_position()
-            lat, lon, alt = link.ned_to_geodetic(s.position, *self.home)
-            self._send(link.hil_gps(t, lat, lon, alt, s.velocity))
+            if s is None:  # before the first fix: what a receiver sends without one
+                self._send(link.hil_gps(t, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), None, None,
+                                        fix_type=NO_FIX, satellites=0))
+            else:
+                lat, lon, alt = link.ned_to_geodetic(s.position, *self.home)
+                self._send(link.hil_gps(t, lat, lon, alt, s.velocity))
         if p.imu_due:
             s = p.sample_imu()
             self.imu = s
@@ -598,6 +608,14 @@ class PlantServer:
         self.fs_command = value
         if self.fs_active:
             self._motors()
+
+    def _set_fix_timing(self, rate=None, delay=None, first_fix=None) -> None:
+        """SIM_GPS_RATE (Hz), SIM_GPS_DELAY (s) and SIM_GPS_FIRSTFIX (s of simulated time):
+        override the airframe's [position_sensor] rate, delay and first_fix from now on."""
+        p = self.plant
+        p.set_position_timing(p.rate / p.position_every if rate is None else rate,
+                              p.position_delay if delay is None else delay,
+                              p.first_fix if first_fix is None else first_fix)
 
     def _set_noise(self, scale: float, startup: bool = False) -> None:
         """Scale every sensor noise (and, at start-up, the turn-on biases) by ``scale``."""
