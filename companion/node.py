@@ -27,6 +27,12 @@ airframe file and the link, as on a real vehicle.  It is system 1, component 191
     HIL_SENSOR; the controller runs at ``--control-rate`` and the last command is repeated in
     between.  After the disarm it answers 0.1 s of simulated time with zeros, then exits 0.
 
+A scenario that starts on the ground (motors "stopped") waits for the first HIL_GPS with a 3D fix
+(fix_type ≥ 3; earlier ones are ignored): it says "waiting for a 3D position fix" once, answers
+every tick with zeros and does not arm; the scenario's time starts at the first HIL_SENSOR after
+the fix.  A fix is taken as measured ``EQ_POS_DELAY`` s before its ``time_usec`` (see
+companion.estimator).
+
 Per HIL_SENSOR: predict the estimator with it, apply the position fixes (HIL_GPS) up to its time,
 then (on a control tick) run mission, controller and mixer: the order of ``eigenquad.sim``.
 The estimator starts like the in-process loop's: at rest from the first samples when the scenario's
@@ -110,7 +116,7 @@ class Param:
     """A controller setting as a MAVLink parameter: ``config.<section>.<field> * scale``."""
 
     name: str  # ≤ 16 characters
-    section: str  # "axis", "slew" or "position" (ControllerConfig fields)
+    section: str  # "axis", "slew" or "position" (ControllerConfig fields), or "estimator"
     field: str
     low: float  # allowed range, in parameter units (after scale)
     high: float
@@ -138,6 +144,9 @@ PARAMS = (
     Param("EQ_POS_DNACC", "position", "max_down_accel", 0.1, 9.0),
     Param("EQ_POS_ERR", "position", "max_error", 0.01, 100.0),
     Param("EQ_POS_ILIM", "position", "integral_limit", 0.0, 100.0),
+    # The estimator's, not the controller's: the assumed age of a position fix on arrival, s
+    # (default: the airframe's [position_sensor] delay).  Held by the node, not ControllerConfig.
+    Param("EQ_POS_DELAY", "estimator", "position_delay", 0.0, 1.0),
 )
 PARAM_INDEX = {p.name: i for i, p in enumerate(PARAMS)}
 
@@ -164,7 +173,7 @@ class Flight:
         from companion.mission import Mission
 
         self.t0_us: int | None = None  # first HIL_SENSOR of this flight
-        self.estimator = Estimator(node.airframe.gravity)
+        self.estimator = Estimator(node.airframe.gravity, position_delay=node.position_delay)
         self.started = False
         self.mission = Mission(node.scenario)
         self.fc = FlightController(node.airframe, node.period_us * 1e-6, node.config)
@@ -191,6 +200,9 @@ class Node:
 
     def __init__(self, args, scenario, airframe, config, report=None):
         self.args, self.scenario, self.airframe, self.config = args, scenario, airframe, config
+        self.position_delay = airframe.position_sensor.delay  # s, EQ_POS_DELAY
+        self.first_sensor_us: int | None = None  # of a flight waiting for its first 3D fix
+        self.wait_hb_us = 0
         self.report = report or (lambda text: print(f"companion: {text}", file=sys.stderr,
                                                     flush=True))
         self.protocol = args.protocol
@@ -540,9 +552,9 @@ class Node:
 
     def _param_value(self, index: int, to: Link) -> None:
         p = PARAMS[index]
+        value = self.position_delay if p.section == "estimator" else param_value(self.config, p)
         self._send(mavlink.MAVLink_param_value_message(
-            p.name.encode(), param_value(self.config, p), mavlink.MAV_PARAM_TYPE_REAL32,
-            len(PARAMS), index), to)
+            p.name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32, len(PARAMS), index), to)
 
     def _param_set(self, m, to: Link) -> None:
         name = param_name(m.param_id)
@@ -557,6 +569,11 @@ class Node:
             self.bad_values += 1
             self._statustext(mavlink.MAV_SEVERITY_WARNING,
                              f"{p.name} {value:g} refused: {p.low:g}..{p.high:g}")
+            self._param_value(index, to)
+            return
+        if p.section == "estimator":  # EQ_POS_DELAY: the estimator takes it from its next fix
+            self.position_delay = self.flight.estimator.position_delay = value
+            self.report(f"parameter {p.name} = {value:g}")
             self._param_value(index, to)
             return
         config = with_param(self.config, p, value)
@@ -640,6 +657,10 @@ class Node:
             # from where the vehicle is now.  A lockstep pause (no time lost) changes nothing.
             f.reset_refs = last is not None and t_us - last > self.imu_period_us
         if f.t0_us is None:
+            if self._waiting_for_fix(t_us):
+                if tick:
+                    self._answer(t_us, [0.0] * self.n, safe=False)
+                return
             self._begin(t_us)
         t = (t_us - f.t0_us) * 1e-6
         f.sim_end = t
@@ -708,6 +729,25 @@ class Node:
             self.report("link restored")
         return True
 
+    def _waiting_for_fix(self, t_us: int) -> bool:
+        """A ground start without a 3D fix yet: say so once, and do not arm (heartbeats go on at
+        1 Hz of simulated time).  The flight, and the scenario's time, start with the fix."""
+        if self.truth_mode or self.scenario.initial.motors != "stopped":
+            return False
+        if self.first_sensor_us is None or t_us < self.first_sensor_us:
+            self.first_sensor_us = self.wait_hb_us = t_us
+        if any(usec <= t_us for usec, _ in self.flight.pending):
+            if t_us > self.first_sensor_us:
+                self.report(f"3D position fix after {(t_us - self.first_sensor_us) * 1e-6:.2f} s "
+                            "of vehicle time: starting the flight")
+            self.first_sensor_us = None
+            return False
+        self.once("no-fix", "waiting for a 3D position fix before arming")
+        if t_us >= self.wait_hb_us:
+            self.wait_hb_us = t_us + 1_000_000
+            self._heartbeat()
+        return True
+
     def _begin(self, t_us: int) -> None:
         """The scenario starts at the first sensor sample: arm."""
         f = self.flight
@@ -765,7 +805,7 @@ class Node:
         if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
             self.bad_values += 1
             return
-        if self.truth_mode:
+        if self.truth_mode or m.fix_type < 3:  # 0-1 no fix, 2 a 2D fix: no 3D position
             return
         if f.last_fix_us is not None and t_us <= f.last_fix_us:
             self.stale += 1
