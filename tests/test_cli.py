@@ -60,6 +60,10 @@ AIRFRAME_CASES = {
     "too weak": (DEFAULT_AIRFRAME.replace("max_speed = 1100.0", "max_speed = 700.0"),
                  "max_speed", "weight"),
     "not toml": ("mass = = 1", "", "TOML"),
+    "negative fix delay": (DEFAULT_AIRFRAME.replace("delay = 0.0 ", "delay = -0.1 "),
+                           "position_sensor.delay", "at least"),
+    "zero fix rate": (DEFAULT_AIRFRAME.replace("rate = 50.0", "rate = 0.0"),
+                      "position_sensor.rate", "positive"),
 }
 
 

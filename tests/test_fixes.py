@@ -1,0 +1,123 @@
+"""Delayed, slow and absent position fixes: the plant's sensor, the estimator's delayed fusion,
+and flights that wait for their first fix (in-process; the networked flight is at the end)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from companion.estimator import Estimator
+from eigenquad.bench_fixes import hover_figures, hover_scenario, take_off_time, with_fixes
+from eigenquad.environment import EARTH_FIELD_NED
+from eigenquad.samples import ImuSample, PositionSample
+from eigenquad.scenario import load_scenario
+from eigenquad.sim import fly
+from mixer.airframe import load_airframe
+from sitl_plant.plant import Plant
+
+AIRFRAME = load_airframe("default")
+GNSS = load_airframe("default-gnss")  # 5 Hz fixes, 0.2 s late, first after 10 s
+
+
+def test_shipped_airframes_keep_the_undelayed_50_hz_sensor_and_gnss_is_its_own_file():
+    for name in ("default", "quad-x", "heavy-x"):
+        ps = load_airframe(name).position_sensor
+        assert (ps.rate, ps.delay, ps.first_fix, ps.position_drift) == (50.0, 0.0, 0.0, 0.0)
+    ps = GNSS.position_sensor
+    assert (ps.rate, ps.delay, ps.first_fix) == (5.0, 0.2, 10.0)
+
+
+def test_plant_delivers_each_fix_delay_late_at_its_rate_and_no_fix_before_the_first():
+    plant = Plant(with_fixes(AIRFRAME, 5.0, 0.2, 1.0), noise=False)
+    plant.reset((0.0, 0.0, -10.0), (2.0, 0.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0),
+                "hover")
+    truth, deliveries = [], []
+    for _ in range(3001):
+        truth.append(plant.position)
+        if plant.position_due:
+            deliveries.append((plant.steps, plant.sample_position()))
+        plant.step()
+    steps = [k for k, _ in deliveries]
+    assert steps == list(range(200, 3001, 200))  # 5 Hz, the first one 0.2 s after start
+    for k, fix in deliveries:
+        measured = k - 200
+        if measured < 1000:  # before the first fix (1 s): "no fix"
+            assert fix is None, k
+        else:
+            assert fix.time == pytest.approx(measured * 1e-3)
+            assert fix.position == pytest.approx(truth[measured], abs=1e-12)
+            # moving at about 2 m/s: the fix is 0.4 m behind the vehicle when it arrives
+            assert truth[k][0] - fix.position[0] == pytest.approx(0.4, abs=0.02)
+
+
+def test_gnss_wander_is_slow_and_has_the_stated_deviation():
+    params = dataclasses.replace(AIRFRAME.position_sensor, rate=5.0, position_noise=0.0,
+                                 position_drift=0.5, drift_time=5.0)
+    from sitl_plant.sensors import GaussianStream, PositionSensor
+
+    sensor = PositionSensor(params, GaussianStream(np.random.default_rng(3)))
+    north = np.array([sensor.sample(i * 0.2, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)).position[0]
+                      for i in range(20000)])
+    assert np.std(north) == pytest.approx(0.5, rel=0.1)
+    lag = round(5.0 / 0.2)  # one correlation time: correlation 1/e
+    corr = np.corrcoef(north[:-lag], north[lag:])[0, 1]
+    assert corr == pytest.approx(math.exp(-1.0), abs=0.08)
+
+
+def _moving_estimate(position_delay: float, fix_delay: float = 0.2, speed: float = 2.0):
+    """A level vehicle flying north at ``speed`` m/s, noise-free IMU at 1 kHz, 5 Hz fixes of its
+    true position and velocity arriving ``fix_delay`` s late; the estimator starts 0.5 m off.
+    Returns the position error (m, north) after 10 s."""
+    g = AIRFRAME.gravity
+    est = Estimator(g, position_delay=position_delay)
+    est.start_at(0.0, (1.0, 0.0, 0.0, 0.0), (0.5, 0.0, -10.0), (speed, 0.0, 0.0))
+    for k in range(1, 10001):
+        t = k * 1e-3
+        est.predict(ImuSample(t, (0.0, 0.0, 0.0), (0.0, 0.0, -g), EARTH_FIELD_NED, 10.0))
+        if k % 200 == 0 and t >= fix_delay:
+            measured = t - fix_delay
+            est.correct_position(PositionSample(t, (speed * measured, 0.0, -10.0),
+                                                (speed, 0.0, 0.0)))
+    return est.p[0] - speed * 10.0
+
+
+def test_estimator_fuses_a_late_fix_against_the_state_it_was_measured_at():
+    # Compensated: unbiased while moving.  Assuming no delay: the estimate sits where the
+    # vehicle was a delay ago (speed x delay = 0.4 m behind).
+    assert abs(_moving_estimate(0.2)) < 0.005
+    assert _moving_estimate(0.0) == pytest.approx(-0.4, abs=0.05)
+    # Without a delay the history is not used at all: the same as before delays existed.
+    assert abs(_moving_estimate(0.0, fix_delay=0.0)) < 0.005
+
+
+def test_in_process_mission_waits_for_the_first_fix_then_flies_its_waypoints():
+    mission = load_scenario("mission")
+    flight = fly(mission, GNSS, seed=0)
+    # The first fix is measured at 10 s and arrives at 10.2 s: no take-off before.
+    assert flight.fix_wait == pytest.approx(10.2, abs=1e-9)
+    assert 10.2 < take_off_time(flight) < 11.5
+    t, p = flight.data["time"], flight.data["position"]
+    assert t[0] == 0.0  # scenario time starts with the flight
+    for at, goal in ((4.9, (0, 0, -5)), (9.9, (5, 0, -5)), (14.9, (5, 5, -5)),
+                     (19.9, (0, 0, -5))):
+        i = np.searchsorted(t, at)
+        assert np.linalg.norm(p[i] - goal) < 0.1, (at, p[i])
+    assert flight.landed and not flight.crashed
+    assert np.linalg.norm(p[-1, :2]) < 0.2
+
+
+def test_hover_on_late_slow_fixes_holds_like_undelayed_ones_and_does_not_grow():
+    """40 s hover (the bench flies 60 s): compensated within 1.5x of the same hover with 5 Hz
+    undelayed fixes, last 20 s within 1.2x of the first; without the compensation it is worse."""
+    scenario = hover_scenario(40.0)
+    reference = hover_figures(fly(scenario, with_fixes(AIRFRAME, 5.0, 0.0, 0.0), seed=0))
+    flight = fly(scenario, GNSS, seed=0)
+    late = hover_figures(flight)
+    assert flight.fix_wait == pytest.approx(10.2) and not flight.crashed
+    assert late["rms"] <= 1.5 * reference["rms"], (late, reference)
+    assert late["growth"] <= 1.2, late
+    blind = hover_figures(fly(scenario, GNSS, seed=0, position_delay=0.0))
+    assert blind["rms"] > 3.0 * late["rms"], (blind, late)
