@@ -5,11 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
+import test_companion_node as node_tests
 
 from companion.estimator import Estimator
+from eigenquad import link
 from eigenquad.bench_fixes import hover_figures, hover_scenario, take_off_time, with_fixes
 from eigenquad.environment import EARTH_FIELD_NED
 from eigenquad.samples import ImuSample, PositionSample
@@ -18,6 +21,8 @@ from eigenquad.sim import fly
 from mixer.airframe import load_airframe
 from sitl_plant.plant import Plant
 
+ROOT = Path(__file__).resolve().parent.parent
+mavlink = link.mavlink
 AIRFRAME = load_airframe("default")
 GNSS = load_airframe("default-gnss")  # 5 Hz fixes, 0.2 s late, first after 10 s
 
@@ -121,3 +126,71 @@ def test_hover_on_late_slow_fixes_holds_like_undelayed_ones_and_does_not_grow():
     assert late["growth"] <= 1.2, late
     blind = hover_figures(fly(scenario, GNSS, seed=0, position_delay=0.0))
     assert blind["rms"] > 3.0 * late["rms"], (blind, late)
+
+
+# --- networked: the real plant and companion processes --------------------------------------------
+
+
+@pytest.fixture
+def procs():
+    """Start ``eigenquad`` processes (test_companion_node.Proc); killed at the end."""
+    started = []
+
+    def start(*args):
+        started.append(node_tests.Proc(*args))
+        return started[-1]
+
+    yield start
+    for p in started:
+        p.kill()
+
+
+def test_companion_waits_for_a_3d_fix_says_so_once_then_flies(tmp_path, procs):
+    """The plant's receiver has no fix (first fix at 600 s); the companion waits on the ground,
+    says so once, and reads EQ_POS_DELAY from the airframe.  A ground station sets the plant's
+    SIM_GPS_FIRSTFIX to 0 through the companion: the fix comes, the flight starts and holds 5 m."""
+    from pymavlink import mavutil
+
+    _recv, free_port = node_tests._recv, node_tests.free_port
+
+    text = (ROOT / "mixer" / "airframes" / "default-gnss.toml").read_text()
+    airframe = tmp_path / "no-fix.toml"
+    airframe.write_text(text.replace("first_fix = 10.0", "first_fix = 600.0"))
+    sc = node_tests.scenario_file(tmp_path, "hover-ground", 8.0)
+    port, gport = free_port(), free_port()
+    result = tmp_path / "r.npz"
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255,
+                                     source_component=190, dialect="common")
+    try:
+        plant = procs("plant", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", sc,
+                      "--airframe", str(airframe), "--result", str(result))
+        comp = procs("companion", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", sc,
+                     "--airframe", str(airframe), "--gcs", f"udpout:127.0.0.1:{gport}")
+        comp.wait_for(r"waiting for a 3D position fix", 60)
+        _recv(gcs, "HEARTBEAT", 30)  # the ground station has heard the companion: it can talk
+        for system, component, name, value in ((1, 191, "EQ_POS_DELAY", 0.2),
+                                                (1, 1, "SIM_GPS_DELAY", 0.2),
+                                                (1, 1, "SIM_GPS_RATE", 5.0)):
+            gcs.mav.param_request_read_send(system, component, name.encode(), -1)
+            m = _recv(gcs, "PARAM_VALUE", 10, lambda m, name=name: m.param_id == name)
+            assert m.param_value == pytest.approx(value, rel=1e-6), name
+        assert comp.proc.poll() is None and "armed" not in plant.text
+        gcs.mav.param_set_send(1, 1, b"SIM_GPS_FIRSTFIX", 0.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        m = _recv(gcs, "PARAM_VALUE", 10, lambda m: m.param_id == "SIM_GPS_FIRSTFIX")
+        assert m.param_value == 0.0
+        line = comp.wait_for(r"3D position fix after [0-9.]+ s", 60)
+        fix_time = float(line.split("after ")[1].split(" s")[0])
+        assert comp.wait(120) == 0, comp.text
+        assert plant.terminate() == 0, plant.text
+    finally:
+        gcs.close()
+    assert sum("waiting for a 3D position fix" in line for line in comp.lines) == 1, comp.text
+    armed = plant.wait_for(r"t=[0-9.]+ s: armed", 5)
+    assert float(armed.split("t=")[1].split(" s")[0]) >= fix_time
+    r = node_tests.load_result(result)
+    t, p = r["time"], r["position"]
+    up = np.nonzero(p[:, 2] < -0.05)[0]
+    assert len(up) and t[up[0]] > fix_time, (t[up[0]], fix_time)  # no take-off without the fix
+    hold = (t > fix_time + 6.0) & (t < fix_time + 7.9)
+    assert hold.any() and np.max(np.linalg.norm(p[hold] - (0.0, 0.0, -5.0), axis=1)) < 0.15
+    assert not r["crashed"]
