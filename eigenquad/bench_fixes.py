@@ -84,6 +84,29 @@ def take_off_time(flight, height: float = 0.05) -> float:
     return flight.fix_wait + float(flight.data["time"][up[0]]) if len(up) else math.nan
 
 
+def estimator_cost(airframe, delay: float, rate: float, seconds: float = 5.0) -> float:
+    """Wall µs per IMU sample of the estimator alone (predict, plus the fix fusion and replay),
+    fed noise-free samples of a level hover with fixes at ``rate`` Hz arriving ``delay`` s late.
+    """
+    from companion.estimator import Estimator
+    from eigenquad.environment import EARTH_FIELD_NED
+    from eigenquad.samples import ImuSample, PositionSample
+
+    g, imu_rate = airframe.gravity, airframe.imu.rate
+    est = Estimator(g, position_delay=delay)
+    est.start_at(0.0, (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, -5.0), (0.0, 0.0, 0.0))
+    every = max(1, round(imu_rate / rate))
+    n = round(seconds * imu_rate)
+    samples = [ImuSample(k / imu_rate, (0.0, 0.0, 0.0), (0.0, 0.0, -g), EARTH_FIELD_NED, 5.0)
+               for k in range(1, n + 1)]
+    t0 = time.perf_counter()
+    for k, imu in enumerate(samples, 1):
+        est.predict(imu)
+        if k % every == 0:
+            est.correct_position(PositionSample(imu.time, (0.0, 0.0, -5.0), (0.0, 0.0, 0.0)))
+    return (time.perf_counter() - t0) / n * 1e6
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the fix benchmark and print its figures; exit status 0."""
     p = OneLineParser(prog="eigenquad bench fixes", description=__doc__.split("\n")[0])
@@ -140,4 +163,12 @@ def main(argv: list[str] | None = None) -> int:
     comp = rows[1][3]
     print(f"targets (compensated): RMS/ref <= {RMS_TARGET:g}: {comp['rms'] / ref_rms:.2f}; "
           f"last/first <= {GROWTH_TARGET:g}: {comp['growth']:.2f}")
+    print()
+    bare = estimator_cost(base, 0.0, args.rate)
+    late_cost = estimator_cost(base, args.delay, args.rate)
+    fast = estimator_cost(base, args.delay, 50.0)
+    print(f"estimator cost per IMU sample (wall, noisy): {bare:.1f} us with undelayed "
+          f"{args.rate:g} Hz fixes (baseline), {late_cost:.1f} us ({late_cost / bare:.2f}x) "
+          f"with {args.delay * 1e3:.0f} ms late ones (history + replay), {fast:.1f} us "
+          f"({fast / bare:.2f}x) with 50 Hz fixes that late")
     return 0

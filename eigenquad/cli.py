@@ -67,7 +67,7 @@ def _run_sim(args) -> int:
     from companion.controller import ControllerConfig
     from eigenquad.metrics import evaluate, format_table
     from eigenquad.scenario import load_scenario
-    from eigenquad.sim import fly
+    from eigenquad.sim import NoFix, fly
     from mixer.airframe import load_airframe
 
     scenario = load_scenario(args.scenario)
@@ -78,8 +78,15 @@ def _run_sim(args) -> int:
     every = round(args.rate / control_rate)
     if every < 1 or abs(every * control_rate - args.rate) > 1e-6 * args.rate:
         raise UsageError(f"--control-rate {control_rate:g} must divide --rate {args.rate:g}")
-    flight = fly(scenario, airframe, seed=args.seed, log=args.log, noise=not args.no_noise,
-                 config=config, rate=args.rate, control_every=every)
+    try:
+        flight = fly(scenario, airframe, seed=args.seed, log=args.log, noise=not args.no_noise,
+                     config=config, rate=args.rate, control_every=every)
+    except NoFix as exc:
+        print(f"eigenquad sim: {exc}: not taking off", file=sys.stderr)
+        return 1
+    if flight.fix_wait:
+        print(f"eigenquad sim: waited {flight.fix_wait:.2f} s on the ground for a 3D position "
+              "fix; scenario time starts with the flight", file=sys.stderr)
     print(format_table([evaluate(flight)]))
     return 1 if flight.crashed else 0
 

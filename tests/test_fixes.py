@@ -145,6 +145,42 @@ def procs():
         p.kill()
 
 
+def test_plant_sim_gps_params_override_rate_delay_and_first_fix_with_no_fix_messages(tmp_path):
+    """SIM_GPS_RATE 5 Hz, SIM_GPS_DELAY 0.1 s, SIM_GPS_FIRSTFIX 1 s set before the first tick:
+    HIL_GPS every 0.2 s, 0.1 s after each measurement (at multiples of 0.2 s), no fix (fix_type
+    1, accuracy unknown) until the fix measured at 1 s arrives at 1.1 s, 3D fixes at home then."""
+    import test_plant_server as server_tests
+
+    plant = server_tests.PlantProcess(tmp_path, "--scenario", "mission", "--actuator-timeout", "5")
+    try:
+        plant.wait_ready()
+        c = server_tests.Client(plant.port)
+        c.answering = False  # hold simulated time at 0 while the parameters are set
+        c.start()
+        for name, value in (("SIM_GPS_RATE", 5.0), ("SIM_GPS_DELAY", 0.1),
+                            ("SIM_GPS_FIRSTFIX", 1.0)):
+            c.send(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value,
+                                                     mavlink.MAV_PARAM_TYPE_REAL32))
+            m = c.wait_for(lambda m, name=name: m.get_type() == "PARAM_VALUE"
+                           and m.param_id == name)
+            assert m.param_value == pytest.approx(value, rel=1e-6), name
+        c.answering = True
+        c.send(link.hil_actuator_controls(0.0, c.commands, False, True))  # tick 0
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 2_000_000, 60)
+    finally:
+        assert plant.stop() == 0, plant.stderr
+    gps = [m for m in c.log if m.get_type() == "HIL_GPS" and m.time_usec > 0]
+    times = [m.time_usec for m in gps]
+    assert times[:10] == list(range(300_000, 2_100_000, 200_000))[:10], times[:10]
+    for m in gps:
+        if m.time_usec < 1_100_000:
+            assert m.fix_type <= 1 and m.eph == m.epv == 65535 and m.satellites_visible == 0
+        else:
+            assert m.fix_type == 3 and m.eph < 65535
+            assert m.lat * 1e-7 == pytest.approx(47.397742, abs=1e-6)
+    assert any(m.fix_type == 3 for m in gps)
+
+
 def test_companion_waits_for_a_3d_fix_says_so_once_then_flies(tmp_path, procs):
     """The plant's receiver has no fix (first fix at 600 s); the companion waits on the ground,
     says so once, and reads EQ_POS_DELAY from the airframe.  A ground station sets the plant's
