@@ -125,7 +125,8 @@ def main(argv: list[str] | None = None) -> int:
         raise UsageError("--delay must be 0..1 s, --first-fix >= 0 s, --hover >= 40 s")
     base = load_airframe(args.airframe)
     reference = with_fixes(base, args.rate, 0.0, 0.0)
-    delayed = with_fixes(base, args.rate, args.delay, args.first_fix)
+    delayed = dataclasses.replace(with_fixes(base, args.rate, args.delay, args.first_fix),
+                                  name=f"{base.name}/late")
     fixes = f"{args.rate:g} Hz fixes"
     late = f"{fixes}, {args.delay * 1e3:.0f} ms late, first after {args.first_fix:g} s"
 

@@ -28,6 +28,12 @@ Lockstep protocol (the default; simulated time is the only clock)
 * With ``--protocol px4-sim`` every HIL_SENSOR is a tick and any HIL_ACTUATOR_CONTROLS received
   after it answers it (as PX4's simulators do).
 
+Position fixes (HIL_GPS) follow the airframe's ``[position_sensor]``: ``rate`` Hz, each one
+measured ``delay`` s before its ``time_usec`` (a receiver's latency, which the message does not
+carry), and before ``first_fix`` s of simulated time fix_type 1 (no fix) with zero position and
+eph/epv unknown (65535), as a receiver without a fix reports.  The parameters SIM_GPS_RATE (Hz),
+SIM_GPS_DELAY (s) and SIM_GPS_FIRSTFIX (s) override them at run time.
+
 Real time (``--realtime``): physics follows ``time.perf_counter`` (catching up when late), the
 latest command applies, and with no motor command for ``--actuator-timeout`` s while armed the
 failsafe applies until commands return.
@@ -628,7 +634,8 @@ class PlantServer:
                   for f in dataclasses.fields(b) if f.name not in keep}
         imu_params = dataclasses.replace(b, **scaled)
         pos_params = dataclasses.replace(pb, position_noise=pb.position_noise * scale,
-                                         velocity_noise=pb.velocity_noise * scale)
+                                         velocity_noise=pb.velocity_noise * scale,
+                                         position_drift=pb.position_drift * scale)
         stream = p.imu.noise
         if stream is None:
             stream = GaussianStream(np.random.default_rng([self.seed, 2]))
@@ -636,7 +643,10 @@ class PlantServer:
         p.imu = Imu(imu_params, stream)
         if not startup:
             p.imu.gyro_bias, p.imu.accel_bias = old.gyro_bias, old.accel_bias
+        old_drift, old_scale = p.position_sensor.drift, self.noise_scale
         p.position_sensor = PositionSensor(pos_params, stream)
+        if not startup and old_scale > 0.0:  # the wander goes on, at the new scale
+            p.position_sensor.drift = tuple(d * scale / old_scale for d in old_drift)
         self.noise_scale = scale
 
     def _on_timesync(self, m, addr) -> None:
