@@ -22,6 +22,10 @@ A velocity-aided complementary filter, the kind a flight controller runs without
   are coupled, so no closed-form shift of the present state would be exact; replaying costs
   ``delay x IMU rate`` prediction steps per fix (200 at 0.2 s and 1 kHz), against nothing per
   IMU step but the snapshot.  Without a delay nothing is stored and a fix corrects the present.
+  The replay moves the present state by a step (the correction of a fix spreads over the samples
+  after its measurement, which are all in the past by then); the output the controller reads keeps
+  where it was and follows the filter with time constant ``output_time`` (PX4's output predictor
+  does the same for its delayed-horizon EKF), so that 5 Hz steps do not jolt the motors.
 
 The estimator never sees the plant's state: it is built from sensor samples, and starts either from
 a known state (a vehicle already flying: :meth:`Estimator.start_at`) or from the first samples at
@@ -52,6 +56,9 @@ class EstimatorGains:
     heading_time: float = 2.0  # s
     bias_time: float = 5.0  # s
     accel_bias_time: float = 5.0  # s
+    # s, time constant over which a delayed fix's correction (replayed to now as a step) reaches
+    # the output the controller sees; no effect without a fix delay
+    output_time: float = 0.2
 
 
 @dataclass
@@ -89,6 +96,10 @@ class Estimator:
         # (IMU time, IMU sample, state after it), oldest first: only with a position delay.
         self._history: list[tuple[float, object, tuple]] = []
         self.replayed = 0  # IMU samples re-propagated after delayed fixes (for the benchmark)
+        # Output minus filter state, position m and velocity m/s, NED: see _blend.
+        self._out_p = [0.0, 0.0, 0.0]
+        self._out_v = [0.0, 0.0, 0.0]
+        self._blending = False
         self.q = quat.IDENTITY
         self.p = [0.0, 0.0, 0.0]
         self.v = [0.0, 0.0, 0.0]
@@ -112,7 +123,7 @@ class Estimator:
         self.p, self.v = list(position), list(velocity)
         self.time = self.last_imu_time = time
         self.started = True
-        self._history.clear()
+        self._forget()
 
     def start_at_rest(self, imu, position) -> None:
         """Start at rest: tilt from the accelerometer, heading from the magnetometer."""
@@ -124,7 +135,7 @@ class Estimator:
         self.p, self.v = list(position), [0.0, 0.0, 0.0]
         self.time = self.last_imu_time = imu.time
         self.started = True
-        self._history.clear()
+        self._forget()
 
     def start_for(self, scenario, seed: int, imu, position) -> None:
         """Start as a flight of ``scenario`` begins: at rest, or warm from its initial state.
@@ -146,7 +157,10 @@ class Estimator:
 
     def predict(self, imu) -> None:
         """Propagate with one IMU sample (gyro rad/s, accel m/s², body FRD)."""
+        last = self.last_imu_time
         self._propagate(imu)
+        if self._blending and last is not None:
+            self._blend(imu.time - last)
         if self.position_delay > 0.0:
             h = self._history
             h.append((imu.time, imu, self._save()))
@@ -195,6 +209,7 @@ class Estimator:
             self._fuse(sample, measured)
             return
         i = max(0, bisect_right(h, measured, key=_entry_time) - 1)  # last state at or before it
+        p_before, v_before = tuple(self.p), tuple(self.v)
         self._load(h[i][2])
         self._fuse(sample, measured)
         for j in range(i + 1, len(h)):
@@ -202,6 +217,31 @@ class Estimator:
             self._propagate(imu)
             h[j] = (t, imu, self._save())
         self.replayed += len(h) - i - 1
+        # The replay moves the present state by a step; the output keeps where it was and
+        # follows the state smoothly (what PX4's output predictor does for its delayed EKF).
+        op, ov = self._out_p, self._out_v
+        for k in range(3):
+            op[k] += p_before[k] - self.p[k]
+            ov[k] += v_before[k] - self.v[k]
+        self._blending = True
+
+    def _blend(self, dt: float) -> None:
+        """Let the output offsets decay with time constant ``output_time``, each on its own (as
+        the filter's own corrections do: a position correction is not a velocity).  The attitude
+        is not blended: a replay moves it by about 0.1°, and blending it changed nothing
+        measurable."""
+        if not 0.0 < dt < 0.1:
+            return
+        k = math.exp(-dt / self.gains.output_time)
+        op, ov = self._out_p, self._out_v
+        for i in range(3):
+            op[i] *= k
+            ov[i] *= k
+
+    def _forget(self) -> None:
+        """A new start: no history, no output offset."""
+        self._history.clear()
+        self._out_p, self._out_v, self._blending = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], False
 
     def _save(self) -> tuple:
         """The whole filter state, as plain immutable values."""
@@ -259,7 +299,14 @@ class Estimator:
             self.bias[i] -= k * body[i]
 
     def estimate(self) -> Estimate:
-        return Estimate(self.time, self.q, self.rates, tuple(self.p), tuple(self.v))
+        """The output: the filter state, plus the fading offset of replayed corrections."""
+        p, v = self.p, self.v
+        if self._blending:
+            op, ov = self._out_p, self._out_v
+            return Estimate(self.time, self.q, self.rates,
+                            (p[0] + op[0], p[1] + op[1], p[2] + op[2]),
+                            (v[0] + ov[0], v[1] + ov[1], v[2] + ov[2]))
+        return Estimate(self.time, self.q, self.rates, tuple(p), tuple(v))
 
 
 def _entry_time(entry) -> float:

@@ -12,7 +12,8 @@ first ``--first-fix`` s):
 
 Per hover: the RMS distance to the set-point over the hover (from ``SETTLE`` s after the flight
 starts, once the climb is over), over its first and last 20 s, their ratio (an oscillation that
-grows shows as a ratio well above 1), and the RMS against the reference's.  Targets: RMS at most
+grows shows as a ratio well above 1), the RMS against the reference's, the RMS tilt and the
+largest motor command (how hard the corrections jolt the vehicle).  Targets: RMS at most
 1.5x the reference, last/first at most 1.2.  Wall time per flight is printed too (noisy on a shared
 machine): the delayed estimator replays ``delay x IMU rate`` IMU samples per fix.
 """
@@ -62,7 +63,8 @@ def hover_figures(flight) -> dict:
     Returns
     -------
     dict
-        ``rms``, ``first``, ``last`` (m), ``growth`` (last / first).
+        ``rms``, ``first``, ``last`` (m), ``growth`` (last / first), ``tilt`` (RMS tilt over
+        the hover, deg) and ``command`` (the largest motor command, 0..1).
     """
     t = flight.data["time"]
     goal = np.array(flight.scenario.setpoints[-1].position)
@@ -74,7 +76,12 @@ def hover_figures(flight) -> dict:
         return float(np.sqrt(np.mean(err[sel] ** 2)))
 
     first, last = rms(SETTLE, SETTLE + WINDOW), rms(end - WINDOW, end)
-    return {"rms": rms(SETTLE, end), "first": first, "last": last, "growth": last / first}
+    hover = t >= SETTLE
+    q = flight.data["attitude"][hover]
+    tilt = 2.0 * np.arcsin(np.minimum(1.0, np.hypot(q[:, 1], q[:, 2])))
+    return {"rms": rms(SETTLE, end), "first": first, "last": last, "growth": last / first,
+            "tilt": math.degrees(float(np.sqrt(np.mean(tilt ** 2)))),
+            "command": float(np.max(flight.data["commands"][hover]))}
 
 
 def take_off_time(flight, height: float = 0.05) -> float:
@@ -155,12 +162,13 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{args.hover:g} s hover at 5 m on {base.name} (after a ground take-off, from "
           f"{SETTLE:g} s), seed {args.seed}; RMS distance to the set-point, m")
     print(f"{'hover':14s} {'EQ_POS_DELAY':>12s} {'RMS':>8s} {'first 20':>9s} {'last 20':>8s} "
-          f"{'last/first':>10s} {'RMS/ref':>8s} {'wall s':>7s}  fixes")
+          f"{'last/first':>10s} {'RMS/ref':>8s} {'tilt deg':>8s} {'max cmd':>7s} {'wall s':>7s}"
+          "  fixes")
     for name, what, assumed, fig, flight, wall in rows:
         crash = "  CRASHED" if flight.crashed else ""
         print(f"{name:14s} {assumed:12.3f} {fig['rms']:8.4f} {fig['first']:9.4f} "
               f"{fig['last']:8.4f} {fig['growth']:10.2f} {fig['rms'] / ref_rms:8.2f} "
-              f"{wall:7.1f}  {what}{crash}")
+              f"{fig['tilt']:8.2f} {fig['command']:7.2f} {wall:7.1f}  {what}{crash}")
     comp = rows[1][3]
     print(f"targets (compensated): RMS/ref <= {RMS_TARGET:g}: {comp['rms'] / ref_rms:.2f}; "
           f"last/first <= {GROWTH_TARGET:g}: {comp['growth']:.2f}")

@@ -116,7 +116,8 @@ def test_in_process_mission_waits_for_the_first_fix_then_flies_its_waypoints():
 
 def test_hover_on_late_slow_fixes_holds_like_undelayed_ones_and_does_not_grow():
     """40 s hover (the bench flies 60 s): compensated within 1.5x of the same hover with 5 Hz
-    undelayed fixes, last 20 s within 1.2x of the first; without the compensation it is worse."""
+    undelayed fixes, last 20 s within 1.2x of the first; without the compensation (the estimator
+    assuming no delay) it oscillates."""
     scenario = hover_scenario(40.0)
     reference = hover_figures(fly(scenario, with_fixes(AIRFRAME, 5.0, 0.0, 0.0), seed=0))
     flight = fly(scenario, GNSS, seed=0)
@@ -124,8 +125,11 @@ def test_hover_on_late_slow_fixes_holds_like_undelayed_ones_and_does_not_grow():
     assert flight.fix_wait == pytest.approx(10.2) and not flight.crashed
     assert late["rms"] <= 1.5 * reference["rms"], (late, reference)
     assert late["growth"] <= 1.2, late
+    # The replayed corrections reach the controller smoothly: a few degrees of tilt, motors
+    # with headroom (hover command about 0.67).
+    assert late["tilt"] < 3.0 and late["command"] < 0.9, late
     blind = hover_figures(fly(scenario, GNSS, seed=0, position_delay=0.0))
-    assert blind["rms"] > 3.0 * late["rms"], (blind, late)
+    assert blind["rms"] > 3.0 * late["rms"] and blind["tilt"] > 3.0 * late["tilt"], (blind, late)
 
 
 # --- networked: the real plant and companion processes --------------------------------------------
