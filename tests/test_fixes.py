@@ -208,15 +208,27 @@ def test_companion_waits_for_a_3d_fix_says_so_once_then_flies(tmp_path, procs):
                      "--airframe", str(airframe), "--gcs", f"udpout:127.0.0.1:{gport}")
         comp.wait_for(r"waiting for a 3D position fix", 60)
         _recv(gcs, "HEARTBEAT", 30)  # the ground station has heard the companion: it can talk
+
+        def ask(send, name):
+            """PARAM_VALUE of ``name``, asking again every 2 s as a ground station does (the
+            companion forwards the plant's whole stream here: a loaded machine drops datagrams)."""
+            for _ in range(30):
+                send()
+                try:
+                    return _recv(gcs, "PARAM_VALUE", 2.0, lambda m: m.param_id == name)
+                except AssertionError:
+                    continue
+            raise AssertionError(f"no PARAM_VALUE {name}")
+
         for system, component, name, value in ((1, 191, "EQ_POS_DELAY", 0.2),
                                                 (1, 1, "SIM_GPS_DELAY", 0.2),
                                                 (1, 1, "SIM_GPS_RATE", 5.0)):
-            gcs.mav.param_request_read_send(system, component, name.encode(), -1)
-            m = _recv(gcs, "PARAM_VALUE", 10, lambda m, name=name: m.param_id == name)
+            m = ask(lambda s=system, c=component, n=name: gcs.mav.param_request_read_send(
+                s, c, n.encode(), -1), name)
             assert m.param_value == pytest.approx(value, rel=1e-6), name
         assert comp.proc.poll() is None and "armed" not in plant.text
-        gcs.mav.param_set_send(1, 1, b"SIM_GPS_FIRSTFIX", 0.0, mavlink.MAV_PARAM_TYPE_REAL32)
-        m = _recv(gcs, "PARAM_VALUE", 10, lambda m: m.param_id == "SIM_GPS_FIRSTFIX")
+        m = ask(lambda: gcs.mav.param_set_send(1, 1, b"SIM_GPS_FIRSTFIX", 0.0,
+                                               mavlink.MAV_PARAM_TYPE_REAL32), "SIM_GPS_FIRSTFIX")
         assert m.param_value == 0.0
         line = comp.wait_for(r"3D position fix after [0-9.]+ s", 60)
         fix_time = float(line.split("after ")[1].split(" s")[0])
