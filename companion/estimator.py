@@ -15,6 +15,19 @@ A velocity-aided complementary filter, the kind a flight controller runs without
   :meth:`Estimator.set_declination` (the world magnetic model's declination at the position fix,
   as PX4's EKF2 takes it) makes the heading refer to true north.
 - The gyro bias is the integral of the corrections (Mahony's integral term).
+- Delayed fixes (a GNSS fix is 0.1-0.25 s old when it arrives): with ``position_delay`` > 0 the
+  filter keeps a short history (its whole state after each IMU step, plain tuples, and the IMU
+  sample), fuses a fix against the state at the time the fix was measured (arrival time minus
+  ``position_delay``), and re-propagates the stored IMU samples from there to now, rewriting the
+  history on the way.  The replay is the exact delayed-state correction for this filter: its
+  corrections are rates spread over the samples after a fix, and attitude, biases and velocity
+  are coupled, so no closed-form shift of the present state would be exact; replaying costs
+  ``delay x IMU rate`` prediction steps per fix (200 at 0.2 s and 1 kHz), against nothing per
+  IMU step but the snapshot.  Without a delay nothing is stored and a fix corrects the present.
+  The replay moves the present state by a step (the correction of a fix spreads over the samples
+  after its measurement, which are all in the past by then); the output the controller reads keeps
+  where it was and follows the filter with time constant ``output_time`` (PX4's output predictor
+  does the same for its delayed-horizon EKF), so that 5 Hz steps do not jolt the motors.
 
 The estimator never sees the plant's state: it is built from sensor samples, and starts either from
 a known state (a vehicle already flying: :meth:`Estimator.start_at`) or from the first samples at
@@ -24,6 +37,7 @@ rest (accelerometer and magnetometer, :meth:`Estimator.start_at_rest`).
 from __future__ import annotations
 
 import math
+from bisect import bisect_right
 from dataclasses import dataclass
 
 import numpy as np
@@ -41,6 +55,9 @@ class EstimatorGains:
     heading_time: float = 2.0  # s
     bias_time: float = 5.0  # s
     accel_bias_time: float = 5.0  # s
+    # s, time constant over which a delayed fix's correction (replayed to now as a step) reaches
+    # the output the controller sees; no effect without a fix delay
+    output_time: float = 0.2
 
 
 @dataclass
@@ -54,11 +71,34 @@ class Estimate:
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s, NED
 
 
-class Estimator:
-    """Velocity-aided complementary filter (see module docstring)."""
+HISTORY_MARGIN = 0.05  # s of history kept beyond the assumed fix delay
 
-    def __init__(self, gravity: float, gains: EstimatorGains = EstimatorGains()):
+
+class Estimator:
+    """Velocity-aided complementary filter (see module docstring).
+
+    Parameters
+    ----------
+    gravity : float
+        m/s², along +z NED.
+    gains : EstimatorGains
+        Correction time constants.
+    position_delay : float
+        s, the assumed age of a position fix when it arrives (EQ_POS_DELAY); 0 fuses each fix
+        against the present state.
+    """
+
+    def __init__(self, gravity: float, gains: EstimatorGains = EstimatorGains(),
+                 position_delay: float = 0.0):
         self.gravity, self.gains = gravity, gains
+        self.position_delay = position_delay
+        # (IMU time, IMU sample, state after it), oldest first: only with a position delay.
+        self._history: list[tuple[float, object, tuple]] = []
+        self.replayed = 0  # IMU samples re-propagated after delayed fixes (for the benchmark)
+        # Output minus filter state, position m and velocity m/s, NED: see _blend.
+        self._out_p = [0.0, 0.0, 0.0]
+        self._out_v = [0.0, 0.0, 0.0]
+        self._blending = False
         self.q = quat.IDENTITY
         self.p = [0.0, 0.0, 0.0]
         self.v = [0.0, 0.0, 0.0]
@@ -94,6 +134,7 @@ class Estimator:
         self.p, self.v = list(position), list(velocity)
         self.time = self.last_imu_time = time
         self.started = True
+        self._forget()
 
     def start_at_rest(self, imu, position) -> None:
         """Start at rest: tilt from the accelerometer, heading from the magnetometer."""
@@ -105,6 +146,7 @@ class Estimator:
         self.p, self.v = list(position), [0.0, 0.0, 0.0]
         self.time = self.last_imu_time = imu.time
         self.started = True
+        self._forget()
 
     def start_for(self, scenario, seed: int, imu, position) -> None:
         """Start as a flight of ``scenario`` begins: at rest, or warm from its initial state.
@@ -126,6 +168,18 @@ class Estimator:
 
     def predict(self, imu) -> None:
         """Propagate with one IMU sample (gyro rad/s, accel m/s², body FRD)."""
+        last = self.last_imu_time
+        self._propagate(imu)
+        if self._blending and last is not None:
+            self._blend(imu.time - last)
+        if self.position_delay > 0.0:
+            h = self._history
+            h.append((imu.time, imu, self._save()))
+            if len(h) > 64 and h[0][0] < imu.time - 2.0 * (self.position_delay + HISTORY_MARGIN):
+                oldest = imu.time - self.position_delay - HISTORY_MARGIN
+                del h[:bisect_right(h, oldest, key=_entry_time)]
+
+    def _propagate(self, imu) -> None:
         dt = imu.time - self.last_imu_time if self.last_imu_time is not None else 0.0
         self.last_imu_time = imu.time
         self.time = imu.time
@@ -155,10 +209,68 @@ class Estimator:
     # -- corrections ----------------------------------------------------------------------------
 
     def correct_position(self, sample) -> None:
-        """Correct with one position-sensor sample (NED position m, velocity m/s)."""
-        dt = (sample.time - self.last_position_time
+        """Correct with one position fix (NED position m, velocity m/s).
+
+        ``sample.time`` is when the fix arrived; it was measured ``position_delay`` s earlier, and
+        is fused against the state of that time, then the stored IMU samples are replayed to now.
+        """
+        measured = sample.time - self.position_delay
+        h = self._history
+        if self.position_delay <= 0.0 or not h or measured >= h[-1][0]:
+            self._fuse(sample, measured)
+            return
+        i = max(0, bisect_right(h, measured, key=_entry_time) - 1)  # last state at or before it
+        p_before, v_before = tuple(self.p), tuple(self.v)
+        self._load(h[i][2])
+        self._fuse(sample, measured)
+        for j in range(i + 1, len(h)):
+            t, imu, _ = h[j]
+            self._propagate(imu)
+            h[j] = (t, imu, self._save())
+        self.replayed += len(h) - i - 1
+        # The replay moves the present state by a step; the output keeps where it was and
+        # follows the state smoothly (what PX4's output predictor does for its delayed EKF).
+        op, ov = self._out_p, self._out_v
+        for k in range(3):
+            op[k] += p_before[k] - self.p[k]
+            ov[k] += v_before[k] - self.v[k]
+        self._blending = True
+
+    def _blend(self, dt: float) -> None:
+        """Let the output offsets decay with time constant ``output_time``, each on its own (as
+        the filter's own corrections do: a position correction is not a velocity).  The attitude
+        is not blended: a replay moves it by about 0.1°, and blending it changed nothing
+        measurable."""
+        if not 0.0 < dt < 0.1:
+            return
+        k = math.exp(-dt / self.gains.output_time)
+        op, ov = self._out_p, self._out_v
+        for i in range(3):
+            op[i] *= k
+            ov[i] *= k
+
+    def _forget(self) -> None:
+        """A new start: no history, no output offset."""
+        self._history.clear()
+        self._out_p, self._out_v, self._blending = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], False
+
+    def _save(self) -> tuple:
+        """The whole filter state, as plain immutable values."""
+        return (self.q, tuple(self.p), tuple(self.v), tuple(self.bias), tuple(self.accel_bias),
+                self.rates, self.f_ned, self.time, self.last_imu_time, self.last_position_time,
+                self._correction, tuple(self._p_rate), tuple(self._v_rate))
+
+    def _load(self, state: tuple) -> None:
+        (self.q, p, v, bias, accel_bias, self.rates, self.f_ned, self.time, self.last_imu_time,
+         self.last_position_time, self._correction, p_rate, v_rate) = state
+        self.p, self.v, self.bias, self.accel_bias = list(p), list(v), list(bias), list(accel_bias)
+        self._p_rate, self._v_rate = list(p_rate), list(v_rate)
+
+    def _fuse(self, sample, time: float) -> None:
+        """The correction of one fix measured at ``time`` (s), against the present state."""
+        dt = (time - self.last_position_time
               if self.last_position_time is not None else 0.0)
-        self.last_position_time = sample.time
+        self.last_position_time = time
         g = self.gains
         nu_p = [sample.position[i] - self.p[i] for i in range(3)]
         nu_v = [sample.velocity[i] - self.v[i] for i in range(3)]
@@ -198,4 +310,15 @@ class Estimator:
             self.bias[i] -= k * body[i]
 
     def estimate(self) -> Estimate:
-        return Estimate(self.time, self.q, self.rates, tuple(self.p), tuple(self.v))
+        """The output: the filter state, plus the fading offset of replayed corrections."""
+        p, v = self.p, self.v
+        if self._blending:
+            op, ov = self._out_p, self._out_v
+            return Estimate(self.time, self.q, self.rates,
+                            (p[0] + op[0], p[1] + op[1], p[2] + op[2]),
+                            (v[0] + ov[0], v[1] + ov[1], v[2] + ov[2]))
+        return Estimate(self.time, self.q, self.rates, tuple(p), tuple(v))
+
+
+def _entry_time(entry) -> float:
+    return entry[0]
