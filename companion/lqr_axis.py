@@ -21,16 +21,17 @@ term ``ρ = I_r / (m τ)``::
 All axes share one weighting on this per-unit-inertia form, so that roll, pitch and yaw answer an
 eigenaxis error with nearly equal dynamics, which is what keeps the rotation on the eigenaxis (32).
 The gains are designed with python-control's ``dlqr`` on the zero-order-hold discretization at the
-control rate, from the airframe at start-up.
+control rate, from the airframe; each design is kept in :mod:`companion.gain_cache`, so that a
+start with the same airframe, period and weights imports neither python-control nor scipy.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 
+from companion import gain_cache
 from mixer.airframe import Airframe
 from mixer.motor import MotorModel
 
@@ -46,7 +47,7 @@ class AxisWeights:
     accel: float = 20.0  # rad/s², commanded angular acceleration
 
 
-def axis_model(time_constant: float, direct: float = 0.0) -> control.StateSpace:
+def axis_model(time_constant: float, direct: float = 0.0):
     """Continuous axis model, states ``[a, ω, θ, ζ]``, input v (rad/s²), output θ (rad).
 
     Parameters
@@ -55,7 +56,13 @@ def axis_model(time_constant: float, direct: float = 0.0) -> control.StateSpace:
         Motor small-signal time constant τ, s.
     direct : float
         ρ, the share of the commanded moment that acts at once (yaw: rotor reaction torque).
+
+    Returns
+    -------
+    control.StateSpace
     """
+    import control  # slow to import: only where a design is made
+
     tau = time_constant
     a = np.array([[-1.0 / tau, 0, 0, 0],
                   [1.0 - direct, 0, 0, 0],
@@ -77,10 +84,17 @@ class AxisGains:
     """Discrete LQR gains of one axis: ``v = −K [a, ω, θ, ζ]``."""
 
     gains: tuple[float, float, float, float]
-    model: control.StateSpace  # the discrete model they were designed on
     poles: tuple[complex, ...]  # closed-loop discrete poles
     time_constant: float  # s, τ of the model
     direct: float  # ρ of the model
+    dt: float  # s, the control period of the discretization
+
+    @property
+    def model(self):
+        """The discrete model (control.StateSpace) the gains were designed on."""
+        import control
+
+        return control.c2d(axis_model(self.time_constant, self.direct), self.dt, method="zoh")
 
 
 def lqr_weights(weights: AxisWeights) -> tuple[np.ndarray, np.ndarray]:
@@ -91,12 +105,24 @@ def lqr_weights(weights: AxisWeights) -> tuple[np.ndarray, np.ndarray]:
 
 def design_axis(time_constant: float, direct: float, dt: float,
                 weights: AxisWeights = AxisWeights()) -> AxisGains:
-    """LQR gains for one axis model, discretized with zero-order hold at dt (s)."""
+    """LQR gains for one axis model, discretized with zero-order hold at dt (s); from the gain
+    cache when this design was made before (identical floats)."""
+    inputs = {"time_constant": time_constant, "direct": direct, "dt": dt,
+              "weights": [weights.angle, weights.rate, weights.integral, weights.accel]}
+    result = gain_cache.cached("axis", inputs, lambda: _dlqr(time_constant, direct, dt, weights))
+    return AxisGains(tuple(result["gains"]), tuple(complex(re, im) for re, im in result["poles"]),
+                     time_constant, direct, dt)
+
+
+def _dlqr(time_constant: float, direct: float, dt: float, weights: AxisWeights) -> dict:
+    """python-control's dlqr on the discretized axis model: gains and poles as JSON floats."""
+    import control
+
     sysd = control.c2d(axis_model(time_constant, direct), dt, method="zoh")
     q, r = lqr_weights(weights)
     k, _, poles = control.dlqr(sysd, q, r)
-    return AxisGains(tuple(float(v) for v in np.ravel(k)), sysd,
-                     tuple(complex(p) for p in poles), time_constant, direct)
+    return {"gains": [float(v) for v in np.ravel(k)],
+            "poles": [[float(complex(p).real), float(complex(p).imag)] for p in poles]}
 
 
 def design_attitude(airframe: Airframe, dt: float, weights: AxisWeights = AxisWeights()

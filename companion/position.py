@@ -2,7 +2,7 @@
 
 Each NED axis is a double integrator with an integral state, ``[p − p_sp, v − v_sp, ∫(p − p_sp)]``,
 controlled by an LQR gain from python-control's ``lqr`` (continuous; the loop is far slower than
-the control rate).  The output acceleration is limited: the horizontal part by the tilt limit
+the control rate), kept in :mod:`companion.gain_cache`.  The output acceleration is limited: the horizontal part by the tilt limit
 (``|a_h| ≤ (g − a_z) tan(max_tilt)``) and an absolute bound, the vertical part to what the rotors
 can push and what gravity can pull.  Large position errors are clipped first, which bounds the speed
 of a long move instead of tilting to the limit and overshooting.
@@ -13,8 +13,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import control
 import numpy as np
+
+from companion import gain_cache
 
 
 @dataclass(frozen=True)
@@ -36,14 +37,24 @@ class PositionLimits:
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:
-    """LQR gains ``(k_p, k_v, k_i)``: ``a = −k_p e_p − k_v e_v − k_i ∫e_p``."""
+    """LQR gains ``(k_p, k_v, k_i)``: ``a = −k_p e_p − k_v e_v − k_i ∫e_p`` (from the gain
+    cache when designed before)."""
+    inputs = [limits.position_scale, limits.velocity_scale, limits.integral_scale,
+              limits.accel_scale]
+    return tuple(gain_cache.cached("position", {"scales": inputs}, lambda: _lqr(limits)))
+
+
+def _lqr(limits: PositionLimits) -> list[float]:
+    """python-control's lqr on the double integrator with an integral state."""
+    import control
+
     a = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
     b = np.array([[0.0], [1.0], [0.0]])
     q = np.diag([1.0 / limits.position_scale**2, 1.0 / limits.velocity_scale**2,
                  1.0 / limits.integral_scale**2])
     r = np.array([[1.0 / limits.accel_scale**2]])
     k, _, _ = control.lqr(a, b, q, r)
-    return tuple(float(v) for v in np.ravel(k))
+    return [float(v) for v in np.ravel(k)]
 
 
 class PositionController:

@@ -7,7 +7,10 @@
 - real time: latency from a control tick's HIL_SENSOR leaving the plant to its motor command
   arriving back (median, p99), and the jitter of the 1 kHz IMU stream;
 - the bare transport bound: a pymavlink ping-pong of one HIL_SENSOR and one HIL_ACTUATOR_CONTROLS
-  over loopback UDP (:mod:`eigenquad.transport_bound`), and the ratios against it.
+  over loopback UDP (:mod:`eigenquad.transport_bound`), and the ratios against it;
+- the companion's start-up, process start to first motor command (warm and cold gain cache),
+  against a bare ``python -c "import numpy, pymavlink.dialects.v20.common"``
+  (:mod:`eigenquad.startup_bound`), and the ratio.
 """
 
 from __future__ import annotations
@@ -22,6 +25,7 @@ import numpy as np
 
 from eigenquad.cli import OneLineParser
 from eigenquad.fly import free_udp_port
+from eigenquad.startup_bound import startup_figures
 from eigenquad.transport_bound import ping_pong
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -91,7 +95,10 @@ def main(argv: list[str] | None = None) -> int:
     p = OneLineParser(prog="eigenquad bench sitl", description=__doc__.split("\n")[0])
     p.add_argument("--duration", type=float, default=9.0,
                    help="simulated s per flight (the hover scenario lasts 10 s)")
+    p.add_argument("--startup-repeats", type=int, default=5,
+                   help="companion and bare starts measured (medians printed)")
     args = p.parse_args(argv)
+    start = startup_figures(max(1, args.startup_repeats))
     bound = ping_pong(5000)
     lock250 = lockstep_factor(250.0, args.duration)
     lock1k = lockstep_factor(1000.0, args.duration / 2)
@@ -115,4 +122,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  IMU stream: mean period {rt['imu_period_mean_us']:.1f} us, jitter std "
           f"{rt['imu_jitter_std_us']:.1f} us, p99 |period - 1 ms| "
           f"{rt['imu_jitter_p99_us']:.0f} us")
+    print(f"companion start-up (process start to first motor command, median of "
+          f"{max(1, args.startup_repeats)}):")
+    print(f"  warm gain cache {start['companion_s'] * 1e3:.0f} ms; bare python -c \"import numpy, "
+          f"pymavlink.dialects.v20.common\" {start['bare_s'] * 1e3:.0f} ms; ratio "
+          f"{start['companion_s'] / start['bare_s']:.2f} (target <= 2)")
+    print(f"  cold gain cache (python-control imported, gains designed): "
+          f"{start['cold_s'] * 1e3:.0f} ms")
     return 0

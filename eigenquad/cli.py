@@ -118,11 +118,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _load_networked() -> None:
-    """Import the modules that register the networked subcommands, where they exist."""
+NETWORKED = {"fly": "eigenquad.fly", "plant": "sitl_plant.server", "companion": "companion.node"}
+
+
+def _load_networked(argv: list[str]) -> None:
+    """Import the modules that register the networked subcommands, where they exist: only the
+    one named on the command line when there is one (a companion process imports neither the
+    plant nor the ``fly`` launcher, and starts faster)."""
     import importlib
 
-    for name in ("eigenquad.fly", "sitl_plant.server", "companion.node"):
+    named = next((a for a in argv if not a.startswith("-")), None)
+    names = [NETWORKED[named]] if named in NETWORKED else list(NETWORKED.values())
+    for name in names:
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -135,7 +142,8 @@ def _load_networked() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``eigenquad``; the exit status (2 for a one-line user error)."""
-    _load_networked()
+    argv = sys.argv[1:] if argv is None else argv
+    _load_networked(argv)
     args = build_parser().parse_args(argv)
     try:
         return args.func(args) or 0
