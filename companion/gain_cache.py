@@ -13,15 +13,34 @@ is ignored and designed again, and a cache that cannot be written is only a slow
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
 import tempfile
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
 FORMAT = 1  # bump when what a design returns changes
 _memory: dict[str, object] = {}  # designs made or read in this process, by key
+_local = threading.local()  # .only_cached: refuse to design in this thread
+
+
+class NotCached(LookupError):
+    """A design was asked for inside :func:`only_cached` and is not in the cache."""
+
+
+@contextlib.contextmanager
+def only_cached():
+    """Within this block (this thread only) a design that is not cached raises NotCached
+    instead of being made: a control loop must not stall on importing python-control."""
+    before = getattr(_local, "only_cached", False)
+    _local.only_cached = True
+    try:
+        yield
+    finally:
+        _local.only_cached = before
 
 
 def cache_dir() -> Path:
@@ -101,6 +120,8 @@ def cached(kind: str, inputs: dict, design: Callable[[], object]):
     result = lookup(kind, inputs)
     if result is not None:
         return result
+    if getattr(_local, "only_cached", False):
+        raise NotCached(kind)
     result = design()
     key, record = key_of(kind, inputs)
     text = json.dumps({"record": record, "result": result}, sort_keys=True, allow_nan=False)

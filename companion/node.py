@@ -35,12 +35,14 @@ motors are "stopped", otherwise from the scenario's initial state realized with
 HIL_STATE_QUATERNION) lat/lon/alt relative to the flight's first one, which is placed at the
 scenario's initial position.
 
-Parameters: the controller's gains and limits (:data:`PARAMS`, ``EQ_*``) answer PARAM_REQUEST_LIST
-/ READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
-before the next tick; an invalid one is refused (STATUSTEXT, PARAM_VALUE with the unchanged value).
-COMMAND_LONG to component 191 is answered with COMMAND_ACK (UNSUPPORTED but for
-MAV_CMD_REQUEST_MESSAGE of HEARTBEAT).  With ``--gcs URL`` the companion is also a router: vehicle
-messages go to the ground station, the ground station's to the vehicle (its own answered here).
+Parameters: the controller's gains and limits (:data:`PARAMS`, ``EQ_*``) answer PARAM_REQUEST_LIST /
+READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
+before the next tick when the design is in the gain cache (:mod:`companion.gain_cache`), else in a
+background thread while the present gains fly on, applied when it is done; an invalid one is refused
+(STATUSTEXT, PARAM_VALUE with the unchanged value). COMMAND_LONG to component 191 is answered with
+COMMAND_ACK (UNSUPPORTED but for MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the
+companion is also a router: vehicle messages go to the ground station, the ground station's to the
+vehicle (its own answered here).
 
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
@@ -60,6 +62,7 @@ import os
 import select
 import signal
 import sys
+import threading
 import time
 import traceback
 
@@ -233,6 +236,7 @@ class Node:
         self.exit_code: int | None = None
         self.stop_signal: int | None = None
         self.reported: set[str] = set()
+        self.designing: dict | None = None  # a gain design running in the background
         self.flight = Flight(self)
         self.sim_total = 0.0
         self.wall_first = None
@@ -354,6 +358,7 @@ class Node:
 
     def _wall_duties(self) -> None:
         now = self.now
+        self._design_done()
         self.vehicle.poll(now)
         if self.gcs is not None:
             self.gcs.poll(now)
@@ -560,9 +565,19 @@ class Node:
             self._param_value(index, to)
             return
         config = with_param(self.config, p, value)
+        from companion import gain_cache
+
         try:
             # Re-designs the gains; the single-threaded loop applies it from the next tick on.
-            self.flight.fc.configure(config)
+            # Only from the gain cache here: a design python-control must make is made in a
+            # background thread while the present gains fly on (_design_done applies it).
+            with gain_cache.only_cached():
+                self.flight.fc.configure(config)
+        except gain_cache.NotCached:
+            self.flight.fc.configure(self.config)
+            self.config = config
+            self.report(f"parameter {p.name} = {value:g} (designing its gains)")
+            self._design_in_background()
         except Exception as exc:
             self.flight.fc.configure(self.config)
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"{p.name} {value:g} refused")
@@ -571,6 +586,44 @@ class Node:
             self.config = config
             self.report(f"parameter {p.name} = {value:g}")
         self._param_value(index, to)
+
+    def _design_in_background(self) -> None:
+        """Design the gains of self.config in a thread (one at a time)."""
+        if self.designing is not None:
+            return  # _design_done starts the next one for the newest configuration
+        from companion.lqr_axis import design_attitude
+        from companion.position import design_position
+
+        config, job = self.config, {}
+
+        def work():
+            try:
+                design_attitude(self.airframe, self.period_us * 1e-6, config.axis)
+                design_position(config.position)
+            except Exception as exc:
+                job["error"] = exc
+
+        job["config"], job["thread"] = config, threading.Thread(target=work, daemon=True)
+        self.designing = job
+        job["thread"].start()
+
+    def _design_done(self) -> None:
+        """Apply a background design once it is ready (from _wall_duties)."""
+        job = self.designing
+        if job is None or job["thread"].is_alive():
+            return
+        self.designing = None
+        fc = self.flight.fc
+        if "error" in job:
+            self.config = fc.config
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, "parameter refused")
+            self.report(f"parameters refused: {job['error']}")
+            return
+        if job["config"] is self.config:
+            fc.configure(self.config)  # from the cache now
+            self.report("new gains designed and applied")
+        else:
+            self._design_in_background()  # set again meanwhile: design the newest
 
     # -- commands -------------------------------------------------------------------------------
 

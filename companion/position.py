@@ -1,11 +1,12 @@
 """Position loop: NED position and yaw set-points to a desired acceleration (paper Fig. 5).
 
 Each NED axis is a double integrator with an integral state, ``[p − p_sp, v − v_sp, ∫(p − p_sp)]``,
-controlled by an LQR gain from python-control's ``lqr`` (continuous; the loop is far slower than
-the control rate), kept in :mod:`companion.gain_cache`.  The output acceleration is limited: the horizontal part by the tilt limit
-(``|a_h| ≤ (g − a_z) tan(max_tilt)``) and an absolute bound, the vertical part to what the rotors
-can push and what gravity can pull.  Large position errors are clipped first, which bounds the speed
-of a long move instead of tilting to the limit and overshooting.
+controlled by an LQR gain from python-control's ``lqr`` (continuous; the loop is far slower than the
+control rate), kept in :mod:`companion.gain_cache`. The output acceleration is limited: the
+horizontal part by the tilt limit (``|a_h| ≤ (g − a_z) tan(max_tilt)``) and an absolute bound, the
+vertical part to what the rotors can push and what gravity can pull. Large position errors are
+clipped first, which bounds the speed of a long move instead of tilting to the limit and
+overshooting.
 """
 
 from __future__ import annotations

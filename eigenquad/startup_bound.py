@@ -1,9 +1,9 @@
 """The companion's start-up time against a bare Python start with the same libraries.
 
-A companion that takes over a falling vehicle must be quick to start.  Measured here: wall time
-from the ``eigenquad companion`` process being spawned to its first motor command arriving, with
-this process playing the vehicle (it answers the companion's first HEARTBEAT with a vehicle
-HEARTBEAT, a position fix and a control tick's HIL_SENSOR, the hover scenario, so the first command is a real
+A companion that takes over a falling vehicle must be quick to start. Measured here: wall time from
+the ``eigenquad companion`` process being spawned to its first motor command arriving, with this
+process playing the vehicle (it answers the companion's first HEARTBEAT with a vehicle HEARTBEAT, a
+position fix and a control tick's HIL_SENSOR, the hover scenario, so the first command is a real
 control command); beside it, the time a bare ``python -c "import numpy,
 pymavlink.dialects.v20.common"`` takes to run, measured in the same run.
 """
