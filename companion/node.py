@@ -72,6 +72,7 @@ from eigenquad.config import UsageError
 from eigenquad.samples import ImuSample, PositionSample
 from eigenquad.transport import Link, open_link, param_name, reset_parser
 
+START = time.monotonic()  # this module is imported at the companion process's start
 mavlink = link.mavlink
 
 COMPANION_SYSTEM = 1
@@ -185,6 +186,7 @@ class Flight:
         self.last_compute_us: int | None = None
         self.next_heartbeat = 0.0  # s of flight time
         self.reset_refs = False
+        self.announced = False  # the "flying" line printed
         self.wall_start = time.monotonic()
         self.sim_end = 0.0
 
@@ -705,7 +707,7 @@ class Node:
                 for usec, s in pending:
                     if usec <= t_us:
                         fix = s
-                if fix is not None or self.scenario.initial.motors != "stopped":
+                if fix is not None:  # a restarted companion may hear a sensor before a fix
                     self._start_estimator(imu, fix)
             if f.started:
                 est.predict(imu)
@@ -891,6 +893,10 @@ class Node:
                       f"control tick at {t:.3f} s failed, sending a safe command: {exc!r}\n"
                       f"{traceback.format_exc()}")
         self._answer(t_us, commands, safe)
+        if not f.announced and any(commands):
+            f.announced = True  # the event a supervisor (or a test) waits for
+            self.report(f"flying: first motor command at vehicle time {t_us * 1e-6:.3f} s, "
+                        f"{time.monotonic() - START:.2f} s after the process started")
         if f.finished and self.px4 and f.finish_us is not None and \
                 (t_us - f.finish_us) * 1e-6 >= PX4_END_GRACE:
             self.exit_code = 0

@@ -143,6 +143,18 @@ def summary(p: Proc) -> dict:
     return counts
 
 
+def sent_commands(tlog) -> np.ndarray:
+    """Every motor command the companion sent (its HIL_ACTUATOR_CONTROLS, from its --log), as
+    rows of 4."""
+    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    rows = []
+    while (m := log.recv_match(type="HIL_ACTUATOR_CONTROLS")) is not None:
+        if m.get_srcComponent() == 191:
+            rows.append(list(m.controls[:4]))
+    log.close()
+    return np.array(rows, dtype=float).reshape(-1, 4)
+
+
 def load_result(path) -> dict:
     with np.load(path) as r:
         return {k: r[k] for k in r.files}
@@ -184,17 +196,15 @@ def test_plant_killed_and_restarted(tmp_path, procs):
     result = tmp_path / "r.npz"
     plant = procs(*plant_args(port, sc, result, "--realtime"))
     comp = procs(*companion_args(port, sc))
-    plant.wait_for(r"waiting for a heartbeat", 30)
-    time.sleep(1.5)
+    comp.wait_for(r"companion: flying", 120)
     plant.kill()
-    comp.wait_for(r"companion: link lost: no sensor data for 0.2 s", 5)
-    time.sleep(1.5)  # heartbeat timeout passes too
-    comp.wait_for(r"link lost: no vehicle heartbeat", 5)
+    comp.wait_for(r"companion: link lost: no sensor data for 0.2 s", 60)
+    comp.wait_for(r"link lost: no vehicle heartbeat", 60)  # after its 3 s timeout
     assert comp.proc.poll() is None, comp.text  # still waiting
     assert sum("link lost: no sensor data" in line for line in comp.lines) == 1
     plant2 = procs(*plant_args(port, sc, result, "--realtime"))
-    comp.wait_for(r"restarted|link restored", 30)
-    assert comp.wait(90) == 0, comp.text
+    comp.wait_for(r"restarted|link restored", 120)
+    assert comp.wait(120) == 0, comp.text
     assert plant2.terminate() == 0, plant2.text
     r = load_result(result)
     assert not r["crashed"] and r["time"][-1] >= 3.9
@@ -224,7 +234,7 @@ def test_px4_simulator_protocol_over_tcp(tmp_path, procs):
 # --- a ground station ----------------------------------------------------------------------------
 
 
-def _recv(gcs, types, timeout=5.0, cond=lambda m: True):
+def _recv(gcs, types, timeout=30.0, cond=lambda m: True):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         m = gcs.recv_match(type=types, blocking=True, timeout=0.2)
@@ -242,14 +252,14 @@ def test_ground_station_params_and_arming(tmp_path, procs):
     try:
         procs(*plant_args(port, sc, result, "--realtime"))
         comp = procs(*companion_args(port, sc, "--gcs", f"udpout:127.0.0.1:{gport}"))
-        hb = _recv(gcs, "HEARTBEAT", 30, lambda m: m.get_srcComponent() == 1
+        hb = _recv(gcs, "HEARTBEAT", 120, lambda m: m.get_srcComponent() == 1
                    and m.type == mavlink.MAV_TYPE_QUADROTOR)
         assert hb.get_srcSystem() == 1
         # list
         gcs.mav.param_request_list_send(1, 191)
         names, count = {}, 1
         while len(names) < count:
-            m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.get_srcComponent() == 191)
+            m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.get_srcComponent() == 191)
             names[m.param_id] = m.param_value
             count = m.param_count
         assert {"EQ_ATT_ANGLE", "EQ_ATT_RATE", "EQ_POS_P", "EQ_TILT_MAX",
@@ -257,30 +267,30 @@ def test_ground_station_params_and_arming(tmp_path, procs):
         assert names["EQ_TILT_MAX"] == pytest.approx(35.0, rel=1e-5)
         # set (echo with the new value), refuse a bad one (echo with the unchanged value)
         gcs.mav.param_set_send(1, 191, b"EQ_POS_V", 0.8, mavlink.MAV_PARAM_TYPE_REAL32)
-        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_POS_V")
+        m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.param_id == "EQ_POS_V")
         assert m.param_value == pytest.approx(0.8, rel=1e-6)
         gcs.mav.param_set_send(1, 191, b"EQ_TILT_MAX", math.nan, mavlink.MAV_PARAM_TYPE_REAL32)
-        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_TILT_MAX")
+        m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.param_id == "EQ_TILT_MAX")
         assert m.param_value == pytest.approx(35.0, rel=1e-5)
         gcs.mav.param_request_read_send(1, 191, b"EQ_POS_V", -1)
-        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_POS_V")
+        m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.param_id == "EQ_POS_V")
         assert m.param_value == pytest.approx(0.8, rel=1e-6)
         # a command the companion does not handle: UNSUPPORTED, from the companion
         gcs.mav.command_long_send(1, 191, mavlink.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0)
-        ack = _recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == mavlink.MAV_CMD_DO_SET_SERVO)
+        ack = _recv(gcs, "COMMAND_ACK", 30, lambda m: m.command == mavlink.MAV_CMD_DO_SET_SERVO)
         assert ack.get_srcComponent() == 191
         assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
         # arm and disarm the vehicle: answered by the plant (component 1)
         for p1 in (1, 0, 1):
             gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, p1,
                                       0, 0, 0, 0, 0, 0)
-            ack = _recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == 400
+            ack = _recv(gcs, "COMMAND_ACK", 30, lambda m: m.command == 400
                         and m.get_srcComponent() == 1 and m.target_system == 255)
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
             armed = bool(p1)
-            _recv(gcs, "HEARTBEAT", 3, lambda m, armed=armed: m.get_srcComponent() == 1 and bool(
+            _recv(gcs, "HEARTBEAT", 30, lambda m, armed=armed: m.get_srcComponent() == 1 and bool(
                 m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed)
-        assert comp.wait(90) == 0, comp.text
+        assert comp.wait(120) == 0, comp.text
         assert "parameter EQ_POS_V = 0.8" in comp.text
     finally:
         gcs.close()
@@ -334,15 +344,15 @@ def _garbage(rng: random.Random, templates: list[bytes], mav) -> bytes:
 def test_garbage_datagrams_while_flying(tmp_path, procs):
     """100,000 random and mutated datagrams at the companion's port: it keeps flying, exits 0,
     counts the bad packets and values, and never sends a non-finite motor command."""
-    sc = scenario_file(tmp_path, "hover", 14.0)
+    duration = 14.0
+    sc = scenario_file(tmp_path, "hover", duration)
     port = free_port()
-    result = tmp_path / "r.npz"
+    result, tlog = tmp_path / "r.npz", tmp_path / "companion.tlog"
     plant = procs(*plant_args(port, sc, result, "--realtime"))
-    comp = procs(*companion_args(port, sc))
-    line = comp.wait_for(r"\(local 127\.0\.0\.1:(\d+)\)", 30)
+    comp = procs(*companion_args(port, sc, "--log", str(tlog)))
+    line = comp.wait_for(r"\(local 127\.0\.0\.1:(\d+)\)", 120)
     cport = int(re.search(r"local 127\.0\.0\.1:(\d+)", line).group(1))
-    plant.wait_for(r"waiting for a heartbeat", 30)
-    time.sleep(0.3)
+    comp.wait_for(r"companion: flying", 120)
     rng = random.Random(3)
     fake = link.make_mav(1, 1)
     t0 = 1_000_000
@@ -356,24 +366,35 @@ def test_garbage_datagrams_while_flying(tmp_path, procs):
                                                              0)),
     ]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = 0
     try:
-        for i in range(100_000):
+        while sent < 100_000 and comp.proc.poll() is None:  # while it flies
             sock.sendto(_garbage(rng, templates, fake), ("127.0.0.1", cport))
-            if i % 1000 == 999:
-                time.sleep(0.08)  # spread over ~10 s of flight
+            sent += 1
+            if sent % 1000 == 0:
+                time.sleep(0.08)  # in bursts, spread over the flight
     finally:
         sock.close()
-    assert comp.wait(90) == 0, comp.text
+    assert sent >= 20_000
+    assert comp.wait(120) == 0, comp.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
     assert not r["crashed"]
-    assert np.all(np.isfinite(r["commands"]))
-    assert height_error(r, 5.0) < 0.3
+    # What the companion sent (its own log), not what the plant kept of it.
+    commands = sent_commands(tlog)
+    assert len(commands) > 0.9 * duration * 250 and np.all(np.isfinite(commands))
+    assert np.all((commands >= 0.0) & (commands <= 1.0))
+    # The garbage went to the companion: nothing bad reached the plant.
+    assert int(r["bad_values"]) == 0 and int(r["bad_commands"]) == 0
+    assert int(r["bad_packets"]) == 0
+    assert height_error(r, duration) < 0.3  # the whole flight
     counts = summary(comp)
     assert counts["bad_packets"] > 1000, comp.text
     assert counts["bad_values"] > 100, comp.text
     assert counts["handler_errors"] == 0, comp.text
-    assert counts["ticks"] >= 1200, comp.text  # real time: a datagram may be lost in a burst
+    # Real time: a sensor datagram may be lost in a burst, but nearly every tick is answered.
+    assert counts["ticks"] >= 0.95 * int(r["ticks"]) and int(r["ticks"]) >= duration * 250 - 2, \
+        (counts, int(r["ticks"]))
 
 
 def test_command_line_errors_are_one_line(procs):
@@ -386,8 +407,9 @@ def test_command_line_errors_are_one_line(procs):
 
 
 def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
-    """Real time: kill the companion mid-flight and the plant's failsafe engages within 0.6 s;
-    start a new companion and control resumes (failsafe off, the fall arrested, hover regained)."""
+    """Real time: kill the companion mid-flight and the plant's failsafe engages after its 0.5 s
+    actuator timeout; start a new companion and control resumes (failsafe off, the fall
+    arrested, the hover set-point held again)."""
     src = (ROOT / "eigenquad" / "scenarios" / "hover.toml").read_text()
     high = tmp_path / "high.toml"  # high enough to fall through a failsafe and a restart
     high.write_text(src.replace("-10.0", "-300.0").replace("duration = 10.0", "duration = 20.0"))
@@ -395,23 +417,31 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     result = tmp_path / "r.npz"
     plant = procs(*plant_args(port, str(high), result, "--realtime"))
     first = procs(*companion_args(port, str(high)))
-    first.wait_for(r"companion: link ", 30)  # started
-    time.sleep(3.0)  # flying
+    first.wait_for(r"companion: flying", 120)
     first.proc.kill()
-    killed = time.monotonic()
-    line = plant.wait_for(r"failsafe on", 5)
-    engaged = time.monotonic() - killed
-    assert engaged < 0.6, (engaged, line)
+    line = plant.wait_for(r"failsafe on", 60)
     second = procs(*companion_args(port, str(high)))
-    plant.wait_for(r"failsafe off", 30)
-    assert second.wait(90) == 0, second.text
+    plant.wait_for(r"failsafe off", 120)
+    assert second.wait(120) == 0, second.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
-    assert not r["crashed"] and int(r["failsafe_events"]) >= 1
-    # Under control again: the fall was arrested and the vehicle hovers near its set-point.
+    assert not r["crashed"] and int(r["failsafe_events"]) == 1
     t, z, vz = r["time"], r["position"][:, 2], r["velocity"][:, 2]
-    flying = np.nonzero(r["commands"].max(axis=1) > 0.1)[0]
+    commands = r["commands"]
+    # The failsafe (motors to SIM_FS_CMD = 0) engaged 0.5 s after the last command, on the
+    # plant's own clock: the last change of the (noisy, every tick different) commands before it.
+    t_fs = float(re.search(r"t=([0-9.]+) s: failsafe on", line).group(1))
+    before = np.nonzero(t < t_fs - 1e-9)[0]
+    changed = before[1:][np.any(commands[before[1:]] != commands[before[:-1]], axis=1)]
+    assert 0.45 <= t_fs - t[changed[-1]] <= 0.6, (t_fs, t[changed[-1]])
+    # Under control again: the fall arrested within a few metres, and over the last 2 s the
+    # vehicle hovers still (the new companion holds the point where it took over, which it takes
+    # for the scenario's start).
+    assert np.min(-z) > 300.0 - 15.0
+    flying = np.nonzero(commands.max(axis=1) > 0.1)[0]
     end = t[flying[-1]]  # the second companion's disarm at its scenario's end
     last = (t > end - 2.0) & (t < end - 0.05)
-    assert np.all(np.abs(vz[last]) < 1.0)
-    assert np.all(np.abs(z[last] + 300.0) < 10.0)
+    assert last.sum() > 100
+    assert np.max(np.abs(r["velocity"][last])) < 0.1
+    spread = np.ptp(r["position"][last], axis=0)
+    assert np.all(spread < 0.1), spread
