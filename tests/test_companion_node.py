@@ -426,7 +426,7 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
     assert not r["crashed"] and int(r["failsafe_events"]) == 1
-    t, z, vz = r["time"], r["position"][:, 2], r["velocity"][:, 2]
+    t, z = r["time"], r["position"][:, 2]
     commands = r["commands"]
     # The failsafe (motors to SIM_FS_CMD = 0) engaged 0.5 s after the last command, on the
     # plant's own clock: the last change of the (noisy, every tick different) commands before it.
