@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import re
 import signal
 import socket
 import struct
@@ -379,13 +380,20 @@ def test_realtime_failsafe_engages_and_recovers(tmp_path):
                 c.batch(0.004)
 
         fly(1.0)
-        t_stop = time.monotonic()
-        m = c.wait_for(statustext("failsafe on"), timeout=2.0)
-        assert time.monotonic() - t_stop < 0.6
+        t_stop = max(c.sensor_times) * 1e-6  # the plant's clock at our last command
+        m = c.wait_for(statustext("failsafe on"), timeout=30.0)
         assert m.severity <= M.MAV_SEVERITY_CRITICAL
+        # Engaged after the 0.5 s timeout, on the plant's own (real-time) clock.
+        t_fs = float(re.search(r"t=([0-9.]+) s: failsafe on", plant.stderr).group(1))
+        assert 0.5 <= t_fs - t_stop <= 0.6, (t_fs, t_stop)
         servo = c.wait_for(of_type("SERVO_OUTPUT_RAW"))
         assert _servo_commands(servo) == [0.0] * 4
-        c.collect(0.2)  # motors stay stopped while no command comes
+        # Motors stay stopped while no command comes: every SERVO_OUTPUT_RAW (50 Hz) says so.
+        mark = len(c.log)
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec * 1e-6 > t_fs + 0.3,
+                   timeout=30.0)
+        servos = [_servo_commands(m) for m in c.log[mark:] if m.get_type() == "SERVO_OUTPUT_RAW"]
+        assert len(servos) >= 10 and all(x == [0.0] * 4 for x in servos), servos
         fly(0.3)
         assert any(statustext("failsafe off")(m) for m in c.log)
         c.log.clear()
@@ -413,34 +421,47 @@ def test_lockstep_timeout_runs_real_time_until_a_new_companion_answers(tmp_path)
         c = Client(plant.port)
         c.commands, c.armed = hover_commands(), True
         c.start()
-        # Fail safe to hover thrust rather than falling out of the sky.
-        c.send(M.MAVLink_param_set_message(1, 1, b"SIM_FS_CMD", HOVER, M.MAV_PARAM_TYPE_REAL32))
+        # Fail safe to near hover thrust rather than falling out of the sky: a value none of
+        # our commands has, so that the record tells the failsafe from our commands.
+        fs = round(0.95 * HOVER, 3)
+        c.send(M.MAVLink_param_set_message(1, 1, b"SIM_FS_CMD", fs, M.MAV_PARAM_TYPE_REAL32))
         fs_command = _param(c, "SIM_FS_CMD").param_value
-        assert fs_command == pytest.approx(HOVER)
-        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 200_000)
+        assert fs_command == pytest.approx(fs, abs=1e-6)
+        assert all(abs(x - fs_command) > 1e-3 for x in c.commands)
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 200_000,
+                   timeout=60.0)
         c.answering = False  # the companion dies
         t_stop = time.monotonic()
-        c.wait_for(statustext("failsafe on"), timeout=2.0)
-        assert time.monotonic() - t_stop < 0.6
-        t0 = max(c.sensor_times)
-        c.collect(0.5)
-        advanced = (max(c.sensor_times) - t0) * 1e-6
-        assert 0.3 < advanced < 0.7  # real time while nobody answers
+        c.wait_for(statustext("failsafe on"), timeout=30.0)
+        assert time.monotonic() - t_stop >= 0.25  # not before the 0.3 s timeout
+        # Real time while nobody answers: simulated time keeps pace with the wall clock.
+        t0, w0 = max(c.sensor_times), time.monotonic()
+        c.collect(1.0)
+        advanced, wall = (max(c.sensor_times) - t0) * 1e-6, time.monotonic() - w0
+        assert 0.5 * wall < advanced < 1.5 * wall, (advanced, wall)
         # A new companion on a new socket: lockstep resumes with it.
         d = Client(plant.port)
         d.commands, d.armed = hover_commands(), True
         d.start()
-        d.wait_for(statustext("failsafe off"), timeout=2.0)
-        t1 = max(d.sensor_times)
-        d.collect(0.5)
-        assert (max(d.sensor_times) - t1) * 1e-6 > 1.0  # faster than real time again
+        d.wait_for(statustext("failsafe off"), timeout=30.0)
+        d.send(M.MAVLink_param_set_message(1, 1, b"SIM_ACT_TIMEOUT", 30.0,
+                                           M.MAV_PARAM_TYPE_REAL32))
+        assert _param(d, "SIM_ACT_TIMEOUT").param_value == pytest.approx(30.0)
+        d.collect(0.2)
         ticks = [t for t in d.sensor_times[-200:] if t % TICK_US == 0]
-        assert np.all(np.diff(ticks) == TICK_US)
+        assert len(ticks) > 10 and np.all(np.diff(ticks) == TICK_US)
+        # Lockstep: the plant stops at the first tick we do not answer, and waits.
+        hold = (max(d.sensor_times) // TICK_US + 50) * TICK_US
+        d.answer_before = hold
+        d.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec == hold, timeout=60.0)
+        d.collect(0.3)
+        assert max(d.sensor_times) == hold
     finally:
         assert plant.stop() == 0
     r = np.load(result)
     assert int(r["failsafe_events"]) == 1 and not bool(r["crashed"])
-    assert np.any(np.all(r["commands"] == fs_command, axis=1))  # the failsafe command applied
+    applied = np.all(np.abs(r["commands"] - fs_command) < 1e-6, axis=1)
+    assert applied.sum() >= 10  # the failsafe command applied, 100 Hz rows for ~1 s
     assert plant.stderr.count("failsafe on") == 1
 
 
@@ -625,10 +646,10 @@ def test_px4_sim_protocol_lockstep_over_tcp(tmp_path):
                                                    armed, M.MAV_STATE_ACTIVE)))
         times, types = [], set()
 
-        def pump(answer: bool, seconds: float):
+        def pump(answer: bool, seconds: float, until: int | None = None):
             end = time.monotonic() + seconds
             sock.settimeout(0.05)
-            while time.monotonic() < end:
+            while time.monotonic() < end and (until is None or len(times) < until):
                 try:
                     data = sock.recv(65536)
                 except TimeoutError:
@@ -642,8 +663,8 @@ def test_px4_sim_protocol_lockstep_over_tcp(tmp_path):
                             sock.sendall(link.pack(mav, link.hil_actuator_controls(
                                 m.time_usec * 1e-6, [HOVER] * 4, True, True)))
 
-        pump(True, 1.0)
-        assert len(times) > 200 and np.all(np.diff(times) == 1000)  # every sensor answered
+        pump(True, 60.0, until=500)
+        assert len(times) >= 500 and np.all(np.diff(times) == 1000)  # every sensor answered
         assert {"HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION"} <= types
         assert "HEARTBEAT" not in types and "SYS_STATUS" not in types
         n = len(times)
