@@ -52,6 +52,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--control-rate", type=float, default=250.0, metavar="HZ",
                    help="control ticks per second (default 250)")
     p.add_argument("--log", metavar="FILE.tlog", help="the companion's telemetry log")
+    p.add_argument("--result", metavar="FILE.npz",
+                   help="keep the plant's record of the flight (true state at 100 Hz, motor "
+                        "commands, counters; numpy npz)")
     p.add_argument("--plot", metavar="FILE.png",
                    help="plot attitude, position and motor commands against time")
     p.add_argument("--gcs", metavar="URL",
@@ -163,7 +166,8 @@ def run_fly(args) -> int:
     timeout = args.timeout if args.timeout else 60.0 + 3.0 * scenario.duration
     port = free_udp_port()
     tmp = tempfile.TemporaryDirectory(prefix="eigenquad-fly-")
-    result_path = os.path.join(tmp.name, "result.npz")
+    result_path = (os.path.abspath(args.result) if args.result
+                   else os.path.join(tmp.name, "result.npz"))
     py = [sys.executable, "-m", "eigenquad.cli"]
     common = ["--scenario", args.scenario, "--airframe", args.airframe, "--seed", str(args.seed),
               "--control-rate", f"{args.control_rate:g}"]

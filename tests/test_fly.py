@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import re
 import socket
@@ -12,7 +13,11 @@ from pathlib import Path
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
+
+from eigenquad import quaternion  # noqa: E402
+from eigenquad.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 NOISY = {"HEARTBEAT", "TIMESYNC", "SYSTEM_TIME"}  # wall-clock paced: not part of the comparison
@@ -49,11 +54,13 @@ def test_two_lockstep_missions_at_once_land_and_repeat_exactly(tmp_path):
     """The README's main job, twice at the same time with one seed: both land and disarm (exit
     0), the ports do not collide, and the two message sequences are identical."""
     logs = [tmp_path / "a.tlog", tmp_path / "b.tlog"]
+    records = [tmp_path / "a.npz", tmp_path / "b.npz"]
     results: list = [None, None]
 
     def run(i):
         extra = ("--plot", str(tmp_path / "a.png")) if i == 0 else ()
-        results[i] = fly("--log", str(logs[i]), "--seed", "7", *extra)
+        results[i] = fly("--log", str(logs[i]), "--seed", "7", "--result", str(records[i]),
+                         *extra, timeout=300)
 
     threads = [threading.Thread(target=run, args=(i,)) for i in range(2)]
     for t in threads:
@@ -77,6 +84,31 @@ def test_two_lockstep_missions_at_once_land_and_repeat_exactly(tmp_path):
     assert len(a) == len(b), (a[-5:], b[-5:], results[0].stderr, results[1].stderr)
     png = (tmp_path / "a.png").read_bytes()
     assert png.startswith(b"\x89PNG") and len(png) > 10_000
+    for record in records:
+        check_mission(record)
+
+
+def check_mission(path) -> None:
+    """What a pilot checks of the default mission, from the plant's true state: every waypoint
+    reached within 0.1 m before the next set-point, the yaw turns flown within 2°, the landing
+    within 0.2 m of the spot it was sent to, and the vehicle on the ground, disarmed."""
+    scenario = load_scenario("mission")
+    with np.load(path) as r:
+        t, pos, att = r["time"], r["position"], r["attitude"]
+        assert bool(r["landed_disarmed"]) and not bool(r["crashed"])
+    yaw = np.degrees([quaternion.as_euler(q)[2] for q in att])
+    points = scenario.setpoints
+    for sp, nxt in zip(points[1:-1], points[2:]):
+        during = (t >= sp.t) & (t < nxt.t)
+        miss = np.min(np.linalg.norm(pos[during] - np.asarray(sp.position), axis=1))
+        assert miss <= 0.1, (sp, miss)
+        turn = np.min(np.abs((yaw[during] - math.degrees(sp.yaw) + 180.0) % 360.0 - 180.0))
+        assert turn <= 2.0, (sp, turn)
+    landing = points[-1]
+    assert landing.land
+    spot = np.asarray(landing.position)
+    assert np.hypot(*(pos[-1, :2] - spot[:2])) <= 0.2, pos[-1]
+    assert abs(pos[-1, 2] - scenario.ground) < 0.05  # resting on the ground plane
 
 
 def test_real_time_short_flight(tmp_path):
