@@ -33,7 +33,7 @@ def test_two_metre_step_settles_in_3_s_without_overshoot(airframe):
     _, m = flown("step", airframe)
     assert m["settle_time"] <= 3.0  # to 5 cm, from the step
     assert m["heading_settle"] <= 3.0  # the 90° turn that comes with it, to 2°
-    assert m["overshoot"] < 10.0
+    assert m["overshoot"] < 1.0  # % of the 2 m step (the bench: 0.2 default, 0.3 quad-x)
 
 
 @pytest.mark.parametrize("airframe", AIRFRAMES)
@@ -54,7 +54,7 @@ def test_take_off_from_the_ground_reaches_5_m():
     flight, m = flown("takeoff")
     assert flight.data["position"][0, 2] == 0.0  # started on the ground
     assert m["final_position_error"] < 0.05
-    assert m["overshoot"] < 10.0
+    assert m["overshoot"] < 2.0  # % of the 5 m climb (the bench: 0.7)
 
 
 @pytest.mark.parametrize("seed", (1, 2, 3))
