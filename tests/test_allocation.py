@@ -257,3 +257,25 @@ def test_rotors_on_a_line_in_a_file_raise_config_error(tmp_path):
     assert str(path) in message
     assert "rotor" in message
     assert info.value.key == "rotor"
+
+
+@pytest.mark.parametrize("name", AIRFRAMES)
+def test_roll_pitch_come_before_collective_thrust(name):
+    """Roll/pitch that fit, with a collective the rotors cannot give beside them (near full or
+    near zero thrust): roll and pitch are met exactly and the collective moves only as far as
+    they need, towards what was asked."""
+    airframe = load_airframe(name)
+    alloc = Allocation.from_airframe(airframe)
+    full = float(sum(alloc.max_thrust))
+    for mx, my in ((0.4, 0.0), (0.0, -0.4), (0.3, 0.3), (-0.25, 0.1)):
+        for thrust in (full, 0.98 * full, 0.0, 0.02 * full):
+            out = np.array(alloc.thrusts(thrust, mx, my, 0.0))
+            achieved = alloc.forward(out)
+            assert achieved[1] == pytest.approx(mx, abs=1e-9)
+            assert achieved[2] == pytest.approx(my, abs=1e-9)
+            # The collective gave way, but no further than the limits force: a rotor is at its
+            # limit on the side the request pushed against.
+            if thrust > 0.5 * full:
+                assert achieved[0] < thrust and np.max(out - np.array(alloc.max_thrust)) > -1e-9
+            else:
+                assert achieved[0] > thrust and np.min(out) < 1e-9

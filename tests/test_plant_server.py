@@ -306,6 +306,53 @@ def test_arm_disarm_and_commands(lockstep):
     c.wait_for(armed_heartbeat(False))
 
 
+def _servos_from(c: Client, t_us: int) -> list[list[float]]:
+    """Motor outputs (SERVO_OUTPUT_RAW) the plant reports for the 0.1 s of simulated time after
+    t_us (they are sent on simulated time, so a slow machine sees the same ones)."""
+    mark = len(c.log)
+    c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= t_us + 100_000,
+               timeout=60.0)
+    return [_servo_commands(m) for m in c.log[mark:] if m.get_type() == "SERVO_OUTPUT_RAW"
+            and m.time_usec > t_us + 20_000]
+
+
+def test_motors_turn_only_when_armed_with_safety_armed_and_stale_commands_do_not_advance(
+        tmp_path):
+    """Lockstep: a command without SAFETY_ARMED in its mode leaves the motors stopped, as does a
+    disarmed plant whatever the commands say; a command with an old time_usec does not answer
+    the tick the plant waits on."""
+    plant = PlantProcess(tmp_path, "--scenario", "hover", "--actuator-timeout", "30")
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+        c.commands, c.armed = [0.6] * 4, False  # mode without SAFETY_ARMED
+        c.start()
+        c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 20000)
+        c.wait_for(ack_for(M.MAV_CMD_SET_MESSAGE_INTERVAL), timeout=30.0)
+        servos = _servos_from(c, max(c.sensor_times))
+        assert len(servos) >= 3 and all(x == [0.0] * 4 for x in servos), servos
+        c.armed = True  # the same commands, SAFETY_ARMED: the motors run them
+        servos = _servos_from(c, max(c.sensor_times) + 20_000)
+        assert servos and all(x == pytest.approx([0.6] * 4, abs=1e-3) for x in servos), servos
+        c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)  # disarmed: stopped, whatever we send
+        c.wait_for(ack_for(M.MAV_CMD_COMPONENT_ARM_DISARM), timeout=30.0)
+        servos = _servos_from(c, max(c.sensor_times) + 20_000)
+        assert servos and all(x == [0.0] * 4 for x in servos), servos
+        # A stale time_usec: the plant keeps waiting for the tick it sent.
+        hold = (max(c.sensor_times) // TICK_US + 5) * TICK_US
+        c.answer_before = hold
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec == hold, timeout=60.0)
+        for old in (hold - TICK_US, hold - 2 * TICK_US, 0):
+            c.send(link.hil_actuator_controls(old * 1e-6, c.commands, True, True))
+        c.collect(0.3)
+        assert max(c.sensor_times) == hold
+        c.send(link.hil_actuator_controls(hold * 1e-6, c.commands, True, True))
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec > hold, timeout=60.0)
+    finally:
+        assert plant.stop() == 0
+    assert "failsafe on" not in plant.stderr and "failsafe events 0" in plant.stderr
+
+
 def _param(c: Client, name: str, timeout: float = 5.0):
     return c.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, timeout)
 
