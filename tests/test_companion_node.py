@@ -296,6 +296,71 @@ def test_ground_station_params_and_arming(tmp_path, procs):
         gcs.close()
 
 
+SLOW_STEP = """
+name = "slow-step"
+duration = 5.0
+ground = 0.0
+[initial]
+position = [0.0, 0.0, -10.0]
+attitude = [0.0, 0.0, 0.0]
+velocity = [0.0, 0.0, 0.0]
+body_rates = [0.0, 0.0, 0.0]
+motors = "hover"
+[[setpoint]]
+t = 0.0
+position = [0.0, 0.0, -10.0]
+yaw = 0.0
+[[setpoint]]
+t = 2.0
+position = [3.0, 0.0, -10.0]
+yaw = 0.0
+"""
+
+
+def _max_tilt_deg(attitude) -> float:
+    x, y = attitude[:, 1], attitude[:, 2]
+    return float(np.degrees(np.max(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1, 1)))))
+
+
+def test_a_parameter_set_in_flight_changes_the_flight(tmp_path, procs):
+    """EQ_TILT_MAX set to 5° from a ground station while hovering, before a 3 m step: the step
+    is flown within 5° of tilt (the same step in-process, default limit: well over 15°)."""
+    from eigenquad.scenario import load_scenario
+    from eigenquad.sim import fly
+    from mixer.airframe import load_airframe
+
+    sc = tmp_path / "slow-step.toml"
+    sc.write_text(SLOW_STEP)
+    reference = fly(load_scenario(str(sc)), load_airframe("default"), seed=0)
+    assert _max_tilt_deg(reference.data["attitude"]) > 15.0
+    port, gport = free_port(), free_port()
+    result = tmp_path / "r.npz"
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255,
+                                     source_component=190, dialect="common")
+    try:
+        plant = procs(*plant_args(port, str(sc), result, "--realtime"))
+        comp = procs(*companion_args(port, str(sc), "--gcs", f"udpout:127.0.0.1:{gport}"))
+        comp.wait_for(r"companion: flying", 120)
+        _recv(gcs, "HEARTBEAT", 120, lambda m: m.get_srcComponent() == 191)  # gcs address known
+        gcs.mav.param_set_send(1, 191, b"EQ_TILT_MAX", 5.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.param_id == "EQ_TILT_MAX")
+        assert m.param_value == pytest.approx(5.0)
+        comp.wait_for(r"parameter EQ_TILT_MAX = 5", 30)
+        assert comp.wait(120) == 0, comp.text
+        assert plant.terminate() == 0, plant.text
+    finally:
+        gcs.close()
+    r = load_result(result)
+    assert not r["crashed"]
+    t, pos = r["time"], r["position"]
+    # In force from the step on (it came within 2 s of real time after the flight started:
+    # a round trip of milliseconds), and held over the whole move.
+    during = (t >= 2.0) & (t < 5.0)
+    tilt = _max_tilt_deg(r["attitude"][during])
+    assert tilt < 6.5, tilt
+    assert pos[during][-1, 0] > 1.0  # and the step is still flown, slower
+
+
 # --- bad input -----------------------------------------------------------------------------------
 
 
