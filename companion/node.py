@@ -569,19 +569,21 @@ class Node:
         config = with_param(self.config, p, value)
         from companion import gain_cache
 
+        fc = self.flight.fc
+        flying = fc.config  # designed (held in memory): what to fall back on
         try:
             # Re-designs the gains; the single-threaded loop applies it from the next tick on.
             # Only from the gain cache here: a design python-control must make is made in a
             # background thread while the present gains fly on (_design_done applies it).
             with gain_cache.only_cached():
-                self.flight.fc.configure(config)
+                fc.configure(config)
         except gain_cache.NotCached:
-            self.flight.fc.configure(self.config)
+            fc.configure(flying)
             self.config = config
             self.report(f"parameter {p.name} = {value:g} (designing its gains)")
             self._design_in_background()
         except Exception as exc:
-            self.flight.fc.configure(self.config)
+            fc.configure(flying)
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"{p.name} {value:g} refused")
             self.once(f"param:{p.name}", f"{p.name} = {value:g} refused: {exc}")
         else:
