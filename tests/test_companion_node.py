@@ -292,6 +292,9 @@ def test_ground_station_params_and_arming(tmp_path, procs):
                 m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed)
         assert comp.wait(120) == 0, comp.text
         assert "parameter EQ_POS_V = 0.8" in comp.text
+        # New position weights: not in this session's gain cache, so designed in a background
+        # thread while the vehicle flew on, then applied.
+        assert "new gains designed and applied" in comp.text, comp.text
     finally:
         gcs.close()
 
