@@ -73,6 +73,18 @@ from eigenquad.samples import ImuSample, PositionSample
 from eigenquad.transport import Link, open_link, param_name, reset_parser
 
 START = time.monotonic()  # this module is imported at the companion process's start
+
+
+def process_age() -> float:
+    """Seconds since this process started (Linux: from /proc, 10 ms steps; elsewhere since
+    this module was imported)."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22: start time, in ticks
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - started
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.monotonic() - START
 mavlink = link.mavlink
 
 COMPANION_SYSTEM = 1
@@ -898,7 +910,7 @@ class Node:
         if not f.announced and any(commands):
             f.announced = True  # the event a supervisor (or a test) waits for
             self.report(f"flying: first motor command at vehicle time {t_us * 1e-6:.3f} s, "
-                        f"{time.monotonic() - START:.2f} s after the process started")
+                        f"{process_age():.2f} s after the process started")
         if f.finished and self.px4 and f.finish_us is not None and \
                 (t_us - f.finish_us) * 1e-6 >= PX4_END_GRACE:
             self.exit_code = 0
