@@ -160,6 +160,15 @@ def load_result(path) -> dict:
         return {k: r[k] for k in r.files}
 
 
+def no_crash_in_flight(plant: Proc, duration: float) -> None:
+    """No crash while the scenario ran: a real-time plant runs on after the companion's disarm at
+    the scenario's end, and the vehicle it then drops may reach the ground before the test
+    stops the plant (sooner or later, with the machine's speed)."""
+    for line in plant.lines:
+        m = re.search(r"t=([0-9.]+) s: crash", line)
+        assert m is None or float(m.group(1)) > duration, plant.text
+
+
 def height_error(r: dict, duration: float) -> float:
     """Largest distance from the 10 m hover height while the scenario ran (the disarm at its
     end drops the vehicle, and a real-time plant runs on until it is stopped)."""
@@ -182,7 +191,7 @@ def test_truth_estimator_and_set_actuator_control_target_fly_hover(tmp_path, pro
         assert comp.wait(90) == 0, comp.text
         assert plant.terminate() == 0, plant.text
         r = load_result(result)
-        assert not r["crashed"]
+        no_crash_in_flight(plant, 3.0)
         assert height_error(r, 3.0) < 0.3, extra
         counts = summary(comp)
         assert counts["ticks"] >= 749 and counts["safe_commands"] == 0, comp.text
@@ -207,7 +216,8 @@ def test_plant_killed_and_restarted(tmp_path, procs):
     assert comp.wait(120) == 0, comp.text
     assert plant2.terminate() == 0, plant2.text
     r = load_result(result)
-    assert not r["crashed"] and r["time"][-1] >= 3.9
+    no_crash_in_flight(plant2, 4.0)
+    assert r["time"][-1] >= 3.9
     assert height_error(r, 4.0) < 0.3
     counts = summary(comp)
     assert counts["restarts"] == 1 and counts["link_losses"] >= 1, comp.text
@@ -225,7 +235,8 @@ def test_px4_simulator_protocol_over_tcp(tmp_path, procs):
     assert comp.wait(90) == 0, comp.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
-    assert not r["crashed"] and r["time"][-1] >= 2.9
+    no_crash_in_flight(plant, 3.0)
+    assert r["time"][-1] >= 2.9
     assert height_error(r, 3.0) < 0.3
     counts = summary(comp)
     assert counts["ticks"] >= 749 and counts["safe_commands"] == 0, comp.text
@@ -354,7 +365,7 @@ def test_a_parameter_set_in_flight_changes_the_flight(tmp_path, procs):
     finally:
         gcs.close()
     r = load_result(result)
-    assert not r["crashed"]
+    no_crash_in_flight(plant, 5.0)
     t, pos = r["time"], r["position"]
     # In force from the step on (it came within 2 s of real time after the flight started:
     # a round trip of milliseconds), and held over the whole move.
@@ -447,7 +458,7 @@ def test_garbage_datagrams_while_flying(tmp_path, procs):
     assert comp.wait(120) == 0, comp.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
-    assert not r["crashed"]
+    no_crash_in_flight(plant, duration)
     # What the companion sent (its own log), not what the plant kept of it.
     commands = sent_commands(tlog)
     assert len(commands) > 0.9 * duration * 250 and np.all(np.isfinite(commands))
