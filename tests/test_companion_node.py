@@ -421,8 +421,9 @@ def _garbage(rng: random.Random, templates: list[bytes], mav) -> bytes:
 
 
 def test_garbage_datagrams_while_flying(tmp_path, procs):
-    """100,000 random and mutated datagrams at the companion's port: it keeps flying, exits 0,
-    counts the bad packets and values, and never sends a non-finite motor command."""
+    """Random and mutated datagrams (some 15,000) at the companion's port all through a flight:
+    it keeps flying, exits 0, counts the bad packets and values, and never sends a non-finite
+    motor command."""
     duration = 14.0
     sc = scenario_file(tmp_path, "hover", duration)
     port = free_port()
@@ -446,34 +447,43 @@ def test_garbage_datagrams_while_flying(tmp_path, procs):
     ]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sent = 0
+    burst = time.perf_counter()
     try:
-        while sent < 100_000 and comp.proc.poll() is None:  # while it flies
+        while comp.proc.poll() is None:  # while it flies
             sock.sendto(_garbage(rng, templates, fake), ("127.0.0.1", cport))
             sent += 1
-            if sent % 1000 == 0:
-                time.sleep(0.08)  # in bursts, spread over the flight
+            if sent % 100 == 0:
+                # Bursts of 100, each followed by a pause 40x as long as it took to make: the
+                # companion spends a few times our effort on each datagram (byte-wise framing of
+                # broken packets), so this is a like share of its time (some 20 %) on a slow
+                # machine as on a fast one, and no burst holds up its control for long.
+                time.sleep(min(40.0 * (time.perf_counter() - burst), 0.3))  # (0.3: a hiccup)
+                burst = time.perf_counter()
     finally:
         sock.close()
-    assert sent >= 20_000
+    assert sent >= 3_000
     assert comp.wait(120) == 0, comp.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
     no_crash_in_flight(plant, duration)
     # What the companion sent (its own log), not what the plant kept of it.
     commands = sent_commands(tlog)
-    assert len(commands) > 0.9 * duration * 250 and np.all(np.isfinite(commands))
+    counts = summary(comp)
+    assert len(commands) >= counts["ticks"] and np.all(np.isfinite(commands))
     assert np.all((commands >= 0.0) & (commands <= 1.0))
     # The garbage went to the companion: nothing bad reached the plant.
     assert int(r["bad_values"]) == 0 and int(r["bad_commands"]) == 0
     assert int(r["bad_packets"]) == 0
-    assert height_error(r, duration) < 0.3  # the whole flight
-    counts = summary(comp)
+    during = r["time"] < duration - 0.01
+    worst = int(np.argmax(np.abs(r["position"][during, 2] + 10.0)))
+    assert height_error(r, duration) < 0.3, (r["time"][worst], r["position"][worst], comp.text,
+                                             plant.text)  # the whole flight
     assert counts["bad_packets"] > 1000, comp.text
     assert counts["bad_values"] > 100, comp.text
     assert counts["handler_errors"] == 0, comp.text
     # Real time: a sensor datagram may be lost in a burst, but nearly every tick is answered.
-    assert counts["ticks"] >= 0.95 * int(r["ticks"]) and int(r["ticks"]) >= duration * 250 - 2, \
-        (counts, int(r["ticks"]))
+    assert counts["ticks"] >= 0.97 * duration * 250, counts
+    assert counts["link_losses"] == 0, comp.text
 
 
 def test_command_line_errors_are_one_line(procs):
