@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -140,10 +141,13 @@ def test_bench_control_prints_figures_and_the_baseline_ratio():
 
 
 def test_bench_sitl_prints_every_figure_beside_the_transport_bound():
-    run = eigenquad("bench", "sitl", "--duration", "2")
+    run = eigenquad("bench", "sitl", "--duration", "2", "--startup-repeats", "1")
     assert run.returncode == 0, run.stderr
     out = run.stdout
     for figure in ("round trips/s", "control  250 Hz:", "control 1000 Hz:",
                    "motor command latency: median", "ratio to the bare round trip",
-                   "IMU stream: mean period"):
+                   "IMU stream: mean period", "companion start-up (process start to first motor",
+                   "pymavlink.dialects.v20.common\"", "cold gain cache"):
         assert figure in out, out
+    m = re.search(r"warm gain cache (\d+) ms; bare .* (\d+) ms; ratio ([0-9.]+)", out)
+    assert m and float(m.group(3)) == pytest.approx(int(m.group(1)) / int(m.group(2)), rel=0.05)

@@ -255,7 +255,7 @@ def _recv(gcs, types, timeout=30.0, cond=lambda m: True):
 
 
 def test_ground_station_params_and_arming(tmp_path, procs):
-    sc = scenario_file(tmp_path, "hover", 15.0)  # long enough for a design in the background
+    sc = scenario_file(tmp_path, "hover", 120.0)  # stopped by the test when it has seen all
     port, gport = free_port(), free_port()
     result = tmp_path / "r.npz"
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255,
@@ -291,9 +291,6 @@ def test_ground_station_params_and_arming(tmp_path, procs):
         ack = _recv(gcs, "COMMAND_ACK", 30, lambda m: m.command == mavlink.MAV_CMD_DO_SET_SERVO)
         assert ack.get_srcComponent() == 191
         assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
-        # New position weights: not in this session's gain cache, so designed in a background
-        # thread (importing python-control) while the vehicle flies on, then applied.
-        comp.wait_for(r"new gains designed and applied", 60)
         # arm and disarm the vehicle: answered by the plant (component 1)
         for p1 in (1, 0, 1):
             gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, p1,
@@ -304,8 +301,11 @@ def test_ground_station_params_and_arming(tmp_path, procs):
             armed = bool(p1)
             _recv(gcs, "HEARTBEAT", 30, lambda m, armed=armed: m.get_srcComponent() == 1 and bool(
                 m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed)
-        assert comp.wait(120) == 0, comp.text
+        # The new position weights are not in this session's gain cache: designed in a
+        # background thread (importing python-control) while the vehicle flew on, then applied.
+        comp.wait_for(r"new gains designed and applied", 120)
         assert "parameter EQ_POS_V = 0.8" in comp.text
+        assert comp.terminate(30) == 128 + 15, comp.text  # SIGTERM: a clean stop
     finally:
         gcs.close()
 
