@@ -476,8 +476,9 @@ def test_garbage_datagrams_while_flying(tmp_path, procs):
     assert int(r["bad_packets"]) == 0
     during = r["time"] < duration - 0.01
     worst = int(np.argmax(np.abs(r["position"][during, 2] + 10.0)))
-    assert height_error(r, duration) < 0.3, (r["time"][worst], r["position"][worst], comp.text,
-                                             plant.text)  # the whole flight
+    assert height_error(r, duration) < 0.3, (  # the whole flight
+        f"worst at t={r['time'][worst]:.2f} s, position {r['position'][worst]}\n{comp.text}\n"
+        f"{plant.text}")
     assert counts["bad_packets"] > 1000, comp.text
     assert counts["bad_values"] > 100, comp.text
     assert counts["handler_errors"] == 0, comp.text
