@@ -45,12 +45,14 @@ Truth mode takes attitude, position and velocity from HIL_STATE_QUATERNION but b
 HIL_SENSOR gyro, and says once (a line, a STATUSTEXT) when the state message's rates disagree
 with it (:mod:`companion.truth`).
 
-Parameters: the controller's gains and limits (:data:`PARAMS`, ``EQ_*``) answer PARAM_REQUEST_LIST
-/ READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
-before the next tick; an invalid one is refused (STATUSTEXT, PARAM_VALUE with the unchanged value).
-COMMAND_LONG to component 191 is answered with COMMAND_ACK (UNSUPPORTED but for
-MAV_CMD_REQUEST_MESSAGE of HEARTBEAT).  With ``--gcs URL`` the companion is also a router: vehicle
-messages go to the ground station, the ground station's to the vehicle (its own answered here).
+Parameters: the controller's gains and limits (:data:`PARAMS`, ``EQ_*``) answer PARAM_REQUEST_LIST /
+READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
+before the next tick when the design is in the gain cache (:mod:`companion.gain_cache`), else in a
+background thread while the present gains fly on, applied when it is done; an invalid one is refused
+(STATUSTEXT, PARAM_VALUE with the unchanged value). COMMAND_LONG to component 191 is answered with
+COMMAND_ACK (UNSUPPORTED but for MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the
+companion is also a router: vehicle messages go to the ground station, the ground station's to the
+vehicle (its own answered here).
 
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
@@ -70,6 +72,7 @@ import os
 import select
 import signal
 import sys
+import threading
 import time
 import traceback
 
@@ -81,6 +84,19 @@ from eigenquad.environment import DeclinationCache
 from eigenquad.samples import ImuSample, PositionSample
 from eigenquad.transport import Link, open_link, param_name, reset_parser
 
+START = time.monotonic()  # this module is imported at the companion process's start
+
+
+def process_age() -> float:
+    """Seconds since this process started (Linux: from /proc, 10 ms steps; elsewhere since
+    this module was imported)."""
+    try:
+        with open("/proc/self/stat") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        started = int(fields[19]) / os.sysconf("SC_CLK_TCK")  # field 22: start time, in ticks
+        return time.clock_gettime(time.CLOCK_BOOTTIME) - started
+    except (OSError, ValueError, IndexError, AttributeError):
+        return time.monotonic() - START
 mavlink = link.mavlink
 
 COMPANION_SYSTEM = 1
@@ -198,6 +214,7 @@ class Flight:
         self.last_compute_us: int | None = None
         self.next_heartbeat = 0.0  # s of flight time
         self.reset_refs = False
+        self.announced = False  # the "flying" line printed
         self.wall_start = time.monotonic()
         self.sim_end = 0.0
 
@@ -255,6 +272,7 @@ class Node:
         # The magnetic model at the fixes (HIL_GPS), or the scenario's declination if it sets one.
         self.declination = DeclinationCache(scenario.declination)
         self.rate_check = RateCheck()  # truth mode: state message rates against the gyro
+        self.designing: dict | None = None  # a gain design running in the background
         self.flight = Flight(self)
         self.sim_total = 0.0
         self.wall_first = None
@@ -376,6 +394,7 @@ class Node:
 
     def _wall_duties(self) -> None:
         now = self.now
+        self._design_done()
         self.vehicle.poll(now)
         if self.gcs is not None:
             self.gcs.poll(now)
@@ -587,17 +606,67 @@ class Node:
             self._param_value(index, to)
             return
         config = with_param(self.config, p, value)
+        from companion import gain_cache
+
+        fc = self.flight.fc
+        flying = fc.config  # designed (held in memory): what to fall back on
         try:
             # Re-designs the gains; the single-threaded loop applies it from the next tick on.
-            self.flight.fc.configure(config)
+            # Only from the gain cache here: a design python-control must make is made in a
+            # background thread while the present gains fly on (_design_done applies it).
+            with gain_cache.only_cached():
+                fc.configure(config)
+        except gain_cache.NotCached:
+            fc.configure(flying)
+            self.config = config
+            self.report(f"parameter {p.name} = {value:g} (designing its gains)")
+            self._design_in_background()
         except Exception as exc:
-            self.flight.fc.configure(self.config)
+            fc.configure(flying)
             self._statustext(mavlink.MAV_SEVERITY_WARNING, f"{p.name} {value:g} refused")
             self.once(f"param:{p.name}", f"{p.name} = {value:g} refused: {exc}")
         else:
             self.config = config
             self.report(f"parameter {p.name} = {value:g}")
         self._param_value(index, to)
+
+    def _design_in_background(self) -> None:
+        """Design the gains of self.config in a thread (one at a time)."""
+        if self.designing is not None:
+            return  # _design_done starts the next one for the newest configuration
+        from companion.lqr_axis import design_attitude
+        from companion.position import design_position
+
+        config, job = self.config, {}
+
+        def work():
+            try:
+                design_attitude(self.airframe, self.period_us * 1e-6, config.axis)
+                design_position(config.position)
+            except Exception as exc:
+                job["error"] = exc
+
+        job["config"], job["thread"] = config, threading.Thread(target=work, daemon=True)
+        self.designing = job
+        job["thread"].start()
+
+    def _design_done(self) -> None:
+        """Apply a background design once it is ready (from _wall_duties)."""
+        job = self.designing
+        if job is None or job["thread"].is_alive():
+            return
+        self.designing = None
+        fc = self.flight.fc
+        if "error" in job:
+            self.config = fc.config
+            self._statustext(mavlink.MAV_SEVERITY_WARNING, "parameter refused")
+            self.report(f"parameters refused: {job['error']}")
+            return
+        if job["config"] is self.config:
+            fc.configure(self.config)  # from the cache now
+            self.report("new gains designed and applied")
+        else:
+            self._design_in_background()  # set again meanwhile: design the newest
 
     # -- commands -------------------------------------------------------------------------------
 
@@ -683,7 +752,7 @@ class Node:
                 for usec, s in pending:
                     if usec <= t_us:
                         fix = s
-                if fix is not None or self.scenario.initial.motors != "stopped":
+                if fix is not None:  # a restarted companion may hear a sensor before a fix
                     self._start_estimator(imu, fix)
             if f.started:
                 est.predict(imu)
@@ -909,6 +978,10 @@ class Node:
                       f"control tick at {t:.3f} s failed, sending a safe command: {exc!r}\n"
                       f"{traceback.format_exc()}")
         self._answer(t_us, commands, safe)
+        if not f.announced and any(commands):
+            f.announced = True  # the event a supervisor (or a test) waits for
+            self.report(f"flying: first motor command at vehicle time {t_us * 1e-6:.3f} s, "
+                        f"{process_age():.2f} s after the process started")
         if f.finished and self.px4 and f.finish_us is not None and \
                 (t_us - f.finish_us) * 1e-6 >= PX4_END_GRACE:
             self.exit_code = 0

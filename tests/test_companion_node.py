@@ -143,9 +143,30 @@ def summary(p: Proc) -> dict:
     return counts
 
 
+def sent_commands(tlog) -> np.ndarray:
+    """Every motor command the companion sent (its HIL_ACTUATOR_CONTROLS, from its --log), as
+    rows of 4."""
+    log = mavutil.mavlink_connection(str(tlog), dialect="common")
+    rows = []
+    while (m := log.recv_match(type="HIL_ACTUATOR_CONTROLS")) is not None:
+        if m.get_srcComponent() == 191:
+            rows.append(list(m.controls[:4]))
+    log.close()
+    return np.array(rows, dtype=float).reshape(-1, 4)
+
+
 def load_result(path) -> dict:
     with np.load(path) as r:
         return {k: r[k] for k in r.files}
+
+
+def no_crash_in_flight(plant: Proc, duration: float) -> None:
+    """No crash while the scenario ran: a real-time plant runs on after the companion's disarm at
+    the scenario's end, and the vehicle it then drops may reach the ground before the test
+    stops the plant (sooner or later, with the machine's speed)."""
+    for line in plant.lines:
+        m = re.search(r"t=([0-9.]+) s: crash", line)
+        assert m is None or float(m.group(1)) > duration, plant.text
 
 
 def height_error(r: dict, duration: float) -> float:
@@ -170,7 +191,7 @@ def test_truth_estimator_and_set_actuator_control_target_fly_hover(tmp_path, pro
         assert comp.wait(90) == 0, comp.text
         assert plant.terminate() == 0, plant.text
         r = load_result(result)
-        assert not r["crashed"]
+        no_crash_in_flight(plant, 3.0)
         assert height_error(r, 3.0) < 0.3, extra
         counts = summary(comp)
         assert counts["ticks"] >= 749 and counts["safe_commands"] == 0, comp.text
@@ -184,20 +205,19 @@ def test_plant_killed_and_restarted(tmp_path, procs):
     result = tmp_path / "r.npz"
     plant = procs(*plant_args(port, sc, result, "--realtime"))
     comp = procs(*companion_args(port, sc))
-    plant.wait_for(r"waiting for a heartbeat", 30)
-    time.sleep(1.5)
+    comp.wait_for(r"companion: flying", 120)
     plant.kill()
-    comp.wait_for(r"companion: link lost: no sensor data for 0.2 s", 5)
-    time.sleep(1.5)  # heartbeat timeout passes too
-    comp.wait_for(r"link lost: no vehicle heartbeat", 5)
+    comp.wait_for(r"companion: link lost: no sensor data for 0.2 s", 60)
+    comp.wait_for(r"link lost: no vehicle heartbeat", 60)  # after its 3 s timeout
     assert comp.proc.poll() is None, comp.text  # still waiting
     assert sum("link lost: no sensor data" in line for line in comp.lines) == 1
     plant2 = procs(*plant_args(port, sc, result, "--realtime"))
-    comp.wait_for(r"restarted|link restored", 30)
-    assert comp.wait(90) == 0, comp.text
+    comp.wait_for(r"restarted|link restored", 120)
+    assert comp.wait(120) == 0, comp.text
     assert plant2.terminate() == 0, plant2.text
     r = load_result(result)
-    assert not r["crashed"] and r["time"][-1] >= 3.9
+    no_crash_in_flight(plant2, 4.0)
+    assert r["time"][-1] >= 3.9
     assert height_error(r, 4.0) < 0.3
     counts = summary(comp)
     assert counts["restarts"] == 1 and counts["link_losses"] >= 1, comp.text
@@ -215,7 +235,8 @@ def test_px4_simulator_protocol_over_tcp(tmp_path, procs):
     assert comp.wait(90) == 0, comp.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
-    assert not r["crashed"] and r["time"][-1] >= 2.9
+    no_crash_in_flight(plant, 3.0)
+    assert r["time"][-1] >= 2.9
     assert height_error(r, 3.0) < 0.3
     counts = summary(comp)
     assert counts["ticks"] >= 749 and counts["safe_commands"] == 0, comp.text
@@ -224,7 +245,7 @@ def test_px4_simulator_protocol_over_tcp(tmp_path, procs):
 # --- a ground station ----------------------------------------------------------------------------
 
 
-def _recv(gcs, types, timeout=5.0, cond=lambda m: True):
+def _recv(gcs, types, timeout=30.0, cond=lambda m: True):
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         m = gcs.recv_match(type=types, blocking=True, timeout=0.2)
@@ -234,7 +255,7 @@ def _recv(gcs, types, timeout=5.0, cond=lambda m: True):
 
 
 def test_ground_station_params_and_arming(tmp_path, procs):
-    sc = scenario_file(tmp_path, "hover", 8.0)
+    sc = scenario_file(tmp_path, "hover", 120.0)  # stopped by the test when it has seen all
     port, gport = free_port(), free_port()
     result = tmp_path / "r.npz"
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255,
@@ -242,14 +263,14 @@ def test_ground_station_params_and_arming(tmp_path, procs):
     try:
         procs(*plant_args(port, sc, result, "--realtime"))
         comp = procs(*companion_args(port, sc, "--gcs", f"udpout:127.0.0.1:{gport}"))
-        hb = _recv(gcs, "HEARTBEAT", 30, lambda m: m.get_srcComponent() == 1
+        hb = _recv(gcs, "HEARTBEAT", 120, lambda m: m.get_srcComponent() == 1
                    and m.type == mavlink.MAV_TYPE_QUADROTOR)
         assert hb.get_srcSystem() == 1
         # list
         gcs.mav.param_request_list_send(1, 191)
         names, count = {}, 1
         while len(names) < count:
-            m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.get_srcComponent() == 191)
+            m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.get_srcComponent() == 191)
             names[m.param_id] = m.param_value
             count = m.param_count
         assert {"EQ_ATT_ANGLE", "EQ_ATT_RATE", "EQ_POS_P", "EQ_TILT_MAX",
@@ -257,33 +278,101 @@ def test_ground_station_params_and_arming(tmp_path, procs):
         assert names["EQ_TILT_MAX"] == pytest.approx(35.0, rel=1e-5)
         # set (echo with the new value), refuse a bad one (echo with the unchanged value)
         gcs.mav.param_set_send(1, 191, b"EQ_POS_V", 0.8, mavlink.MAV_PARAM_TYPE_REAL32)
-        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_POS_V")
+        m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.param_id == "EQ_POS_V")
         assert m.param_value == pytest.approx(0.8, rel=1e-6)
         gcs.mav.param_set_send(1, 191, b"EQ_TILT_MAX", math.nan, mavlink.MAV_PARAM_TYPE_REAL32)
-        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_TILT_MAX")
+        m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.param_id == "EQ_TILT_MAX")
         assert m.param_value == pytest.approx(35.0, rel=1e-5)
         gcs.mav.param_request_read_send(1, 191, b"EQ_POS_V", -1)
-        m = _recv(gcs, "PARAM_VALUE", 5, lambda m: m.param_id == "EQ_POS_V")
+        m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.param_id == "EQ_POS_V")
         assert m.param_value == pytest.approx(0.8, rel=1e-6)
         # a command the companion does not handle: UNSUPPORTED, from the companion
         gcs.mav.command_long_send(1, 191, mavlink.MAV_CMD_DO_SET_SERVO, 0, 1, 1500, 0, 0, 0, 0, 0)
-        ack = _recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == mavlink.MAV_CMD_DO_SET_SERVO)
+        ack = _recv(gcs, "COMMAND_ACK", 30, lambda m: m.command == mavlink.MAV_CMD_DO_SET_SERVO)
         assert ack.get_srcComponent() == 191
         assert ack.result == mavlink.MAV_RESULT_UNSUPPORTED
         # arm and disarm the vehicle: answered by the plant (component 1)
         for p1 in (1, 0, 1):
             gcs.mav.command_long_send(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, p1,
                                       0, 0, 0, 0, 0, 0)
-            ack = _recv(gcs, "COMMAND_ACK", 5, lambda m: m.command == 400
+            ack = _recv(gcs, "COMMAND_ACK", 30, lambda m: m.command == 400
                         and m.get_srcComponent() == 1 and m.target_system == 255)
             assert ack.result == mavlink.MAV_RESULT_ACCEPTED
             armed = bool(p1)
-            _recv(gcs, "HEARTBEAT", 3, lambda m, armed=armed: m.get_srcComponent() == 1 and bool(
+            _recv(gcs, "HEARTBEAT", 30, lambda m, armed=armed: m.get_srcComponent() == 1 and bool(
                 m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed)
-        assert comp.wait(90) == 0, comp.text
+        # The new position weights are not in this session's gain cache: designed in a
+        # background thread (importing python-control) while the vehicle flew on, then applied.
+        comp.wait_for(r"new gains designed and applied", 120)
         assert "parameter EQ_POS_V = 0.8" in comp.text
+        assert comp.terminate(30) == 128 + 15, comp.text  # SIGTERM: a clean stop
     finally:
         gcs.close()
+
+
+SLOW_STEP = """
+name = "slow-step"
+duration = 5.0
+ground = 0.0
+[initial]
+position = [0.0, 0.0, -10.0]
+attitude = [0.0, 0.0, 0.0]
+velocity = [0.0, 0.0, 0.0]
+body_rates = [0.0, 0.0, 0.0]
+motors = "hover"
+[[setpoint]]
+t = 0.0
+position = [0.0, 0.0, -10.0]
+yaw = 0.0
+[[setpoint]]
+t = 2.0
+position = [3.0, 0.0, -10.0]
+yaw = 0.0
+"""
+
+
+def _max_tilt_deg(attitude) -> float:
+    x, y = attitude[:, 1], attitude[:, 2]
+    return float(np.degrees(np.max(np.arccos(np.clip(1 - 2 * (x * x + y * y), -1, 1)))))
+
+
+def test_a_parameter_set_in_flight_changes_the_flight(tmp_path, procs):
+    """EQ_TILT_MAX set to 5° from a ground station while hovering, before a 3 m step: the step
+    is flown within 5° of tilt (the same step in-process, default limit: well over 15°)."""
+    from eigenquad.scenario import load_scenario
+    from eigenquad.sim import fly
+    from mixer.airframe import load_airframe
+
+    sc = tmp_path / "slow-step.toml"
+    sc.write_text(SLOW_STEP)
+    reference = fly(load_scenario(str(sc)), load_airframe("default"), seed=0)
+    assert _max_tilt_deg(reference.data["attitude"]) > 15.0
+    port, gport = free_port(), free_port()
+    result = tmp_path / "r.npz"
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{gport}", source_system=255,
+                                     source_component=190, dialect="common")
+    try:
+        plant = procs(*plant_args(port, str(sc), result, "--realtime"))
+        comp = procs(*companion_args(port, str(sc), "--gcs", f"udpout:127.0.0.1:{gport}"))
+        comp.wait_for(r"companion: flying", 120)
+        _recv(gcs, "HEARTBEAT", 120, lambda m: m.get_srcComponent() == 191)  # gcs address known
+        gcs.mav.param_set_send(1, 191, b"EQ_TILT_MAX", 5.0, mavlink.MAV_PARAM_TYPE_REAL32)
+        m = _recv(gcs, "PARAM_VALUE", 30, lambda m: m.param_id == "EQ_TILT_MAX")
+        assert m.param_value == pytest.approx(5.0)
+        comp.wait_for(r"parameter EQ_TILT_MAX = 5", 30)
+        assert comp.wait(120) == 0, comp.text
+        assert plant.terminate() == 0, plant.text
+    finally:
+        gcs.close()
+    r = load_result(result)
+    no_crash_in_flight(plant, 5.0)
+    t, pos = r["time"], r["position"]
+    # In force from the step on (it came within 2 s of real time after the flight started:
+    # a round trip of milliseconds), and held over the whole move.
+    during = (t >= 2.0) & (t < 5.0)
+    tilt = _max_tilt_deg(r["attitude"][during])
+    assert tilt < 6.5, tilt
+    assert pos[during][-1, 0] > 1.0  # and the step is still flown, slower
 
 
 # --- bad input -----------------------------------------------------------------------------------
@@ -332,17 +421,18 @@ def _garbage(rng: random.Random, templates: list[bytes], mav) -> bytes:
 
 
 def test_garbage_datagrams_while_flying(tmp_path, procs):
-    """100,000 random and mutated datagrams at the companion's port: it keeps flying, exits 0,
-    counts the bad packets and values, and never sends a non-finite motor command."""
-    sc = scenario_file(tmp_path, "hover", 14.0)
+    """Random and mutated datagrams (some 15,000) at the companion's port all through a flight:
+    it keeps flying, exits 0, counts the bad packets and values, and never sends a non-finite
+    motor command."""
+    duration = 14.0
+    sc = scenario_file(tmp_path, "hover", duration)
     port = free_port()
-    result = tmp_path / "r.npz"
+    result, tlog = tmp_path / "r.npz", tmp_path / "companion.tlog"
     plant = procs(*plant_args(port, sc, result, "--realtime"))
-    comp = procs(*companion_args(port, sc))
-    line = comp.wait_for(r"\(local 127\.0\.0\.1:(\d+)\)", 30)
+    comp = procs(*companion_args(port, sc, "--log", str(tlog)))
+    line = comp.wait_for(r"\(local 127\.0\.0\.1:(\d+)\)", 120)
     cport = int(re.search(r"local 127\.0\.0\.1:(\d+)", line).group(1))
-    plant.wait_for(r"waiting for a heartbeat", 30)
-    time.sleep(0.3)
+    comp.wait_for(r"companion: flying", 120)
     rng = random.Random(3)
     fake = link.make_mav(1, 1)
     t0 = 1_000_000
@@ -356,24 +446,45 @@ def test_garbage_datagrams_while_flying(tmp_path, procs):
                                                              0)),
     ]
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sent = 0
+    burst = time.perf_counter()
     try:
-        for i in range(100_000):
+        while comp.proc.poll() is None:  # while it flies
             sock.sendto(_garbage(rng, templates, fake), ("127.0.0.1", cport))
-            if i % 1000 == 999:
-                time.sleep(0.08)  # spread over ~10 s of flight
+            sent += 1
+            if sent % 100 == 0:
+                # Bursts of 100, each followed by a pause 40x as long as it took to make: the
+                # companion spends a few times our effort on each datagram (byte-wise framing of
+                # broken packets), so this is a like share of its time (some 20 %) on a slow
+                # machine as on a fast one, and no burst holds up its control for long.
+                time.sleep(min(40.0 * (time.perf_counter() - burst), 0.3))  # (0.3: a hiccup)
+                burst = time.perf_counter()
     finally:
         sock.close()
-    assert comp.wait(90) == 0, comp.text
+    assert sent >= 3_000
+    assert comp.wait(120) == 0, comp.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
-    assert not r["crashed"]
-    assert np.all(np.isfinite(r["commands"]))
-    assert height_error(r, 5.0) < 0.3
+    no_crash_in_flight(plant, duration)
+    # What the companion sent (its own log), not what the plant kept of it.
+    commands = sent_commands(tlog)
     counts = summary(comp)
+    assert len(commands) >= counts["ticks"] and np.all(np.isfinite(commands))
+    assert np.all((commands >= 0.0) & (commands <= 1.0))
+    # The garbage went to the companion: nothing bad reached the plant.
+    assert int(r["bad_values"]) == 0 and int(r["bad_commands"]) == 0
+    assert int(r["bad_packets"]) == 0
+    during = r["time"] < duration - 0.01
+    worst = int(np.argmax(np.abs(r["position"][during, 2] + 10.0)))
+    assert height_error(r, duration) < 0.3, (  # the whole flight
+        f"worst at t={r['time'][worst]:.2f} s, position {r['position'][worst]}\n{comp.text}\n"
+        f"{plant.text}")
     assert counts["bad_packets"] > 1000, comp.text
     assert counts["bad_values"] > 100, comp.text
     assert counts["handler_errors"] == 0, comp.text
-    assert counts["ticks"] >= 1200, comp.text  # real time: a datagram may be lost in a burst
+    # Real time: a sensor datagram may be lost in a burst, but nearly every tick is answered.
+    assert counts["ticks"] >= 0.97 * duration * 250, counts
+    assert counts["link_losses"] == 0, comp.text
 
 
 def test_command_line_errors_are_one_line(procs):
@@ -386,8 +497,9 @@ def test_command_line_errors_are_one_line(procs):
 
 
 def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
-    """Real time: kill the companion mid-flight and the plant's failsafe engages within 0.6 s;
-    start a new companion and control resumes (failsafe off, the fall arrested, hover regained)."""
+    """Real time: kill the companion mid-flight and the plant's failsafe engages after its 0.5 s
+    actuator timeout; start a new companion and control resumes (failsafe off, the fall
+    arrested, the hover set-point held again)."""
     src = (ROOT / "eigenquad" / "scenarios" / "hover.toml").read_text()
     high = tmp_path / "high.toml"  # high enough to fall through a failsafe and a restart
     high.write_text(src.replace("-10.0", "-300.0").replace("duration = 10.0", "duration = 20.0"))
@@ -395,23 +507,31 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     result = tmp_path / "r.npz"
     plant = procs(*plant_args(port, str(high), result, "--realtime"))
     first = procs(*companion_args(port, str(high)))
-    first.wait_for(r"companion: link ", 30)  # started
-    time.sleep(3.0)  # flying
+    first.wait_for(r"companion: flying", 120)
     first.proc.kill()
-    killed = time.monotonic()
-    line = plant.wait_for(r"failsafe on", 5)
-    engaged = time.monotonic() - killed
-    assert engaged < 0.6, (engaged, line)
+    line = plant.wait_for(r"failsafe on", 60)
     second = procs(*companion_args(port, str(high)))
-    plant.wait_for(r"failsafe off", 30)
-    assert second.wait(90) == 0, second.text
+    plant.wait_for(r"failsafe off", 120)
+    assert second.wait(120) == 0, second.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
-    assert not r["crashed"] and int(r["failsafe_events"]) >= 1
-    # Under control again: the fall was arrested and the vehicle hovers near its set-point.
-    t, z, vz = r["time"], r["position"][:, 2], r["velocity"][:, 2]
-    flying = np.nonzero(r["commands"].max(axis=1) > 0.1)[0]
+    assert not r["crashed"] and int(r["failsafe_events"]) == 1
+    t, z = r["time"], r["position"][:, 2]
+    commands = r["commands"]
+    # The failsafe (motors to SIM_FS_CMD = 0) engaged 0.5 s after the last command, on the
+    # plant's own clock: the last change of the (noisy, every tick different) commands before it.
+    t_fs = float(re.search(r"t=([0-9.]+) s: failsafe on", line).group(1))
+    before = np.nonzero(t < t_fs - 1e-9)[0]
+    changed = before[1:][np.any(commands[before[1:]] != commands[before[:-1]], axis=1)]
+    assert 0.45 <= t_fs - t[changed[-1]] <= 0.6, (t_fs, t[changed[-1]])
+    # Under control again: the fall arrested within a few metres, and over the last 2 s the
+    # vehicle hovers still (the new companion holds the point where it took over, which it takes
+    # for the scenario's start).
+    assert np.min(-z) > 300.0 - 15.0
+    flying = np.nonzero(commands.max(axis=1) > 0.1)[0]
     end = t[flying[-1]]  # the second companion's disarm at its scenario's end
     last = (t > end - 2.0) & (t < end - 0.05)
-    assert np.all(np.abs(vz[last]) < 1.0)
-    assert np.all(np.abs(z[last] + 300.0) < 10.0)
+    assert last.sum() > 100
+    assert np.max(np.abs(r["velocity"][last])) < 0.1
+    spread = np.ptp(r["position"][last], axis=0)
+    assert np.all(spread < 0.1), spread

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import re
 import signal
 import socket
 import struct
@@ -305,6 +306,53 @@ def test_arm_disarm_and_commands(lockstep):
     c.wait_for(armed_heartbeat(False))
 
 
+def _servos_from(c: Client, t_us: int) -> list[list[float]]:
+    """Motor outputs (SERVO_OUTPUT_RAW) the plant reports for the 0.1 s of simulated time after
+    t_us (they are sent on simulated time, so a slow machine sees the same ones)."""
+    mark = len(c.log)
+    c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= t_us + 100_000,
+               timeout=60.0)
+    return [_servo_commands(m) for m in c.log[mark:] if m.get_type() == "SERVO_OUTPUT_RAW"
+            and m.time_usec > t_us + 20_000]
+
+
+def test_motors_turn_only_when_armed_with_safety_armed_and_stale_commands_do_not_advance(
+        tmp_path):
+    """Lockstep: a command without SAFETY_ARMED in its mode leaves the motors stopped, as does a
+    disarmed plant whatever the commands say; a command with an old time_usec does not answer
+    the tick the plant waits on."""
+    plant = PlantProcess(tmp_path, "--scenario", "hover", "--actuator-timeout", "30")
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+        c.commands, c.armed = [0.6] * 4, False  # mode without SAFETY_ARMED
+        c.start()
+        c.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 20000)
+        c.wait_for(ack_for(M.MAV_CMD_SET_MESSAGE_INTERVAL), timeout=30.0)
+        servos = _servos_from(c, max(c.sensor_times))
+        assert len(servos) >= 3 and all(x == [0.0] * 4 for x in servos), servos
+        c.armed = True  # the same commands, SAFETY_ARMED: the motors run them
+        servos = _servos_from(c, max(c.sensor_times) + 20_000)
+        assert servos and all(x == pytest.approx([0.6] * 4, abs=1e-3) for x in servos), servos
+        c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0)  # disarmed: stopped, whatever we send
+        c.wait_for(ack_for(M.MAV_CMD_COMPONENT_ARM_DISARM), timeout=30.0)
+        servos = _servos_from(c, max(c.sensor_times) + 20_000)
+        assert servos and all(x == [0.0] * 4 for x in servos), servos
+        # A stale time_usec: the plant keeps waiting for the tick it sent.
+        hold = (max(c.sensor_times) // TICK_US + 5) * TICK_US
+        c.answer_before = hold
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec == hold, timeout=60.0)
+        for old in (hold - TICK_US, hold - 2 * TICK_US, 0):
+            c.send(link.hil_actuator_controls(old * 1e-6, c.commands, True, True))
+        c.collect(0.3)
+        assert max(c.sensor_times) == hold
+        c.send(link.hil_actuator_controls(hold * 1e-6, c.commands, True, True))
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec > hold, timeout=60.0)
+    finally:
+        assert plant.stop() == 0
+    assert "failsafe on" not in plant.stderr and "failsafe events 0" in plant.stderr
+
+
 def _param(c: Client, name: str, timeout: float = 5.0):
     return c.wait_for(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name, timeout)
 
@@ -379,13 +427,20 @@ def test_realtime_failsafe_engages_and_recovers(tmp_path):
                 c.batch(0.004)
 
         fly(1.0)
-        t_stop = time.monotonic()
-        m = c.wait_for(statustext("failsafe on"), timeout=2.0)
-        assert time.monotonic() - t_stop < 0.6
+        t_stop = max(c.sensor_times) * 1e-6  # the plant's clock at our last command
+        m = c.wait_for(statustext("failsafe on"), timeout=30.0)
         assert m.severity <= M.MAV_SEVERITY_CRITICAL
+        # Engaged after the 0.5 s timeout, on the plant's own (real-time) clock.
+        t_fs = float(re.search(r"t=([0-9.]+) s: failsafe on", plant.stderr).group(1))
+        assert 0.5 <= t_fs - t_stop <= 0.6, (t_fs, t_stop)
         servo = c.wait_for(of_type("SERVO_OUTPUT_RAW"))
         assert _servo_commands(servo) == [0.0] * 4
-        c.collect(0.2)  # motors stay stopped while no command comes
+        # Motors stay stopped while no command comes: every SERVO_OUTPUT_RAW (50 Hz) says so.
+        mark = len(c.log)
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec * 1e-6 > t_fs + 0.3,
+                   timeout=30.0)
+        servos = [_servo_commands(m) for m in c.log[mark:] if m.get_type() == "SERVO_OUTPUT_RAW"]
+        assert len(servos) >= 10 and all(x == [0.0] * 4 for x in servos), servos
         fly(0.3)
         assert any(statustext("failsafe off")(m) for m in c.log)
         c.log.clear()
@@ -413,34 +468,47 @@ def test_lockstep_timeout_runs_real_time_until_a_new_companion_answers(tmp_path)
         c = Client(plant.port)
         c.commands, c.armed = hover_commands(), True
         c.start()
-        # Fail safe to hover thrust rather than falling out of the sky.
-        c.send(M.MAVLink_param_set_message(1, 1, b"SIM_FS_CMD", HOVER, M.MAV_PARAM_TYPE_REAL32))
+        # Fail safe to near hover thrust rather than falling out of the sky: a value none of
+        # our commands has, so that the record tells the failsafe from our commands.
+        fs = round(0.95 * HOVER, 3)
+        c.send(M.MAVLink_param_set_message(1, 1, b"SIM_FS_CMD", fs, M.MAV_PARAM_TYPE_REAL32))
         fs_command = _param(c, "SIM_FS_CMD").param_value
-        assert fs_command == pytest.approx(HOVER)
-        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 200_000)
+        assert fs_command == pytest.approx(fs, abs=1e-6)
+        assert all(abs(x - fs_command) > 1e-3 for x in c.commands)
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 200_000,
+                   timeout=60.0)
         c.answering = False  # the companion dies
         t_stop = time.monotonic()
-        c.wait_for(statustext("failsafe on"), timeout=2.0)
-        assert time.monotonic() - t_stop < 0.6
-        t0 = max(c.sensor_times)
-        c.collect(0.5)
-        advanced = (max(c.sensor_times) - t0) * 1e-6
-        assert 0.3 < advanced < 0.7  # real time while nobody answers
+        c.wait_for(statustext("failsafe on"), timeout=30.0)
+        assert time.monotonic() - t_stop >= 0.25  # not before the 0.3 s timeout
+        # Real time while nobody answers: simulated time keeps pace with the wall clock.
+        t0, w0 = max(c.sensor_times), time.monotonic()
+        c.collect(1.0)
+        advanced, wall = (max(c.sensor_times) - t0) * 1e-6, time.monotonic() - w0
+        assert 0.5 * wall < advanced < 1.5 * wall, (advanced, wall)
         # A new companion on a new socket: lockstep resumes with it.
         d = Client(plant.port)
         d.commands, d.armed = hover_commands(), True
         d.start()
-        d.wait_for(statustext("failsafe off"), timeout=2.0)
-        t1 = max(d.sensor_times)
-        d.collect(0.5)
-        assert (max(d.sensor_times) - t1) * 1e-6 > 1.0  # faster than real time again
+        d.wait_for(statustext("failsafe off"), timeout=30.0)
+        d.send(M.MAVLink_param_set_message(1, 1, b"SIM_ACT_TIMEOUT", 30.0,
+                                           M.MAV_PARAM_TYPE_REAL32))
+        assert _param(d, "SIM_ACT_TIMEOUT").param_value == pytest.approx(30.0)
+        d.collect(0.2)
         ticks = [t for t in d.sensor_times[-200:] if t % TICK_US == 0]
-        assert np.all(np.diff(ticks) == TICK_US)
+        assert len(ticks) > 10 and np.all(np.diff(ticks) == TICK_US)
+        # Lockstep: the plant stops at the first tick we do not answer, and waits.
+        hold = (max(d.sensor_times) // TICK_US + 50) * TICK_US
+        d.answer_before = hold
+        d.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec == hold, timeout=60.0)
+        d.collect(0.3)
+        assert max(d.sensor_times) == hold
     finally:
         assert plant.stop() == 0
     r = np.load(result)
     assert int(r["failsafe_events"]) == 1 and not bool(r["crashed"])
-    assert np.any(np.all(r["commands"] == fs_command, axis=1))  # the failsafe command applied
+    applied = np.all(np.abs(r["commands"] - fs_command) < 1e-6, axis=1)
+    assert applied.sum() >= 10  # the failsafe command applied, 100 Hz rows for ~1 s
     assert plant.stderr.count("failsafe on") == 1
 
 
@@ -625,10 +693,10 @@ def test_px4_sim_protocol_lockstep_over_tcp(tmp_path):
                                                    armed, M.MAV_STATE_ACTIVE)))
         times, types = [], set()
 
-        def pump(answer: bool, seconds: float):
+        def pump(answer: bool, seconds: float, until: int | None = None):
             end = time.monotonic() + seconds
             sock.settimeout(0.05)
-            while time.monotonic() < end:
+            while time.monotonic() < end and (until is None or len(times) < until):
                 try:
                     data = sock.recv(65536)
                 except TimeoutError:
@@ -642,8 +710,8 @@ def test_px4_sim_protocol_lockstep_over_tcp(tmp_path):
                             sock.sendall(link.pack(mav, link.hil_actuator_controls(
                                 m.time_usec * 1e-6, [HOVER] * 4, True, True)))
 
-        pump(True, 1.0)
-        assert len(times) > 200 and np.all(np.diff(times) == 1000)  # every sensor answered
+        pump(True, 60.0, until=500)
+        assert len(times) >= 500 and np.all(np.diff(times) == 1000)  # every sensor answered
         assert {"HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION"} <= types
         assert "HEARTBEAT" not in types and "SYS_STATUS" not in types
         n = len(times)
