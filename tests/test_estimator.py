@@ -10,19 +10,20 @@ import pytest
 
 from companion.estimator import Estimator
 from eigenquad import quaternion as quat
-from eigenquad.environment import EARTH_FIELD_NED
+from eigenquad.environment import DEFAULT_HOME, field_ned
 from eigenquad.samples import ImuSample, PositionSample
 
 G = 9.80665
 RATE = 1000.0  # Hz, IMU
 FIX_EVERY = 100  # IMU samples per position fix (10 Hz)
+FIELD = field_ned(*DEFAULT_HOME, declination=0.0)  # the estimator's default: no declination
 
 
 def at_rest(q, t: float, gyro_bias=(0.0, 0.0, 0.0)) -> ImuSample:
     """What a still IMU at attitude q measures: gravity's reaction and the earth's field, body
     axes, and only its bias on the gyro."""
     accel = quat.rotate_inverse(q, (0.0, 0.0, -G))
-    mag = quat.rotate_inverse(q, EARTH_FIELD_NED)
+    mag = quat.rotate_inverse(q, FIELD)
     return ImuSample(t, tuple(gyro_bias), accel, mag, 0.0)
 
 
