@@ -9,8 +9,50 @@ that axis and its rate to ``max_rate``; the LQR of :mod:`companion.lqr_axis` tra
 whose errors stay small and linear.  Near the target the reference approaches it exponentially
 (bandwidth ``bandwidth``), so small set-point changes are followed without bang-bang chatter.
 
+The reference is the LQR's own axis model, driven by a command
+--------------------------------------------------------------
+A reference whose angular acceleration jumps (by ``±A`` at the start and ``2A`` at the braking
+point of a bang-bang slew) cannot be tracked inside the authority: the rotors lag by τ, so a jump
+``Δ`` leaves the tracking error ``a − a_r = −Δ`` and the LQR command ``v = a_r − K(x − x_r)``
+jumps to ``a_r + k₁Δ``.  At a reversal that is ``A(1 + 2k₁)``: 2.7 A on the default frame
+(``k₁`` = 0.84), 3.5 A on heavy-x (``k₁`` = 1.26), so even half the authority saturated the mixer
+at every reversal.  Here the reference is generated through the model the LQR is designed on
+(:func:`companion.lqr_axis.axis_model`): a command ``u`` (rad/s², the rotors' share) passes, per
+body axis, through the rotor-reaction lag ``v_r = u/(ρτ s + 1)`` and the motor lag
+``a_r = v_r/(τ s + 1)``, and the reference turns at ``α_r = (1 − ρ) a_r + ρ v_r``, which is
+``u/(τ s + 1)`` on every axis (for ρ = 0, roll and pitch, ``v_r = u``).  A vehicle on the reference
+then needs exactly ``v = v_r``: the feed-forward is the command itself, the tracking error stays
+zero on the model, and ``|v| ≤ max |u|`` because a lag of a bounded signal stays in its bound.  So
+``u`` may use what the rotors have, less the margin below, and ``α_r``, a lag of ``u``, never
+exceeds it.  The rate loop inside the generator, ``u = (ω_want − ω_r − τ α_r)/T`` (``T`` =
+``rate_time``), predicts where the lagged acceleration takes the rate; its poles are then
+``−1/T`` and ``−1/τ``, both real: no overshoot of the rate profile.
+
+The margin, derived
+-------------------
+``u`` about its direction ``n`` is limited to ``f A(n) (1 − m − g)``, with ``A(n)`` the rotors'
+authority about ``n`` from hover thrust (``authority``), ``f`` = ``accel_fraction`` (1 by default;
+a pilot's lower limit), and two loads the feed-forward does not carry:
+
+* ``g``, the gyroscopic moment ``ω_r × I ω_r`` the controller adds to every command
+  (:meth:`companion.controller.FlightController._moment`), as its gauge: the share of the authority
+  about its own direction, ``g = |G|/A(Ĝ)`` with ``G = I⁻¹(ω_r × I ω_r)``.  The authority set is
+  convex and contains 0, so ``u + G`` is inside it whenever ``|u|/A(n) + g ≤ 1``.  Zero about a
+  principal axis, it grows with ``|ω_r|²`` for a mixed axis and is recomputed each tick.
+* ``m``, the feedback the LQR spends on what its model does not see: the rotors speed up with
+  ``τ_up`` and slow down with ``τ_down``, while the model lags with their harmonic mean τ.  A
+  differential step ``Δ`` of the command (half the rotors up, half down) delivers
+  ``1 − ½(e^(−t/τ_up) + e^(−t/τ_down))`` of it where the model expects ``1 − e^(−t/τ)``; the
+  largest difference ``ε`` (share of the step, :func:`lag_mismatch`) is an acceleration error the
+  feedback must make up, to first order by as much command.  The largest step of ``u`` in a slew is
+  its reversal, ``2A``: ``m = 2ε`` (0 for equal time constants; 0.0625 for the shipped frames,
+  whose τ_down = 2 τ_up).
+
+The sensor noise the feedback answers (gyro noise times ``k₂``, attitude noise times ``k₃``) is
+below 1 % of the authority on the shipped frames and is not counted.
+
 The error function is pluggable: the eigenaxis error (default) or, for the baseline the paper argues
-against, Euler-angle differences per axis (:func:`euler_error`), with the same loop around it.
+against, the Euler-angle error (:func:`euler_error`), with the same loop around it.
 """
 
 from __future__ import annotations
@@ -27,17 +69,53 @@ class SlewLimits:
     """Shape of the reference rotation."""
 
     max_rate: float = 8.0  # rad/s
-    accel_fraction: float = 0.5  # share of the rotors' moment authority the reference may use
+    accel_fraction: float = 1.0  # share of the authority left after the derived margin (module doc)
     bandwidth: float = 12.0  # rad/s, exponential approach near the target
     rate_time: float = 0.02  # s, time constant with which the reference rate follows its profile
     integral_limit: float = 0.2  # rad s, LQI integrator clamp
     integral_window: float = 0.2  # rad, integrate only while the tracking error is smaller
 
 
-def euler_error(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
-    """Euler-angle differences (roll, pitch, yaw), each wrapped to ±π: the "avionic" error."""
+def lag_mismatch(tau_up: float, tau_down: float) -> float:
+    """Largest share of a differential step by which the rotors depart from the model's lag.
+
+    Half the rotors answer with ``τ_up``, half with ``τ_down``; the model lags with their harmonic
+    mean ``τ = 2/(1/τ_up + 1/τ_down)`` (:attr:`mixer.motor.MotorModel.time_constant`).  Returns
+    ``max_t |½(e^(−t/τ_up) + e^(−t/τ_down)) − e^(−t/τ)|``, dimensionless.
+
+    Parameters
+    ----------
+    tau_up, tau_down : float
+        Spin-up and spin-down small-signal time constants, s.
+    """
+    tau = 2.0 / (1.0 / tau_up + 1.0 / tau_down)
+    horizon = 10.0 * max(tau_up, tau_down)
+    worst = 0.0
+    for i in range(1, 2001):
+        t = horizon * i / 2000
+        worst = max(worst, abs(0.5 * (math.exp(-t / tau_up) + math.exp(-t / tau_down))
+                               - math.exp(-t / tau)))
+    return worst
+
+
+def euler_difference(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
+    """ZYX Euler-angle differences (roll, pitch, yaw), rad, attitude to target, wrapped to ±π."""
     a, b = quat.as_euler(attitude), quat.as_euler(target)
     return tuple(math.remainder(tb - ta, 2.0 * math.pi) for ta, tb in zip(a, b))
+
+
+def euler_error(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
+    """The fair Euler baseline's error: Euler differences mapped to body axes, rad.
+
+    ``W(φ, θ) Δ(φ, θ, ψ)`` at the current roll and pitch
+    (:func:`eigenquad.quaternion.body_rates_from_euler_rates`): the body rotation that moves the
+    Euler angles straight toward the target's.  A rate along it changes the Euler angles along the
+    straight line in angle space, so
+    the baseline converges from every attitude whose line keeps clear of θ = ±90°; for small errors
+    it is the body rotation vector itself.
+    """
+    roll, pitch, _ = quat.as_euler(attitude)
+    return quat.body_rates_from_euler_rates(roll, pitch, euler_difference(attitude, target))
 
 
 class AttitudeController:
@@ -55,67 +133,129 @@ class AttitudeController:
     limits : SlewLimits
     euler : bool
         True for the Euler-angle baseline.
+    inertia : sequence of 3 float
+        Principal moments of inertia, kg m² (the gyroscopic part of the margin).
+    lag_margin : float
+        ``m`` of the module docstring, share of the authority (``2 lag_mismatch(τ_up, τ_down)``).
     """
 
     def __init__(self, gains, dt: float, authority, limits: SlewLimits = SlewLimits(),
-                 euler: bool = False):
+                 euler: bool = False, inertia=(1.0, 1.0, 1.0), lag_margin: float = 0.0):
         self.gains, self.dt, self.authority, self.limits = gains, dt, authority, limits
         self.euler = euler
+        self.inertia = tuple(inertia)
+        self.lag_margin = lag_margin
         self._slew_error = euler_error if euler else EigenaxisError()
         self._track_error = euler_error if euler else shortest_error
         self.reference: quat.Quat | None = None
         self.reference_rate = (0.0, 0.0, 0.0)
+        self.reference_accel = (0.0, 0.0, 0.0)  # α_r, rad/s²: the reference's angular acceleration
+        self.command = (0.0, 0.0, 0.0)  # u, rad/s²: what the reference asks of the rotors
+        self._ref_accel_state = [0.0, 0.0, 0.0]  # a_r: the model's rotor acceleration
+        self._ref_command = [0.0, 0.0, 0.0]  # v_r: the feed-forward command (u after the ρ lag)
         self.accel_state = [0.0, 0.0, 0.0]  # model of the rotors' angular acceleration, rad/s²
         self.integral = [0.0, 0.0, 0.0]
         # Per axis, the share of a step the rotor-lag model covers in one tick: 1 − e^(−dt/τ).
         self._lag_step = tuple(1.0 - math.exp(-dt / g.time_constant) for g in gains)
+        # ... and the ρ lag (time constant ρτ; 1 where ρ = 0, the command acts at once).
+        self._direct_step = tuple(1.0 - math.exp(-dt / (g.direct * g.time_constant))
+                                  if g.direct > 0.0 else 1.0 for g in gains)
+        self._tau = max(g.time_constant for g in gains)
 
     def reset(self, attitude: quat.Quat, rates) -> None:
         """Start the reference at the vehicle's own attitude and rates (no jump, no windup)."""
         self.reference = attitude
         self.reference_rate = tuple(rates)
+        self.reference_accel = (0.0, 0.0, 0.0)
+        self.command = (0.0, 0.0, 0.0)
+        self._ref_accel_state = [0.0, 0.0, 0.0]
+        self._ref_command = [0.0, 0.0, 0.0]
         self.accel_state = [0.0, 0.0, 0.0]
         self.integral = [0.0, 0.0, 0.0]
 
-    def _advance_reference(self, target: quat.Quat) -> quat.Vec3:
-        """Move the reference one step toward target; returns its angular acceleration."""
+    def available(self, axis) -> float:
+        """Angular acceleration (rad/s²) the reference may ask about a unit body axis now.
+
+        ``f A(n) (1 − m − g)``: the authority less the derived margin (module docstring), with the
+        gyroscopic load g at the reference's present rate.
+        """
+        wx, wy, wz = self.reference_rate
+        ix, iy, iz = self.inertia
+        # G = I⁻¹ (ω × I ω), the gyroscopic acceleration the moment feed-forward adds.
+        gx = (wy * iz * wz - wz * iy * wy) / ix
+        gy = (wz * ix * wx - wx * iz * wz) / iy
+        gz = (wx * iy * wy - wy * ix * wx) / iz
+        size = math.sqrt(gx * gx + gy * gy + gz * gz)
+        load = size / self.authority((gx / size, gy / size, gz / size)) if size > 1e-9 else 0.0
+        share = max(1.0 - self.lag_margin - load, 0.0)
+        return self.limits.accel_fraction * self.authority(axis) * share
+
+    def _generate(self, target: quat.Quat) -> quat.Vec3:
+        """The command u (body, rad/s²) that turns the reference toward target this tick."""
         lim = self.limits
         err = self._slew_error(self.reference, target)
         angle = math.sqrt(err[0] ** 2 + err[1] ** 2 + err[2] ** 2)
-        wr = self.reference_rate
+        wr, ar = self.reference_rate, self.reference_accel
+        # Where the rate is going once the lagged acceleration has acted: ω_r + τ α_r.
+        lead = self._tau
+        px, py, pz = wr[0] + lead * ar[0], wr[1] + lead * ar[1], wr[2] + lead * ar[2]
         if angle > 1e-9:
             axis = (err[0] / angle, err[1] / angle, err[2] / angle)
-            amax = lim.accel_fraction * self.authority(axis)
-            # Braking curve for the angle left once the rate's own lag (rate_time) has passed:
-            # otherwise the reference brakes late and overshoots by about |ω| rate_time.
+            amax = self.available(axis)
+            # Braking curve for the angle left once the rate profile's lags (rate_time, then the
+            # motor lag τ) have passed: otherwise the reference brakes late and overshoots.
             rate = math.sqrt(wr[0] ** 2 + wr[1] ** 2 + wr[2] ** 2)
-            ahead = max(angle - rate * lim.rate_time, 0.0)
+            ahead = max(angle - rate * (lim.rate_time + lead), 0.0)
             speed = min(lim.max_rate, math.sqrt(2.0 * amax * ahead), lim.bandwidth * angle)
             want = (axis[0] * speed, axis[1] * speed, axis[2] * speed)
         else:
-            amax = lim.accel_fraction * self.authority((1.0, 0.0, 0.0))
             want = (0.0, 0.0, 0.0)
-        k = min(1.0, self.dt / lim.rate_time)
-        dw = ((want[0] - wr[0]) * k, (want[1] - wr[1]) * k, (want[2] - wr[2]) * k)
-        step = math.sqrt(dw[0] ** 2 + dw[1] ** 2 + dw[2] ** 2)
-        if step > 0.0:
-            # The rate changes along dw, limited by the authority about that direction.
-            dmax = lim.accel_fraction * self.authority((dw[0] / step, dw[1] / step,
-                                                        dw[2] / step)) * self.dt
-            if step > dmax:
-                dw = (dw[0] * dmax / step, dw[1] * dmax / step, dw[2] * dmax / step)
-        wr = (wr[0] + dw[0], wr[1] + dw[1], wr[2] + dw[2])
-        self.reference_rate = wr
-        self.reference = quat.normalize(quat.mul(
-            self.reference, quat.from_rotation_vector((wr[0] * self.dt, wr[1] * self.dt,
-                                                       wr[2] * self.dt))))
-        return (dw[0] / self.dt, dw[1] / self.dt, dw[2] / self.dt)
+        k = 1.0 / max(lim.rate_time, self.dt)
+        u = ((want[0] - px) * k, (want[1] - py) * k, (want[2] - pz) * k)
+        size = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
+        if size > 0.0:
+            # The command is limited by what the rotors have about its own direction.
+            umax = self.available((u[0] / size, u[1] / size, u[2] / size))
+            if size > umax:
+                u = (u[0] * umax / size, u[1] * umax / size, u[2] * umax / size)
+        return u
+
+    def _feed_forward(self, u: quat.Vec3) -> list[float]:
+        """v_r: the command u after the per-axis rotor-reaction lag ρτ (u itself where ρ = 0)."""
+        vr = self._ref_command
+        for i, k in enumerate(self._direct_step):
+            vr[i] += (u[i] - vr[i]) * k
+        return vr
+
+    def _advance_reference(self) -> None:
+        """Propagate the reference one tick on the LQR's axis model under v_r (zero-order hold)."""
+        dt = self.dt
+        vr, ar = self._ref_command, self._ref_accel_state
+        alpha = [0.0, 0.0, 0.0]
+        for i, g in enumerate(self.gains):
+            lam = self._lag_step[i]
+            # Mean rotor acceleration over the tick, a_r relaxing toward v_r.
+            mean = vr[i] + (ar[i] - vr[i]) * lam * g.time_constant / dt
+            alpha[i] = (1.0 - g.direct) * mean + g.direct * vr[i]
+            ar[i] += (vr[i] - ar[i]) * lam
+        wr = self.reference_rate
+        self.reference = quat.normalize(quat.mul(self.reference, quat.from_rotation_vector(
+            (wr[0] * dt, wr[1] * dt, wr[2] * dt))))
+        self.reference_rate = (wr[0] + alpha[0] * dt, wr[1] + alpha[1] * dt,
+                               wr[2] + alpha[2] * dt)
+        self.reference_accel = (alpha[0], alpha[1], alpha[2])
 
     def update(self, attitude: quat.Quat, rates, target: quat.Quat) -> quat.Vec3:
-        """Angular acceleration command (body, rad/s²) for one control tick."""
+        """Angular acceleration command (body, rad/s²) for one control tick.
+
+        The vehicle is compared with the reference at the same instant; the reference then moves
+        on one tick under the same feed-forward the vehicle gets.
+        """
         if self.reference is None:
             self.reset(attitude, rates)
-        accel_ref = self._advance_reference(target)
+        self.command = self._generate(target)
+        vr = self._feed_forward(self.command)
+        ar = self._ref_accel_state
         err = self._track_error(attitude, self.reference)
         wr = self.reference_rate
         lim = self.limits
@@ -126,9 +266,10 @@ class AttitudeController:
             if small:
                 z = self.integral[i] - err[i] * self.dt
                 self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
-            v = (accel_ref[i] - k1 * (self.accel_state[i] - accel_ref[i])
+            v = (vr[i] - k1 * (self.accel_state[i] - ar[i])
                  - k2 * (rates[i] - wr[i]) + k3 * err[i] - k4 * self.integral[i])
             out.append(v)
+        self._advance_reference()
         return tuple(out)
 
     def achieved(self, accel) -> None:
@@ -136,3 +277,14 @@ class AttitudeController:
         state = self.accel_state
         for i, k in enumerate(self._lag_step):
             state[i] += (accel[i] - state[i]) * k
+
+
+def slew_lag_margin(airframe) -> float:
+    """``m = 2 ε`` of the module docstring for an airframe (its first rotor's motor), a share.
+
+    Parameters
+    ----------
+    airframe : mixer.airframe.Airframe
+    """
+    p = airframe.rotors[0].motor
+    return 2.0 * lag_mismatch(p.time_constant_up, p.time_constant_down)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, replace
 
-from companion.attitude import AttitudeController, SlewLimits
+from companion.attitude import AttitudeController, SlewLimits, slew_lag_margin
 from companion.eigenaxis import (
     COMPOSITIONS,
     THRUST_LAWS,
@@ -92,7 +92,8 @@ class FlightController:
         self.axis_gains = design_attitude(self.airframe, self.dt, config.axis)
         old = getattr(self, "attitude", None)
         self.attitude = AttitudeController(self.axis_gains, self.dt, self.authority, config.slew,
-                                           euler=config.kind == "euler")
+                                           euler=config.kind == "euler", inertia=self.inertia,
+                                           lag_margin=slew_lag_margin(self.airframe))
         if old is not None and old.reference is not None:
             self.attitude.reset(old.reference, old.reference_rate)
         old_pos = getattr(self, "position", None)

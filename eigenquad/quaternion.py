@@ -129,6 +129,31 @@ def as_euler(q: Quat) -> Vec3:
     return (roll, pitch, yaw)
 
 
+def body_rates_from_euler_rates(roll: float, pitch: float, euler_rates: Vec3) -> Vec3:
+    """Body rates ``ω = W(φ, θ) [φ̇, θ̇, ψ̇]`` from ZYX Euler-angle rates (rad/s), at roll φ, pitch θ.
+
+    The kinematic matrix of the ZYX convention (``q = q_z(ψ) ⊗ q_y(θ) ⊗ q_x(φ)``)::
+
+        p = φ̇ − sin θ ψ̇
+        q = cos φ θ̇ + sin φ cos θ ψ̇
+        r = −sin φ θ̇ + cos φ cos θ ψ̇
+
+    W loses rank at θ = ±90° (gimbal lock: φ̇ and ψ̇ act about the same axis); its determinant is
+    cos θ.
+
+    Parameters
+    ----------
+    roll, pitch : float
+        φ and θ, rad.
+    euler_rates : sequence of 3 float
+        ``(φ̇, θ̇, ψ̇)``, rad/s, or any small Euler-angle increment (rad) to map to a body rotation.
+    """
+    dr, dp, dy = euler_rates
+    sr, cr = math.sin(roll), math.cos(roll)
+    sp, cp = math.sin(pitch), math.cos(pitch)
+    return (dr - sp * dy, cr * dp + sr * cp * dy, -sr * dp + cr * cp * dy)
+
+
 def as_matrix(q: Quat) -> list[list[float]]:
     """Rotation matrix R (body to NED), rows as lists: ``v_ned = R v_body``."""
     w, x, y, z = q

@@ -73,20 +73,24 @@ def test_eigenaxis_rotation_path_is_the_shortest(scenario, airframe):
     assert m["final_attitude_error"] < 2.0
 
 
-def test_euler_baseline_takes_a_longer_path_on_a_mixed_axis_manoeuvre():
+def test_fair_euler_baseline_takes_no_shorter_path_on_a_mixed_axis_manoeuvre():
+    """84° about a mixed axis: both reach it; the eigenaxis path is the shorter (or equal)."""
     _, eigen = flown("attitude")
     _, euler = flown("attitude", controller="euler")
-    assert euler["path_ratio"] > 1.2  # well outside the eigenaxis bound of 1.1
-    assert euler["path_ratio"] > eigen["path_ratio"] + 0.2
+    assert euler["final_attitude_error"] < 2.0
+    assert eigen["path_ratio"] <= euler["path_ratio"]
 
 
-def test_euler_baseline_does_not_reach_a_large_mixed_axis_target():
-    """Per-axis Euler errors far from level are not rotations: 3 s is not enough (the paper's
-    case against the avionic approach); the eigenaxis controller settles in under 1.5 s."""
+def test_fair_euler_baseline_reaches_a_large_mixed_axis_target_the_long_way():
+    """157°: the Euler error mapped through the kinematics W(φ, θ) converges (to 2°) where raw
+    Euler differences fed in as body rates never did; its path is the straight line in Euler
+    angles, far longer than the eigenaxis rotation's."""
     _, eigen = flown("attitude-large")
     _, euler = flown("attitude-large", controller="euler")
     assert eigen["settle_time"] < 1.5
-    assert euler["final_attitude_error"] > 20.0
+    assert euler["settle_time"] < 2.5
+    assert euler["final_attitude_error"] < 2.0
+    assert euler["path_ratio"] > 1.5 > 1.02 >= eigen["path_ratio"]
 
 
 def test_one_seed_one_flight():
