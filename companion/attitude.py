@@ -179,6 +179,10 @@ class AttitudeController:
         ``f A(n) (1 − m − g)``: the authority less the derived margin (module docstring), with the
         gyroscopic load g at the reference's present rate.
         """
+        return self.limits.accel_fraction * self.authority(axis) * self._share()
+
+    def _share(self) -> float:
+        """``1 − m − g``: the share of the authority left for the reference (module docstring)."""
         wx, wy, wz = self.reference_rate
         ix, iy, iz = self.inertia
         # G = I⁻¹ (ω × I ω), the gyroscopic acceleration the moment feed-forward adds.
@@ -187,8 +191,7 @@ class AttitudeController:
         gz = (wx * iy * wy - wy * ix * wx) / iz
         size = math.sqrt(gx * gx + gy * gy + gz * gz)
         load = size / self.authority((gx / size, gy / size, gz / size)) if size > 1e-9 else 0.0
-        share = max(1.0 - self.lag_margin - load, 0.0)
-        return self.limits.accel_fraction * self.authority(axis) * share
+        return max(1.0 - self.lag_margin - load, 0.0)
 
     def _generate(self, target: quat.Quat) -> quat.Vec3:
         """The command u (body, rad/s²) that turns the reference toward target this tick."""
@@ -199,14 +202,16 @@ class AttitudeController:
         # Where the rate is going once the lagged acceleration has acted: ω_r + τ α_r.
         lead = self._tau
         px, py, pz = wr[0] + lead * ar[0], wr[1] + lead * ar[1], wr[2] + lead * ar[2]
+        scale = lim.accel_fraction * self._share()
         if angle > 1e-9:
             axis = (err[0] / angle, err[1] / angle, err[2] / angle)
-            amax = self.available(axis)
+            # Braking is about −axis, where the rotors' room (above or below hover) may differ.
+            brake = scale * self.authority((-axis[0], -axis[1], -axis[2]))
             # Braking curve for the angle left once the rate profile's lags (rate_time, then the
             # motor lag τ) have passed: otherwise the reference brakes late and overshoots.
             rate = math.sqrt(wr[0] ** 2 + wr[1] ** 2 + wr[2] ** 2)
             ahead = max(angle - rate * (lim.rate_time + lead), 0.0)
-            speed = min(lim.max_rate, math.sqrt(2.0 * amax * ahead), lim.bandwidth * angle)
+            speed = min(lim.max_rate, math.sqrt(2.0 * brake * ahead), lim.bandwidth * ahead)
             want = (axis[0] * speed, axis[1] * speed, axis[2] * speed)
         else:
             want = (0.0, 0.0, 0.0)
@@ -215,7 +220,7 @@ class AttitudeController:
         size = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
         if size > 0.0:
             # The command is limited by what the rotors have about its own direction.
-            umax = self.available((u[0] / size, u[1] / size, u[2] / size))
+            umax = scale * self.authority((u[0] / size, u[1] / size, u[2] / size))
             if size > umax:
                 u = (u[0] * umax / size, u[1] * umax / size, u[2] * umax / size)
         return u

@@ -130,7 +130,7 @@ def test_log_is_a_tlog_in_simulated_time(tmp_path):
 
 
 def test_bench_control_prints_figures_and_the_baseline_ratio():
-    run = eigenquad("bench", "control", "--scenarios", "yaw")
+    run = eigenquad("bench", "control", "--scenarios", "yaw", "--attitude-airframes", "")
     assert run.returncode == 0, run.stderr
     lines = run.stdout.splitlines()
     assert lines[0].split()[:3] == ["scenario", "controller", "airframe"]

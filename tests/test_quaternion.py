@@ -187,3 +187,28 @@ def test_angle_between_and_from_two_vectors():
         assert abs(quat.angle_between(quat.IDENTITY, q) - angle) < 1e-7
     q = quat.from_two_vectors((0.0, 0.0, 1.0), (0.0, 0.0, -2.0))
     assert np.allclose(quat.rotate(q, (0.0, 0.0, 1.0)), (0.0, 0.0, -1.0), atol=1e-15)
+
+
+def test_body_rates_from_euler_rates_is_the_zyx_kinematics():
+    """ω = W(φ, θ) [φ̇, θ̇, ψ̇]: the quaternion of the Euler angles moving at those rates changes
+    as q̇ = ½ q ⊗ (0, ω) (paper (28)); checked by central differences away from gimbal lock."""
+    rng = np.random.default_rng(RNG_SEED)
+    h = 1e-6
+    for _ in range(50):
+        e = rng.uniform([-math.pi, -1.4, -math.pi], [math.pi, 1.4, math.pi])
+        rates = rng.normal(size=3)
+        plus = quat.from_euler(*(e + h * rates))
+        minus = quat.from_euler(*(e - h * rates))
+        q_dot = (np.array(plus) - np.array(minus)) / (2 * h)
+        omega = quat.body_rates_from_euler_rates(e[0], e[1], tuple(rates))
+        assert np.allclose(q_dot, quat.derivative(quat.from_euler(*e), omega), atol=1e-7)
+
+
+def test_euler_kinematics_lose_rank_only_at_gimbal_lock():
+    """det W = cos θ: at θ = 90° a roll rate and an equal yaw rate give the same body rate."""
+    w = np.column_stack([quat.body_rates_from_euler_rates(0.3, 0.7, tuple(c))
+                         for c in np.eye(3)])
+    assert np.linalg.det(w) == pytest.approx(math.cos(0.7))
+    a = quat.body_rates_from_euler_rates(0.3, math.pi / 2, (1.0, 0.0, 0.0))
+    b = quat.body_rates_from_euler_rates(0.3, math.pi / 2, (0.0, 0.0, -1.0))
+    assert np.allclose(a, b)
