@@ -14,9 +14,12 @@ The reference is the LQR's own axis model, driven by a command
 A reference whose angular acceleration jumps (by ``±A`` at the start and ``2A`` at the braking
 point of a bang-bang slew) cannot be tracked inside the authority: the rotors lag by τ, so a jump
 ``Δ`` leaves the tracking error ``a − a_r = −Δ`` and the LQR command ``v = a_r − K(x − x_r)``
-jumps to ``a_r + k₁Δ``.  At a reversal that is ``A(1 + 2k₁)``: 2.7 A on the default frame
-(``k₁`` = 0.84), 3.5 A on heavy-x (``k₁`` = 1.26), so even half the authority saturated the mixer
-at every reversal.  Here the reference is generated through the model the LQR is designed on
+jumps to ``a_r + k₁Δ``; at a reversal ``A(1 + 2k₁)``, with ``k₁`` = 0.84 on the default frame and
+1.26 on heavy-x.  Tracked exactly, the former half-authority reference (the same generator
+without the lag model) asked for up to 1.08 times the authority on the default frame and 4.8
+times on heavy-x's yaw: the mixer saturated at the reversals and the rotation left the path.
+
+Here the reference is generated through the model the LQR is designed on
 (:func:`companion.lqr_axis.axis_model`): a command ``u`` (rad/s², the rotors' share) passes, per
 body axis, through the rotor-reaction lag ``v_r = u/(ρτ s + 1)`` and the motor lag
 ``a_r = v_r/(τ s + 1)``, and the reference turns at ``α_r = (1 − ρ) a_r + ρ v_r``, which is
@@ -34,11 +37,13 @@ The margin, derived
 authority about ``n`` from hover thrust (``authority``), ``f`` = ``accel_fraction`` (1 by default;
 a pilot's lower limit), and two loads the feed-forward does not carry:
 
-* ``g``, the gyroscopic moment ``ω_r × I ω_r`` the controller adds to every command
-  (:meth:`companion.controller.FlightController._moment`), as its gauge: the share of the authority
-  about its own direction, ``g = |G|/A(Ĝ)`` with ``G = I⁻¹(ω_r × I ω_r)``.  The authority set is
-  convex and contains 0, so ``u + G`` is inside it whenever ``|u|/A(n) + g ≤ 1``.  Zero about a
-  principal axis, it grows with ``|ω_r|²`` for a mixed axis and is recomputed each tick.
+* ``g``, the gyroscopic moment ``ω × I ω`` the controller adds to every command at the vehicle's
+  measured rates (:meth:`companion.controller.FlightController._moment`; tracking, ω = ω_r), as its
+  gauge: the share of the authority about its own direction, ``g = |G|/A(Ĝ)`` with
+  ``G = I⁻¹(ω × I ω)``.  The authority set is convex and contains 0, so ``u + G`` is inside it
+  whenever ``|u|/A(n) + g ≤ 1``.  Zero about a principal axis, it grows with ``|ω|²`` for a mixed
+  axis (a vehicle still spinning in yaw while it rolls upright loses much of its roll authority
+  to it) and is recomputed each tick.
 * ``m``, the feedback the LQR spends on what its model does not see: the rotors speed up with
   ``τ_up`` and slow down with ``τ_down``, while the model lags with their harmonic mean τ.  A
   differential step ``Δ`` of the command (half the rotors up, half down) delivers
@@ -48,11 +53,17 @@ a pilot's lower limit), and two loads the feed-forward does not carry:
   its reversal, ``2A``: ``m = 2ε`` (0 for equal time constants; 0.0625 for the shipped frames,
   whose τ_down = 2 τ_up).
 
-The sensor noise the feedback answers (gyro noise times ``k₂``, attitude noise times ``k₃``) is
-below 1 % of the authority on the shipped frames and is not counted.
+The sensor noise the feedback passes on (gyro noise times ``k₂``: 1σ is 0.2-0.9 % of the authority
+about roll and yaw on the default and quad-x frames, 2.9 % about heavy-x's weak yaw) is zero-mean
+and not counted: it clips only its own peaks, for a tick.
 
-The error function is pluggable: the eigenaxis error (default) or, for the baseline the paper argues
-against, the Euler-angle error (:func:`euler_error`), with the same loop around it.
+The error that shapes the rotation is pluggable: the eigenaxis error (default) or, for the
+baseline the paper argues against, the Euler-angle error mapped through the ZYX kinematics
+(:func:`euler_error`), with the same loop around it.  Both compare the vehicle with the nearby
+reference by the rotation between them (:func:`companion.eigenaxis.shortest_error`): there the two
+errors agree to first order, so the controllers differ only in the path the reference takes; far
+from the reference (an upset the rotors cannot follow at once) Euler differences are no rotation,
+and with them as the tracking error 4 of 8 seeds of the tumble scenario crashed.
 """
 
 from __future__ import annotations
@@ -110,9 +121,8 @@ def euler_error(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
     ``W(φ, θ) Δ(φ, θ, ψ)`` at the current roll and pitch
     (:func:`eigenquad.quaternion.body_rates_from_euler_rates`): the body rotation that moves the
     Euler angles straight toward the target's.  A rate along it changes the Euler angles along the
-    straight line in angle space, so
-    the baseline converges from every attitude whose line keeps clear of θ = ±90°; for small errors
-    it is the body rotation vector itself.
+    straight line in angle space, so the baseline converges from every attitude whose line keeps
+    clear of θ = ±90°; for small errors it is the body rotation vector itself.
     """
     roll, pitch, _ = quat.as_euler(attitude)
     return quat.body_rates_from_euler_rates(roll, pitch, euler_difference(attitude, target))
@@ -146,10 +156,10 @@ class AttitudeController:
         self.inertia = tuple(inertia)
         self.lag_margin = lag_margin
         self._slew_error = euler_error if euler else EigenaxisError()
-        self._track_error = euler_error if euler else shortest_error
         self.reference: quat.Quat | None = None
         self.reference_rate = (0.0, 0.0, 0.0)
         self.reference_accel = (0.0, 0.0, 0.0)  # α_r, rad/s²: the reference's angular acceleration
+        self._rates = (0.0, 0.0, 0.0)  # rad/s, the vehicle's, this tick (the gyroscopic load)
         self.command = (0.0, 0.0, 0.0)  # u, rad/s²: what the reference asks of the rotors
         self._ref_accel_state = [0.0, 0.0, 0.0]  # a_r: the model's rotor acceleration
         self._ref_command = [0.0, 0.0, 0.0]  # v_r: the feed-forward command (u after the ρ lag)
@@ -177,13 +187,13 @@ class AttitudeController:
         """Angular acceleration (rad/s²) the reference may ask about a unit body axis now.
 
         ``f A(n) (1 − m − g)``: the authority less the derived margin (module docstring), with the
-        gyroscopic load g at the reference's present rate.
+        gyroscopic load g at the vehicle's present rates.
         """
         return self.limits.accel_fraction * self.authority(axis) * self._share()
 
     def _share(self) -> float:
         """``1 − m − g``: the share of the authority left for the reference (module docstring)."""
-        wx, wy, wz = self.reference_rate
+        wx, wy, wz = self._rates
         ix, iy, iz = self.inertia
         # G = I⁻¹ (ω × I ω), the gyroscopic acceleration the moment feed-forward adds.
         gx = (wy * iz * wz - wz * iy * wy) / ix
@@ -258,10 +268,11 @@ class AttitudeController:
         """
         if self.reference is None:
             self.reset(attitude, rates)
+        self._rates = rates
         self.command = self._generate(target)
         vr = self._feed_forward(self.command)
         ar = self._ref_accel_state
-        err = self._track_error(attitude, self.reference)
+        err = shortest_error(attitude, self.reference)
         wr = self.reference_rate
         lim = self.limits
         small = err[0] ** 2 + err[1] ** 2 + err[2] ** 2 < lim.integral_window**2

@@ -133,9 +133,10 @@ def attitude_report(airframes, count: int, target_seed: int, seed: int) -> list[
             continue
         flown = [(i, angle, *fly_attitude_pair(q, airframe, seed))
                  for i, (angle, q) in enumerate(targets)]
-        worst = max(flown, key=lambda f: _nan_high(f[2]["path_ratio"]))
-        rows.append(_attitude_row(airframe.name, f"random #{worst[0]} (worst)", worst[1],
-                                  worst[2], worst[3]))
+        for label, k in (("eigenaxis worst", 2), ("euler worst", 3)):
+            worst = max(flown, key=lambda f, k=k: _nan_high(f[k]["path_ratio"]))
+            rows.append(_attitude_row(airframe.name, f"random #{worst[0]} ({label})", worst[1],
+                                      worst[2], worst[3]))
         eigen = np.array([_nan_high(f[2]["path_ratio"]) for f in flown])
         euler = np.array([_nan_high(f[3]["path_ratio"]) for f in flown])
         missed = [f"#{f[0]}" for f in flown if not _reached(f[3])]
