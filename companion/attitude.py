@@ -171,6 +171,14 @@ class AttitudeController:
         self._direct_step = tuple(1.0 - math.exp(-dt / (g.direct * g.time_constant))
                                   if g.direct > 0.0 else 1.0 for g in gains)
         self._tau = max(g.time_constant for g in gains)
+        # Per axis for the reference's propagation: (lag step, its mean share over a tick, ρ).
+        self._axis_model = tuple((lam, lam * g.time_constant / dt, g.direct)
+                                 for lam, g in zip(self._lag_step, gains))
+        # Half the least authority over 200 directions: a floor under which the exact authority
+        # (1.6 µs a call) need not be asked, and the bound |G| ≤ c |ω|² of the gyroscopic load.
+        self._floor = 0.5 * min(authority(d) for d in _sphere(200))
+        ix, iy, iz = self.inertia
+        self._gyro_bound = max(abs(iy - iz) / ix, abs(iz - ix) / iy, abs(ix - iy) / iz)
 
     def reset(self, attitude: quat.Quat, rates) -> None:
         """Start the reference at the vehicle's own attitude and rates (no jump, no windup)."""
@@ -194,6 +202,8 @@ class AttitudeController:
     def _share(self) -> float:
         """``1 − m − g``: the share of the authority left for the reference (module docstring)."""
         wx, wy, wz = self._rates
+        if self._gyro_bound * (wx * wx + wy * wy + wz * wz) < 1e-3 * self._floor:
+            return 1.0 - self.lag_margin  # a load below 0.1 % of the authority is not counted
         ix, iy, iz = self.inertia
         # G = I⁻¹ (ω × I ω), the gyroscopic acceleration the moment feed-forward adds.
         gx = (wy * iz * wz - wz * iy * wy) / ix
@@ -215,20 +225,22 @@ class AttitudeController:
         scale = lim.accel_fraction * self._share()
         if angle > 1e-9:
             axis = (err[0] / angle, err[1] / angle, err[2] / angle)
-            # Braking is about −axis, where the rotors' room (above or below hover) may differ.
-            brake = scale * self.authority((-axis[0], -axis[1], -axis[2]))
             # Braking curve for the angle left once the rate profile's lags (rate_time, then the
             # motor lag τ) have passed: otherwise the reference brakes late and overshoots.
             rate = math.sqrt(wr[0] ** 2 + wr[1] ** 2 + wr[2] ** 2)
             ahead = max(angle - rate * (lim.rate_time + lead), 0.0)
-            speed = min(lim.max_rate, math.sqrt(2.0 * brake * ahead), lim.bandwidth * ahead)
+            speed = min(lim.max_rate, lim.bandwidth * ahead)
+            if speed * speed > 2.0 * scale * self._floor * ahead:  # the curve may be lower
+                # Braking is about −axis, where the rotors' room (above or below hover) differs.
+                brake = scale * self.authority((-axis[0], -axis[1], -axis[2]))
+                speed = min(speed, math.sqrt(2.0 * brake * ahead))
             want = (axis[0] * speed, axis[1] * speed, axis[2] * speed)
         else:
             want = (0.0, 0.0, 0.0)
         k = 1.0 / max(lim.rate_time, self.dt)
         u = ((want[0] - px) * k, (want[1] - py) * k, (want[2] - pz) * k)
         size = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
-        if size > 0.0:
+        if size > scale * self._floor:
             # The command is limited by what the rotors have about its own direction.
             umax = scale * self.authority((u[0] / size, u[1] / size, u[2] / size))
             if size > umax:
@@ -246,19 +258,20 @@ class AttitudeController:
         """Propagate the reference one tick on the LQR's axis model under v_r (zero-order hold)."""
         dt = self.dt
         vr, ar = self._ref_command, self._ref_accel_state
-        alpha = [0.0, 0.0, 0.0]
-        for i, g in enumerate(self.gains):
-            lam = self._lag_step[i]
-            # Mean rotor acceleration over the tick, a_r relaxing toward v_r.
-            mean = vr[i] + (ar[i] - vr[i]) * lam * g.time_constant / dt
-            alpha[i] = (1.0 - g.direct) * mean + g.direct * vr[i]
-            ar[i] += (vr[i] - ar[i]) * lam
+        (l0, s0, d0), (l1, s1, d1), (l2, s2, d2) = self._axis_model
+        # Per axis: the mean rotor acceleration over the tick (a_r relaxing toward v_r), and the
+        # turn rate (1 − ρ) mean + ρ v_r.
+        a0 = (1.0 - d0) * (vr[0] + (ar[0] - vr[0]) * s0) + d0 * vr[0]
+        a1 = (1.0 - d1) * (vr[1] + (ar[1] - vr[1]) * s1) + d1 * vr[1]
+        a2 = (1.0 - d2) * (vr[2] + (ar[2] - vr[2]) * s2) + d2 * vr[2]
+        ar[0] += (vr[0] - ar[0]) * l0
+        ar[1] += (vr[1] - ar[1]) * l1
+        ar[2] += (vr[2] - ar[2]) * l2
         wr = self.reference_rate
         self.reference = quat.normalize(quat.mul(self.reference, quat.from_rotation_vector(
             (wr[0] * dt, wr[1] * dt, wr[2] * dt))))
-        self.reference_rate = (wr[0] + alpha[0] * dt, wr[1] + alpha[1] * dt,
-                               wr[2] + alpha[2] * dt)
-        self.reference_accel = (alpha[0], alpha[1], alpha[2])
+        self.reference_rate = (wr[0] + a0 * dt, wr[1] + a1 * dt, wr[2] + a2 * dt)
+        self.reference_accel = (a0, a1, a2)
 
     def update(self, attitude: quat.Quat, rates, target: quat.Quat) -> quat.Vec3:
         """Angular acceleration command (body, rad/s²) for one control tick.
@@ -304,3 +317,14 @@ def slew_lag_margin(airframe) -> float:
     """
     p = airframe.rotors[0].motor
     return 2.0 * lag_mismatch(p.time_constant_up, p.time_constant_down)
+
+
+def _sphere(count: int) -> list[quat.Vec3]:
+    """count unit vectors spread evenly over the sphere (Fibonacci lattice)."""
+    golden = math.pi * (3.0 - math.sqrt(5.0))
+    out = []
+    for i in range(count):
+        z = 1.0 - (2.0 * i + 1.0) / count
+        r = math.sqrt(1.0 - z * z)
+        out.append((r * math.cos(golden * i), r * math.sin(golden * i), z))
+    return out
