@@ -22,6 +22,7 @@ import numpy as np
 
 from eigenquad import quaternion as quat
 from eigenquad.cli import OneLineParser
+from eigenquad.config import ConfigError
 from eigenquad.metrics import evaluate, format_table
 from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
@@ -194,7 +195,13 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if args.attitude_targets < 0:
         p.error(f"--attitude-targets must be 0 or more, not {args.attitude_targets}")
-    airframe = load_airframe(args.airframe)
+    names = [n for n in args.attitude_airframes.split(",") if n]
+    try:
+        airframe = load_airframe(args.airframe)
+        for name in names:
+            load_airframe(name)
+    except ConfigError as exc:
+        p.error(str(exc))
     rows, speed = [], []
     for name in args.scenarios.split(","):
         scenario = load_scenario(name)
@@ -214,7 +221,6 @@ def main(argv: list[str] | None = None) -> int:
           f"{closed / 1000.0:.1f}x real time")
     print(f"bare physics baseline:   {bare:,.0f} steps/s (RK4 + IMU sample, no controller)")
     print(f"ratio closed/bare:       {closed / bare:.2f}")
-    names = [n for n in args.attitude_airframes.split(",") if n]
     if names:
         print()
         for line in attitude_report(names, args.attitude_targets, args.target_seed, args.seed):

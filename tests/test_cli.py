@@ -147,3 +147,28 @@ def test_bench_sitl_prints_every_figure_beside_the_transport_bound():
                    "motor command latency: median", "ratio to the bare round trip",
                    "IMU stream: mean period"):
         assert figure in out, out
+
+
+def test_bench_control_prints_both_path_ratios_on_the_attitude_targets():
+    run = eigenquad("bench", "control", "--scenarios", "hover", "--attitude-targets", "1",
+                    "--attitude-airframes", "quad-x")
+    assert run.returncode == 0, run.stderr
+    lines = run.stdout.splitlines()
+    head = lines.index(next(ln for ln in lines if ln.startswith("attitude set-points")))
+    assert lines[head + 1].split()[:2] == ["airframe", "target"]
+    rows = [ln.split() for ln in lines[head + 2:head + 6]]
+    assert [r[1] for r in rows[:2]] == ["attitude", "attitude-large"]
+    for r in rows[:2]:  # eigenaxis and Euler path ratios side by side, both reached
+        eigen, euler = float(r[3]), float(r[4])
+        assert eigen <= 1.02 and 1.0 <= euler
+    assert any(ln.startswith("quad-x: 1 random targets") and "reached 1/1; euler" in ln
+               and ln.endswith("reached 1/1") for ln in lines)
+
+
+def test_bench_control_bad_values_are_one_line_exit_2():
+    tool = [sys.executable, str(Path(__file__).resolve().parent.parent / "tools"
+                                / "bench_control.py")]
+    for args, words in ((["--attitude-targets", "-1"], ("--attitude-targets", "-1")),
+                        (["--attitude-airframes", "nope"], ("nope", "airframe"))):
+        _one_line_error(subprocess.run(tool + args, capture_output=True, text=True, timeout=120),
+                        *words)

@@ -83,8 +83,8 @@ def test_fair_euler_baseline_takes_no_shorter_path_on_a_mixed_axis_manoeuvre():
 
 def test_fair_euler_baseline_reaches_a_large_mixed_axis_target_the_long_way():
     """157°: the Euler error mapped through the kinematics W(φ, θ) converges (to 2°) where raw
-    Euler differences fed in as body rates never did; its path is the straight line in Euler
-    angles, far longer than the eigenaxis rotation's."""
+    Euler differences fed in as body rates never did; its path follows the straight line in
+    Euler angles (as far as the body rate can be turned), far longer than the eigenaxis one."""
     _, eigen = flown("attitude-large")
     _, euler = flown("attitude-large", controller="euler")
     assert eigen["settle_time"] < 1.5
