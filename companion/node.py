@@ -1034,7 +1034,7 @@ class Node:
 
 def add_parser(subparsers) -> None:
     """Add the ``companion`` subcommand."""
-    from eigenquad.cli import add_flight_options
+    from eigenquad.options import add_flight_options
 
     p = subparsers.add_parser(
         "companion", help="run the controller against a MAVLink vehicle (plant or PX4 simulator)",

@@ -10,6 +10,7 @@ import argparse
 import sys
 
 from eigenquad.config import ConfigError, UsageError
+from eigenquad.options import add_flight_options, positive_float  # noqa: F401 (re-exported)
 
 EXIT_USAGE = 2
 
@@ -39,28 +40,6 @@ def _sim_parser(sub) -> None:
                    help="controller rate, Hz, dividing the physics rate (default: every step)")
     p.add_argument("--no-noise", action="store_true", help="noise-free sensors")
     p.set_defaults(func=_run_sim)
-
-
-def positive_float(text: str) -> float:
-    """argparse type: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (value > 0.0 and value < float("inf")):
-        raise argparse.ArgumentTypeError(f"must be a positive finite number: {text!r}")
-    return value
-
-
-def add_flight_options(p, scenario_default: str = "mission") -> None:
-    """--scenario, --airframe, --controller, --seed: shared by the flying subcommands."""
-    p.add_argument("--scenario", default=scenario_default, metavar="NAME|PATH",
-                   help=f"scenario to fly (default {scenario_default})")
-    p.add_argument("--airframe", default="default", metavar="NAME|PATH",
-                   help="airframe description (default: default)")
-    p.add_argument("--controller", default="eigenaxis", choices=("eigenaxis", "euler"),
-                   help="attitude controller (default eigenaxis)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
 
 def _run_sim(args) -> int:

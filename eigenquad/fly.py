@@ -37,7 +37,7 @@ PLANT_STOP_TIMEOUT = 10.0  # s for the plant to write its result after SIGTERM
 
 def add_parser(subparsers) -> None:
     """Add the ``fly`` subcommand."""
-    from eigenquad.cli import add_flight_options
+    from eigenquad.options import add_flight_options
 
     p = subparsers.add_parser(
         "fly", help="fly a scenario with plant and companion as two MAVLink processes",
