@@ -1,0 +1,95 @@
+"""The companion's commands: the COMMAND_LONGs it sends the vehicle (arm, disarm, stream
+intervals), retried until their COMMAND_ACK, and the answers to commands addressed to it.
+"""
+
+from __future__ import annotations
+
+from companion.vehicle_link import (
+    _ID_COMMAND_LONG,
+    _ID_HEARTBEAT,
+    COMPANION_COMPONENT,
+    COMPANION_SYSTEM,
+    VEHICLE_COMPONENT,
+    VEHICLE_SYSTEM,
+)
+from eigenquad import commands, link
+from eigenquad.streams import interval_request
+from eigenquad.transport import Link
+
+mavlink = link.mavlink
+
+COMMAND_RETRY = 0.5  # s wall between COMMAND_LONG retries
+COMMAND_TRIES = 10
+
+
+class CommandsMixin:
+    """The Node's command protocol, both ways."""
+
+    def _command_long(self, command: int, p1: float) -> None:
+        self.command = {"command": command, "p1": p1, "tries": 1, "sent": self.now}
+        self._send(commands.command_long(VEHICLE_SYSTEM, VEHICLE_COMPONENT, command, p1))
+
+    def _make_dispatcher(self) -> commands.CommandDispatcher:
+        """The commands the companion answers: MAV_CMD_REQUEST_MESSAGE of HEARTBEAT (by
+        COMMAND_LONG); every other command is UNSUPPORTED."""
+        dispatcher = commands.CommandDispatcher()
+        dispatcher.on(mavlink.MAV_CMD_REQUEST_MESSAGE, self._on_request_message)
+        return dispatcher
+
+    def _on_request_message(self, m):
+        if m.get_msgId() == _ID_COMMAND_LONG and m.param1 == _ID_HEARTBEAT:
+            return commands.ACCEPTED, self._heartbeat
+        return commands.UNSUPPORTED, None
+
+    def _command(self, m, to: Link) -> None:
+        ack, after = self.dispatcher.answer(m)
+        self._send(ack, to)
+        if after is not None:
+            after()
+
+    def _command_ack(self, m) -> None:
+        c = self.command
+        if c is None or m.command != c["command"]:
+            return
+        if getattr(m, "target_system", 0) not in (0, COMPANION_SYSTEM) or getattr(
+                m, "target_component", 0) not in (0, COMPANION_COMPONENT):
+            return  # somebody else's command (a ground station's)
+        self.command = None
+        what = "arm" if c["p1"] else "disarm"
+        if m.result != mavlink.MAV_RESULT_ACCEPTED:
+            self.report(f"{what} refused by the vehicle (MAV_RESULT {m.result})")
+        if not c["p1"] and self.flight.finished:
+            self.exit_code = 0
+
+    def _request_streams(self) -> None:
+        """Ask for the streams the companion needs and, with no ground station attached, stop
+        the telemetry nobody reads (less to pack, send and parse in the lockstep loop).  Sent
+        before the first tick's answer, so every lockstep run sees the same streams."""
+        interval = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
+                    self.period_us if self.truth_mode else -1}
+        if self.gcs is None:
+            for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                        mavlink.MAVLINK_MSG_ID_HIGHRES_IMU):
+                interval[mid] = -1
+        elif not self.truth_mode:
+            interval = {}  # a ground station may want the true state too
+        for mid, us in interval.items():
+            self._send(interval_request(VEHICLE_SYSTEM, VEHICLE_COMPONENT, mid, us))
+
+    def _retry_command(self, now: float) -> None:
+        """Send the COMMAND_LONG waiting for its ACK again, every COMMAND_RETRY s, up to
+        COMMAND_TRIES (wall clock; not while the link is down)."""
+        c = self.command
+        if c is not None and now - c["sent"] >= COMMAND_RETRY:
+            if c["tries"] >= COMMAND_TRIES:
+                self.command = None
+                what = "arm" if c["p1"] else "disarm"
+                self.report(f"no COMMAND_ACK for {what} after {COMMAND_TRIES} tries")
+                if not c["p1"]:
+                    self.exit_code = 0
+            elif not self.sensor_lost:
+                c["tries"] += 1
+                c["sent"] = now
+                self._send(commands.command_long(VEHICLE_SYSTEM, VEHICLE_COMPONENT, c["command"],
+                                                 c["p1"], confirmation=c["tries"] - 1))

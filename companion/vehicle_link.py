@@ -1,0 +1,311 @@
+"""The companion's links: the select loop over the vehicle and ground-station links, framing
+and routing of what arrives, link-loss detection, and what it sends (heartbeat, STATUSTEXT).
+
+Vehicle data is taken only from the vehicle's address; a UDP datagram is parsed on its own (a
+broken packet never swallows the next one); no exception escapes one message.  Link loss: no sensor
+data for SENSOR_TIMEOUT, or no vehicle heartbeat for HEARTBEAT_TIMEOUT (wall clock), reported once.
+"""
+
+from __future__ import annotations
+
+import select
+import time
+import traceback
+
+from eigenquad import link
+from eigenquad.transport import Link, reset_parser
+
+mavlink = link.mavlink
+
+COMPANION_SYSTEM = 1
+COMPANION_COMPONENT = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+VEHICLE_SYSTEM = 1
+VEHICLE_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+
+SENSOR_TIMEOUT = 0.2  # s wall: no sensor data for this long is a lost link
+HEARTBEAT_TIMEOUT = 3.0  # s wall: no vehicle heartbeat for this long is a lost link
+DISCOVERY_HEARTBEAT = 0.05  # s wall between heartbeats until the vehicle answers (or after a
+# link loss): a plant that starts listening a moment after us starts streaming at once
+PX4_END_WALL = 1.0  # s wall after a px4-sim disarm, at most, before the companion exits
+
+_ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+_ID_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
+_ID_HIL_STATE = mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION
+_ID_HEARTBEAT = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+_ID_COMMAND_LONG = mavlink.MAVLINK_MSG_ID_COMMAND_LONG
+_ID_COMMAND_INT = mavlink.MAVLINK_MSG_ID_COMMAND_INT
+_ID_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
+_ID_PARAM_REQUEST_LIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
+_ID_PARAM_REQUEST_READ = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
+_ID_PARAM_SET = mavlink.MAVLINK_MSG_ID_PARAM_SET
+_BAD_IDS = (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN)
+_ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+_ARMED_BASE_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+
+
+class LinkMixin:
+    """The Node's link handling (see the module docstring)."""
+
+    def _send(self, msg, to=None) -> None:
+        buf = link.pack(self.mav, msg)
+        (to or self.vehicle).send(buf)
+        if self.tlog is not None:
+            self.tlog.write_bytes(self.log_time, buf)
+
+    def _send_gcs_too(self, msg) -> None:
+        buf = link.pack(self.mav, msg)
+        self.vehicle.send(buf)
+        if self.gcs is not None:
+            self.gcs.send(buf)
+        if self.tlog is not None:
+            self.tlog.write_bytes(self.log_time, buf)
+
+    def _heartbeat(self) -> None:
+        self.last_hb_sent = self.now
+        if self.px4:
+            armed = self.flight.armed
+            msg = link.heartbeat(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4,
+                                 _ARMED_BASE_MODE if armed else 0,
+                                 mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY)
+        else:
+            msg = link.heartbeat(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID,
+                                 0, mavlink.MAV_STATE_ACTIVE)
+        self._send_gcs_too(msg)
+
+    def _statustext(self, severity: int, text: str) -> None:
+        self._send_gcs_too(mavlink.MAVLink_statustext_message(severity, text.encode()[:50]))
+
+    def once(self, key: str, text: str) -> None:
+        if key not in self.reported:
+            self.reported.add(key)
+            self.report(text)
+
+    def run(self) -> int:
+        self.report(f"link {self.vehicle.url} (local {self.vehicle.local}), protocol "
+                    f"{self.protocol}, control {self.args.control_rate:g} Hz, scenario "
+                    f"{self.scenario.name}, estimator {self.args.estimator}")
+        try:
+            while self.exit_code is None and self.stop_signal is None:
+                self.now = time.monotonic()
+                self._wall_duties()
+                links = [t for t in (self.vehicle, self.gcs) if t is not None]
+                fds, owner = [], {}
+                for t in links:
+                    fd = t.fileno()
+                    if fd is not None:
+                        fds.append(fd)
+                        owner[fd if isinstance(fd, int) else fd.fileno()] = t
+                if not fds:
+                    time.sleep(0.05)
+                    continue
+                try:
+                    ready, _, _ = select.select(fds, [], [], 0.05)
+                except (OSError, ValueError):
+                    time.sleep(0.01)
+                    continue
+                if not ready:
+                    continue
+                self.now = time.monotonic()
+                for fd in ready:
+                    t = owner[fd if isinstance(fd, int) else fd.fileno()]
+                    for data, addr in t.read():
+                        if self.exit_code is not None:
+                            break  # done: what comes after the disarm's ACK is not ours to log
+                        self._chunk(t, data, addr)
+                    if getattr(t, "lost", False):  # a new connection starts a new byte stream
+                        t.lost = False
+                        reset_parser(t.parser)
+        except KeyboardInterrupt:
+            self.exit_code = 130
+        finally:
+            self._close()
+        if self.stop_signal is not None and self.exit_code is None:
+            return 128 + self.stop_signal
+        return self.exit_code if self.exit_code is not None else 1
+
+    def _close(self) -> None:
+        f = self.flight
+        sim = self.sim_total + f.sim_end
+        wall = (time.monotonic() - self.wall_first) if self.wall_first is not None else 0.0
+        rtf = f"{sim / wall:.1f}x" if wall > 0 else "-"
+        self.report(f"summary: {self.ticks} ticks, {self.safe} safe commands, {self.bad_packets} "
+                    f"bad packets, {self.bad_values} bad values, {self.stale} stale samples, "
+                    f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
+                    f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
+                    f"({rtf} real time)")
+        if self.tlog is not None:
+            try:
+                self.tlog.close()
+            except OSError as exc:
+                self.report(f"cannot write the log: {exc}")
+        for t in (self.vehicle, self.gcs):
+            if t is not None:
+                t.close()
+
+    def _wall_duties(self) -> None:
+        now = self.now
+        self._design_done()
+        self.vehicle.poll(now)
+        if self.gcs is not None:
+            self.gcs.poll(now)
+        if (self.sensor_wall is not None and not self.sensor_lost
+                and now - self.sensor_wall > SENSOR_TIMEOUT):
+            self.sensor_lost = True
+            self.losses += 1
+            self.report(f"link lost: no sensor data for {SENSOR_TIMEOUT:g} s")
+        if (self.vehicle_hb_wall is not None and not self.hb_lost
+                and now - self.vehicle_hb_wall > HEARTBEAT_TIMEOUT):
+            self.hb_lost = True
+            self.losses += 1
+            self.report(f"link lost: no vehicle heartbeat for {HEARTBEAT_TIMEOUT:g} s")
+        # Heartbeats: simulated 1 Hz while sensors flow (in _sensor), wall clock otherwise.
+        flowing = self.sensor_wall is not None and now - self.sensor_wall < 0.5
+        if not flowing:
+            contact = self.sensor_wall is not None or self.vehicle_hb_wall is not None
+            interval = 1.0 if contact and not self.sensor_lost else DISCOVERY_HEARTBEAT
+            if now - self.last_hb_sent >= interval:
+                self._heartbeat()
+        self._retry_command(now)
+        f = self.flight
+        if (self.px4 and f.finished and f.finish_wall is not None
+                and now - f.finish_wall > PX4_END_WALL):
+            self.exit_code = 0
+
+    def _chunk(self, t: Link, data: bytes, addr) -> None:
+        parser = t.parser
+        if t.datagram:
+            n = len(data)
+            if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0:
+                # One unsigned MAVLink 2 packet, the whole datagram (what a vehicle sends):
+                # decode it without the byte-wise framing.
+                try:
+                    m = parser.decode(bytearray(data))
+                except Exception:
+                    self.bad_packets += 1
+                    return
+                try:
+                    if t is self.vehicle:
+                        self._vehicle_message(m, addr)
+                    else:
+                        self._gcs_message(m, addr)
+                except Exception as exc:
+                    self.errors += 1
+                    self.once(f"error:{type(exc).__name__}",
+                              f"error handling {m.get_type()}: {exc!r}\n{traceback.format_exc()}")
+                return
+            reset_parser(parser)
+        try:
+            m = parser.parse_char(data)
+        except Exception:
+            self.bad_packets += 1
+            reset_parser(parser)
+            return
+        while m is not None:
+            try:
+                if t is self.vehicle:
+                    self._vehicle_message(m, addr)
+                else:
+                    self._gcs_message(m, addr)
+            except Exception as exc:  # no exception escapes a message
+                self.errors += 1
+                self.once(f"error:{type(exc).__name__}",
+                          f"error handling {m.get_type()}: {exc!r}\n{traceback.format_exc()}")
+            if self.exit_code is not None:
+                return
+            try:
+                m = parser.parse_char(b"")
+            except Exception:
+                self.bad_packets += 1
+                reset_parser(parser)
+                return
+
+    def _intake(self, m) -> bool:
+        """Count a bad packet, or log a good one; True for a message to handle."""
+        if m.get_msgId() in _BAD_IDS:
+            self.bad_packets += 1
+            return False
+        if self.tlog is not None:
+            self.tlog.write_bytes(self.log_time, m.get_msgbuf())
+        return True
+
+    def _vehicle_message(self, m, addr) -> None:
+        if not self._intake(m):
+            return
+        mid = m.get_msgId()
+        from_vehicle = self.px4 or (m.get_srcSystem() == VEHICLE_SYSTEM
+                                    and m.get_srcComponent() == VEHICLE_COMPONENT)
+        v = self.vehicle
+        if from_vehicle and v.datagram and addr != v.peer:
+            # Vehicle data only from the vehicle's address (udpout: the one we send to; udpin:
+            # the first sender of vehicle messages, or a new one after a link loss).
+            if v.kind == "udpin" and (v.peer is None or self._silent()):
+                v.peer = addr
+            else:
+                from_vehicle = False
+        if self.gcs is not None and from_vehicle:
+            self.gcs.send(m.get_msgbuf())
+        if mid == _ID_HIL_SENSOR:
+            if from_vehicle and m.id == 0:  # the primary IMU (PX4 keys lockstep on it too)
+                self._sensor(m)
+            else:
+                self.ignored += 1
+        elif mid == _ID_HIL_GPS:
+            if from_vehicle:
+                self._gps(m)
+            else:
+                self.ignored += 1
+        elif mid == _ID_HIL_STATE:
+            if from_vehicle:
+                self._state(m)
+            else:
+                self.ignored += 1
+        elif mid == _ID_HEARTBEAT:
+            if from_vehicle:
+                self._vehicle_heartbeat(m)
+        elif mid == _ID_COMMAND_ACK:
+            self._command_ack(m)
+        else:
+            self._addressed(m, self.vehicle)
+
+    def _gcs_message(self, m, addr) -> None:
+        if not self._intake(m):
+            return
+        if self.gcs.kind == "udpin" and addr is not None:
+            self.gcs.peer = addr
+        target = (getattr(m, "target_system", None), getattr(m, "target_component", None))
+        mine = target == (COMPANION_SYSTEM, COMPANION_COMPONENT)
+        if not mine:
+            self.vehicle.send(m.get_msgbuf())  # for the vehicle (or everybody)
+        if target[0] in (0, COMPANION_SYSTEM) or mine:
+            self._addressed(m, self.gcs)
+
+    def _addressed(self, m, reply_to: Link) -> None:
+        """Parameter and command messages addressed to the companion."""
+        mid = m.get_msgId()
+        if mid not in (_ID_PARAM_REQUEST_LIST, _ID_PARAM_REQUEST_READ, _ID_PARAM_SET,
+                       _ID_COMMAND_LONG, _ID_COMMAND_INT):
+            return
+        system, component = m.target_system, m.target_component
+        me = COMPANION_COMPONENT
+        if system not in (0, COMPANION_SYSTEM):
+            self.ignored += 1
+            return
+        if mid in (_ID_COMMAND_LONG, _ID_COMMAND_INT):
+            if component == me:
+                self._command(m, reply_to)
+            return
+        if component not in (0, me):
+            self.ignored += 1
+            return
+        self._on_param(m, reply_to)
+
+    def _vehicle_heartbeat(self, m) -> None:
+        self.vehicle_hb_wall = self.now
+        self.vehicle_armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if self.hb_lost:
+            self.hb_lost = False
+            self.report("link restored: vehicle heartbeat")
+
+    def _silent(self) -> bool:
+        """No sensor data for SENSOR_TIMEOUT (or never)."""
+        return self.sensor_wall is None or self.now - self.sensor_wall > SENSOR_TIMEOUT
