@@ -36,13 +36,13 @@ class CommandsMixin:
         dispatcher.on(mavlink.MAV_CMD_REQUEST_MESSAGE, self._on_request_message)
         return dispatcher
 
-    def _on_request_message(self, m):
+    def _on_request_message(self, m, to: Link):
         if m.get_msgId() == _ID_COMMAND_LONG and m.param1 == _ID_HEARTBEAT:
             return commands.ACCEPTED, self._heartbeat
         return commands.UNSUPPORTED, None
 
     def _command(self, m, to: Link) -> None:
-        ack, after = self.dispatcher.answer(m)
+        ack, after = self.dispatcher.answer(m, to)
         self._send(ack, to)
         if after is not None:
             after()

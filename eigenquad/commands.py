@@ -15,8 +15,8 @@ ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 
-# A handler: (message) -> (MAV_RESULT, what to do after the ACK is sent, or None)
-Handler = Callable[[object], tuple[int, Callable[[], None] | None]]
+# A handler: (message, *context) -> (MAV_RESULT, what to do after the ACK is sent, or None)
+Handler = Callable[..., tuple[int, Callable[[], None] | None]]
 
 
 def finite(*values: float) -> bool:
@@ -68,17 +68,20 @@ class CommandDispatcher:
         command : int
             MAV_CMD id.
         handler : callable
-            ``handler(m) -> (result, after)``; ``after`` (or None) runs once the ACK is sent.
+            ``handler(m, *context) -> (result, after)``; ``after`` (or None) is for the caller
+            to run once the ACK is sent.
         """
         self.handlers[command] = handler
 
-    def answer(self, m):
+    def answer(self, m, *context):
         """The COMMAND_ACK for ``m`` and what to do after sending it.
 
         Parameters
         ----------
         m : MAVLink_command_long_message or MAVLink_command_int_message
             A command addressed to this component.
+        *context
+            Passed on to the handler (e.g. where the command came from).
 
         Returns
         -------
@@ -86,7 +89,7 @@ class CommandDispatcher:
             The ACK (UNSUPPORTED for a command without a handler) and the after-action.
         """
         handler = self.handlers.get(m.command)
-        result, after = (UNSUPPORTED, None) if handler is None else handler(m)
+        result, after = (UNSUPPORTED, None) if handler is None else handler(m, *context)
         return ack(m, result), after
 
 
