@@ -45,8 +45,8 @@ Truth mode takes attitude, position and velocity from HIL_STATE_QUATERNION but b
 HIL_SENSOR gyro, and says once (a line, a STATUSTEXT) when the state message's rates disagree
 with it (:mod:`companion.truth`).
 
-Parameters: the controller's gains and limits (:data:`PARAMS`, ``EQ_*``) answer PARAM_REQUEST_LIST /
-READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
+Parameters: the controller's gains and limits (:data:`companion.settings.PARAMS`, ``EQ_*``)
+answer PARAM_REQUEST_LIST / READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
 before the next tick when the design is in the gain cache (:mod:`companion.gain_cache`), else in a
 background thread while the present gains fly on, applied when it is done; an invalid one is refused
 (STATUSTEXT, PARAM_VALUE with the unchanged value). COMMAND_LONG to component 191 is answered with
@@ -62,6 +62,18 @@ exit.  Link loss (no sensor data for 0.2 s, no vehicle heartbeat for 3 s, wall c
 once and the companion keeps waiting; when data returns it says so and goes on (references reset
 if simulated time went on meanwhile).  Sensor time going back after a silence (or for 25 samples
 in a row) means the plant restarted: the flight starts again.
+
+Where each part lives (the :class:`Node` here holds the state and combines them):
+
+* :mod:`companion.vehicle_link` -- the select loop, framing, routing, link loss, heartbeat;
+* :mod:`companion.settings` -- the ``EQ_*`` parameters and the background gain design;
+* :mod:`companion.commands` -- arm/disarm and stream requests sent (retried until ACK), commands
+  answered;
+* :mod:`companion.flight` -- one flight: sensors into the estimator, control ticks, the mission's
+  end;
+* :mod:`companion.command_line` -- ``eigenquad companion``'s options and start;
+* shared with the plant: :mod:`eigenquad.params`, :mod:`eigenquad.commands`,
+  :mod:`eigenquad.streams` (the MAVLink parameter, command and stream-interval protocols).
 """
 
 from __future__ import annotations

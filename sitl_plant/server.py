@@ -44,6 +44,17 @@ HIL_ACTUATOR_CONTROLS mode (px4-sim).  A HIL_ACTUATOR_CONTROLS without the SAFET
 commands zero.  Every message of every read is handled; no exception escapes per message: bad
 packets, non-finite values and unknown messages are counted, reported every 10 s of simulated time
 in a STATUSTEXT when nonzero, and in a summary line on stderr at exit.
+
+Where each part lives (the :class:`PlantServer` here holds the state, sends and dispatches):
+
+* :mod:`sitl_plant.clock` -- the step loop, lockstep waits, real-time pacing, failsafe timing;
+* :mod:`sitl_plant.telemetry` -- the telemetry encoders and their schedule, the sensors, the record;
+* :mod:`sitl_plant.actuators` -- motor commands in, arming, the failsafe;
+* :mod:`sitl_plant.settings` -- the ``SIM_*`` parameters;
+* :mod:`sitl_plant.commands` -- COMMAND_LONG / COMMAND_INT handlers;
+* :mod:`sitl_plant.command_line` -- ``eigenquad plant``'s options, checks and run;
+* shared with the companion: :mod:`eigenquad.params`, :mod:`eigenquad.commands`,
+  :mod:`eigenquad.streams`.
 """
 
 from __future__ import annotations
