@@ -46,8 +46,8 @@ HIL_SENSOR gyro, and says once (a line, a STATUSTEXT) when the state message's r
 with it (:mod:`companion.truth`).
 
 Parameters: the controller's gains and limits (:data:`companion.settings.PARAMS`, ``EQ_*``)
-answer PARAM_REQUEST_LIST / READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains (FlightController.configure)
-before the next tick when the design is in the gain cache (:mod:`companion.gain_cache`), else in a
+answer PARAM_REQUEST_LIST / READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains
+(FlightController.configure) before the next tick when the design is in the gain cache (:mod:`companion.gain_cache`), else in a
 background thread while the present gains fly on, applied when it is done; an invalid one is refused
 (STATUSTEXT, PARAM_VALUE with the unchanged value). COMMAND_LONG to component 191 is answered with
 COMMAND_ACK (UNSUPPORTED but for MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the
