@@ -45,14 +45,14 @@ Truth mode takes attitude, position and velocity from HIL_STATE_QUATERNION but b
 HIL_SENSOR gyro, and says once (a line, a STATUSTEXT) when the state message's rates disagree
 with it (:mod:`companion.truth`).
 
-Parameters: the controller's gains and limits (:data:`companion.settings.PARAMS`, ``EQ_*``)
-answer PARAM_REQUEST_LIST / READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains
-(FlightController.configure) before the next tick when the design is in the gain cache (:mod:`companion.gain_cache`), else in a
-background thread while the present gains fly on, applied when it is done; an invalid one is refused
-(STATUSTEXT, PARAM_VALUE with the unchanged value). COMMAND_LONG to component 191 is answered with
-COMMAND_ACK (UNSUPPORTED but for MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the
-companion is also a router: vehicle messages go to the ground station, the ground station's to the
-vehicle (its own answered here).
+Parameters: the controller's gains and limits (:data:`companion.settings.PARAMS`, ``EQ_*``) answer
+PARAM_REQUEST_LIST / READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs the gains
+(FlightController.configure) before the next tick when the design is in the gain cache
+(:mod:`companion.gain_cache`), else in a background thread while the present gains fly on, applied
+when it is done; an invalid one is refused (STATUSTEXT, PARAM_VALUE with the unchanged value).
+COMMAND_LONG to component 191 is answered with COMMAND_ACK (UNSUPPORTED but for
+MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the companion is also a router: vehicle
+messages go to the ground station, the ground station's to the vehicle (its own answered here).
 
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
