@@ -4,6 +4,13 @@ One tick: position loop → desired acceleration → desired attitude and thrust
 controller (eigenaxis slew + per-axis LQR, or the Euler baseline) → body moments with gyroscopic
 feed-forward → mixer (allocation with saturation, motor-model inverse) → commands in 0..1.
 
+While a position is held, ``priority = "thrust_first"`` (the default) puts the thrust axis first:
+the tilt is commanded at once and the heading follows at the pace the yaw allows
+(:mod:`companion.heading`), and an upset (thrust axis over 60° from where it should be) is flown by
+the reduced-attitude law of :mod:`companion.recovery` until the thrust axis is back.
+``priority = "eigenaxis"`` is the paper's single eigenaxis for the whole error.  Attitude set-points
+are always the paper's single eigenaxis.
+
 Everything about the vehicle comes from the airframe file: gains are designed at start-up.
 """
 
@@ -20,12 +27,16 @@ from companion.eigenaxis import (
     desired_thrust,
     heading_frame,
 )
+from companion.heading import HeadingLimits, HeadingReference
 from companion.lqr_axis import AxisWeights, design_attitude
 from companion.position import PositionController, PositionLimits
+from companion.recovery import Recovery, RecoveryLimits, thrust_axis_error
+from eigenquad import quaternion as quat
 from mixer.airframe import Airframe
 from mixer.allocation import Mixer
 
 CONTROLLERS = ("eigenaxis", "euler")
+PRIORITIES = ("thrust_first", "eigenaxis")
 
 
 @dataclass(frozen=True)
@@ -35,14 +46,18 @@ class ControllerConfig:
     kind: str = "eigenaxis"  # "eigenaxis" or "euler"
     composition: str = "tilt_yaw"  # (24): "tilt_yaw" (Q_t ⊗ Q_y) or "yaw_tilt" (Q_y ⊗ Q_t)
     thrust_law: str = "norm"  # (25) "norm" or (26) "vertical"
+    priority: str = "thrust_first"  # position mode: "thrust_first" or one "eigenaxis" (paper)
     axis: AxisWeights = field(default_factory=AxisWeights)
     slew: SlewLimits = field(default_factory=SlewLimits)
     position: PositionLimits = field(default_factory=PositionLimits)
+    heading: HeadingLimits = field(default_factory=HeadingLimits)
+    recovery: RecoveryLimits = field(default_factory=RecoveryLimits)
 
     def __post_init__(self):
         for name, value, allowed in (("kind", self.kind, CONTROLLERS),
                                      ("composition", self.composition, COMPOSITIONS),
-                                     ("thrust_law", self.thrust_law, THRUST_LAWS)):
+                                     ("thrust_law", self.thrust_law, THRUST_LAWS),
+                                     ("priority", self.priority, PRIORITIES)):
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, not {value!r}")
 
@@ -95,6 +110,14 @@ class FlightController:
                                            euler=config.kind == "euler")
         if old is not None and old.reference is not None:
             self.attitude.reset(old.reference, old.reference_rate)
+        old_heading = getattr(self, "heading", None)
+        self.heading = HeadingReference(
+            config.heading.authority_share * self.authority((0.0, 0.0, 1.0)), self.dt,
+            config.heading)
+        if old_heading is not None and old_heading.yaw is not None:
+            self.heading.reset(old_heading.yaw, old_heading.rate)
+        self.recovery = Recovery(self.axis_gains, self.dt, self.authority, self.inertia,
+                                 config.recovery)
         old_pos = getattr(self, "position", None)
         self.position = PositionController(self.dt, self.airframe.gravity, config.position)
         if old_pos is not None:
@@ -119,6 +142,8 @@ class FlightController:
     def reset(self, estimate) -> None:
         """Start from the vehicle's current state (no jump in the references)."""
         self.attitude.reset(estimate.attitude, estimate.rates)
+        self.heading.reset(quat.as_euler(estimate.attitude)[2], estimate.rates[2])
+        self.recovery.active = False
         self.position.reset()
 
     def update(self, estimate, target: Target) -> list[float]:
@@ -127,15 +152,16 @@ class FlightController:
         if target.attitude is None:
             accel = self.position.update(estimate.position, estimate.velocity, target.position,
                                          target.velocity)
-            command = (heading_frame(accel, target.yaw) if self.config.composition == "yaw_tilt"
-                       else accel)
-            q_d = desired_attitude(command, target.yaw, af.gravity, self.config.composition)
             thrust = desired_thrust(accel, af.gravity, af.mass, estimate.attitude,
                                     self.config.thrust_law)
+            if self.config.priority == "thrust_first":
+                v = self._thrust_first(estimate, accel, target.yaw)
+            else:
+                v = self.attitude.update(estimate.attitude, estimate.rates,
+                                         self._attitude_for(accel, target.yaw))
         else:
-            q_d = target.attitude
             thrust = af.hover_thrust if target.thrust is None else target.thrust
-        v = self.attitude.update(estimate.attitude, estimate.rates, q_d)
+            v = self.attitude.update(estimate.attitude, estimate.rates, target.attitude)
         moment = self._moment(v, estimate.rates)
         self.thrusts = self.mixer.allocation.thrusts(thrust, *moment)
         achieved = self.mixer.allocation.forward(self.thrusts)
@@ -143,12 +169,40 @@ class FlightController:
                                      for k in range(3)))
         return self.mixer.commands_for(self.thrusts)
 
+    def _attitude_for(self, accel, yaw: float) -> quat.Quat:
+        """Q_d of (24) for NED acceleration accel (m/s²) and heading yaw (rad)."""
+        composition = self.config.composition
+        command = heading_frame(accel, yaw) if composition == "yaw_tilt" else accel
+        return desired_attitude(command, yaw, self.airframe.gravity, composition)
+
+    def _thrust_first(self, estimate, accel, yaw: float) -> quat.Vec3:
+        """Angular acceleration (rad/s²) putting the thrust axis first: the recovery law while
+        upset, else the attitude loop toward the tilt at once and the heading at yaw's pace."""
+        g = self.airframe.gravity
+        angle, d = thrust_axis_error(estimate.attitude, (-accel[0], -accel[1], g - accel[2]))
+        was_active = self.recovery.active
+        if self.recovery.engaged(angle, estimate.rates):
+            return self.recovery.update(angle, d, estimate.rates, self.attitude.accel_state,
+                                        self.inertia[2] * estimate.rates[2] + self._spin())
+        if was_active:  # hand back without a jump: the loop starts from the vehicle's state
+            state = list(self.attitude.accel_state)
+            self.attitude.reset(estimate.attitude, estimate.rates)
+            self.attitude.accel_state = state
+            self.heading.reset(quat.as_euler(estimate.attitude)[2], estimate.rates[2])
+        psi = self.heading.update(yaw)
+        return self.attitude.update(estimate.attitude, estimate.rates,
+                                    self._attitude_for(accel, psi))
+
+    def _spin(self) -> float:
+        """h: the rotors' angular momentum about body z (N m s), from the last thrusts."""
+        return sum(si * math.sqrt(max(t, 0.0) / kt)
+                   for si, t, kt in zip(self._spin_inertia, self.thrusts, self._kt))
+
     def _moment(self, accel, rates) -> tuple[float, float, float]:
         """Body moment: I v plus feed-forward of ω × (I ω + h), the gyroscopic moments (12)."""
         ix, iy, iz = self.inertia
         p, q, r = rates
-        h = sum(si * math.sqrt(max(t, 0.0) / kt)
-                for si, t, kt in zip(self._spin_inertia, self.thrusts, self._kt))
+        h = self._spin()
         hx, hy, hz = ix * p, iy * q, iz * r + h
         self._ff = (q * hz - r * hy, r * hx - p * hz, p * hy - q * hx)
         return (ix * accel[0] + self._ff[0], iy * accel[1] + self._ff[1],

@@ -23,9 +23,12 @@ Thrust (25)-(26), in newtons (erratum 4): ``T = m |g e3 − a_des|`` ("norm"), o
 cos β`` ("vertical") with β the current angle between body z and NED down, which keeps the vertical
 thrust during a correction manoeuvre.
 
-Both laws are gated by how far the current thrust axis is from the desired one: a rotor cannot
-pull, so while the body points more than 60° away (a flip, a tumble) the thrust is ramped down
-linearly to zero at 90° and beyond, instead of driving the vehicle toward the ground.
+Both laws are gated by how far the current thrust axis is from the desired one, by the
+projection on the axis the body has now: the thrust ``T ẑ`` that best supplies the wanted force
+``F`` (least squares, ``T ≥ 0`` since a rotor cannot pull) is ``T = max(0, F · ẑ)``, i.e. the law's
+thrust times ``cos θ`` for an axis error θ (PX4 projects its thrust set-point the same way).  It is
+full thrust when aligned, half at 60°, none from 90° on: a vehicle that points up-ish is lifted,
+one that points sideways or down is not driven toward the ground while it turns.
 
 Eigenaxis error (27), (32) with erratum 5: ``Q_e = Q^-1 ⊗ Q_d`` (body frame) and
 ``r α = 2 ln(±Q_e)`` for the shorter of ``±Q_e``; the sign is kept until the angle passes 180° by a
@@ -42,7 +45,6 @@ from eigenquad import quaternion as quat
 COMPOSITIONS = ("tilt_yaw", "yaw_tilt")
 THRUST_LAWS = ("norm", "vertical")
 _E3 = (0.0, 0.0, 1.0)
-THRUST_GATE = 0.5  # cos 60°: full thrust only while the thrust axis is within 60° of the desired
 
 
 def desired_attitude(accel, yaw: float, gravity: float,
@@ -89,8 +91,18 @@ def desired_thrust(accel, gravity: float, mass: float, attitude: quat.Quat,
         thrust = mass * max(want[2], 0.0) / max(zb[2], min_cos)
     if norm < 1e-9:
         return thrust
-    alignment = (zb[0] * want[0] + zb[1] * want[1] + zb[2] * want[2]) / norm
-    return thrust * min(1.0, max(0.0, alignment) / THRUST_GATE)
+    return thrust * thrust_gate((zb[0] * want[0] + zb[1] * want[1] + zb[2] * want[2]) / norm)
+
+
+def thrust_gate(alignment: float) -> float:
+    """Share of the thrust law's thrust to give: the projection ``max(0, cos θ)``, clipped to 1.
+
+    Parameters
+    ----------
+    alignment : float
+        cos θ, θ the angle between the body's thrust axis and the wanted one.
+    """
+    return min(1.0, max(0.0, alignment))
 
 
 class EigenaxisError:

@@ -1,0 +1,177 @@
+"""Recovery from upsets: a reduced-attitude law on the thrust direction, blind to a yaw spin.
+
+Only the thrust axis matters to a falling vehicle.  With the desired thrust direction ``n`` (the
+unit of ``g e3 − a_des``, (21)-(22)) seen in body axes, ``d = Rᵀ n``, the thrust-axis error is
+the angle ``θ = ∠(e3, d)`` about the body axis ``k = e3 × d / |e3 × d|``, perpendicular to both
+thrust axes (the tilt part of the eigenaxis error (32)).  Its kinematics follow from
+``ḋ = d × ω``::
+
+    θ̇ = −ω · k
+
+so ``θ`` depends on the roll/pitch rates only: a spin about the thrust axis (``r``) does not
+disturb it.  The law commands a closing rate along ``k`` from a time-optimal braking curve at a
+share of the rotors' authority about ``k`` (the braking begins one lag ``τ_b`` early, the time the
+rate loop takes to follow), ``ω_c = k min(ω_max, √(2 a_b (θ − ω_k τ_b)), λ θ)``, zero rate across
+``k``, and tracks it with the per-axis LQR's own rate and actuator gains.  In a spinning body the
+axis ``k`` turns at ``−r`` about ``e3`` (it is fixed in NED, the body turns under it), so holding
+``ω_c`` takes the angular acceleration ``−r e3 × ω_c``: fed forward here, as the controller feeds
+forward the gyroscopic ``ω × (Iω + h)`` of (12), so that the tilt rate points the same way in NED
+while the body spins.  Together the two are the precession of the spin's angular momentum
+``H_z = I_z r + h`` (h: the rotors'): tipping it at ``ω_c`` takes the moment ``|H_z| ω_c``
+across ``k``, on top of the braking moment ``I_k a_b`` along ``k``.  Both come out of one budget,
+the share ``μ`` of the moment authority ``I_k A_k`` about ``k``, split evenly (``φ = 45°``)::
+
+    a_b = μ A_k cos φ,        ω_c ≤ μ I_k A_k sin φ / |H_z|
+
+so a heavy frame spinning fast tips its thrust axis slower, but never asks for more than the
+rotors have (a 2.2 kg X at 5 rad/s of yaw: the precession alone would take 1.2 times its roll
+authority at 9 rad/s of tilt rate).  The yaw rate is damped on its own, its reference decaying at
+a share of the yaw authority; the mixer keeps roll and pitch before yaw, so damping the spin never
+costs tilt.
+
+The law flies while the thrust-axis error exceeds :attr:`RecoveryLimits.enter` and hands back to the
+eigenaxis loop (a bumpless reset of its reference) once the error is under
+:attr:`RecoveryLimits.leave` with the tilt rate under :attr:`RecoveryLimits.leave_rate` and the
+spin under :attr:`RecoveryLimits.leave_spin`: the slew reference lives in the body frame and its
+rate changes are limited by the authority about their direction, so in a spinning body it would
+tip the thrust axis at the yaw's pace; this law does not.  At 180°
+every horizontal axis is as short: the law keeps the one it started on (the present roll/pitch rate
+if any, else roll), turned with the body's spin, until ``k`` is defined again.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from eigenquad import quaternion as quat
+
+_NEAR_FLIP = math.sin(math.radians(10.0))  # |e3 × d| below which (upside down) k is kept
+
+
+@dataclass(frozen=True)
+class RecoveryLimits:
+    """When the recovery law flies, and the shape of its braking curve."""
+
+    enter: float = math.radians(60.0)  # rad, thrust-axis error above which the law takes over
+    leave: float = math.radians(10.0)  # rad, error below which the eigenaxis loop takes over...
+    leave_rate: float = 2.0  # rad/s, ... once the roll/pitch rate is also below this ...
+    leave_spin: float = 1.0  # rad/s, ... and the yaw rate below this
+    authority_share: float = 0.8  # μ: of the roll/pitch moment authority, for braking and
+    # precession together; the rest is the feedback's
+    split: float = math.radians(45.0)  # φ: the budget's split between braking and precession
+    yaw_share: float = 0.5  # of the yaw authority for the decay of a spin
+    max_rate: float = 12.0  # rad/s, closing rate limit
+    bandwidth: float = 12.0  # 1/s, linear end of the curve near θ = 0 (λ)
+
+
+def thrust_axis_error(attitude: quat.Quat, direction) -> tuple[float, quat.Vec3]:
+    """Angle θ (rad) between body +z and direction, and direction in body axes.
+
+    Parameters
+    ----------
+    attitude : tuple of 4 float
+        Unit quaternion (w, x, y, z), body FRD to NED.
+    direction : sequence of 3 float
+        Desired direction of body +z in NED (any length > 0).
+    """
+    d = quat.rotate_inverse(attitude, direction)
+    n = math.sqrt(d[0] ** 2 + d[1] ** 2 + d[2] ** 2)
+    d = (d[0] / n, d[1] / n, d[2] / n)
+    return math.atan2(math.hypot(d[0], d[1]), d[2]), d
+
+
+class Recovery:
+    """Reduced-attitude upset recovery producing angular-acceleration commands (rad/s², body).
+
+    Parameters
+    ----------
+    gains : three AxisGains
+        The attitude LQR designs (roll, pitch, yaw); their actuator and rate gains track the
+        recovery's rate commands.
+    dt : float
+        Control period, s.
+    authority : callable
+        ``authority(direction) -> float``: largest angular acceleration (rad/s²) about a unit body
+        axis.
+    inertia : sequence of 3 float
+        Principal moments of inertia, kg m².
+    limits : RecoveryLimits
+    """
+
+    def __init__(self, gains, dt: float, authority, inertia,
+                 limits: RecoveryLimits = RecoveryLimits()):
+        self.gains, self.dt, self.authority, self.limits = gains, dt, authority, limits
+        self.inertia = tuple(inertia)
+        self.active = False
+        self.axis: quat.Vec3 | None = None  # k, body (z = 0)
+        self.yaw_rate = 0.0  # rad/s, the decaying yaw-rate reference
+        self._yaw_accel = limits.yaw_share * authority((0.0, 0.0, 1.0))
+        # Lag of the rate loop: the actuator's time constant and one tick.
+        self._lead = gains[0].time_constant + dt
+
+    def engaged(self, angle: float, rates) -> bool:
+        """Whether the law flies this tick, for thrust-axis error angle (rad) and body rates."""
+        lim = self.limits
+        if not self.active and angle > lim.enter:
+            self.active, self.axis, self.yaw_rate = True, None, rates[2]
+        elif (self.active and angle < lim.leave and abs(rates[2]) < lim.leave_spin
+              and math.hypot(rates[0], rates[1]) < lim.leave_rate):
+            self.active = False
+        return self.active
+
+    def _axis(self, d, rates) -> quat.Vec3:
+        """k of the module docstring; kept (turned with the spin) while upside down."""
+        s = math.hypot(d[0], d[1])
+        if s > _NEAR_FLIP or d[2] > 0.0:
+            self.axis = (-d[1] / s, d[0] / s, 0.0) if s > 1e-12 else (1.0, 0.0, 0.0)
+            return self.axis
+        if self.axis is None:
+            w = math.hypot(rates[0], rates[1])
+            self.axis = (rates[0] / w, rates[1] / w, 0.0) if w > 0.5 else (1.0, 0.0, 0.0)
+        else:
+            c, s_ = math.cos(rates[2] * self.dt), math.sin(rates[2] * self.dt)
+            kx, ky, _ = self.axis  # the body turns by r dt under k: k turns by −r dt
+            self.axis = (c * kx + s_ * ky, -s_ * kx + c * ky, 0.0)
+        return self.axis
+
+    def update(self, angle: float, d, rates, accel_state, spin_momentum: float) -> quat.Vec3:
+        """Angular acceleration command (rad/s², body FRD) for one tick.
+
+        Parameters
+        ----------
+        angle : float
+            Thrust-axis error θ, rad (from :func:`thrust_axis_error`).
+        d : sequence of 3 float
+            Desired thrust axis in body axes, unit.
+        rates : sequence of 3 float
+            Body rates, rad/s.
+        accel_state : sequence of 3 float
+            The attitude controller's model of the rotors' angular acceleration, rad/s².
+        spin_momentum : float
+            H_z, angular momentum about body z of body and rotors, N m s.
+        """
+        lim = self.limits
+        k = self._axis(d, rates)
+        closing = rates[0] * k[0] + rates[1] * k[1]
+        budget = lim.authority_share * self.authority(k)
+        brake = budget * math.cos(lim.split)
+        inertia_k = self.inertia[0] * k[0] ** 2 + self.inertia[1] * k[1] ** 2
+        top = min(lim.max_rate,
+                  budget * math.sin(lim.split) * inertia_k / max(abs(spin_momentum), 1e-9))
+        ahead = max(angle - max(closing, 0.0) * self._lead, 0.0)
+        speed = min(top, math.sqrt(2.0 * brake * ahead), lim.bandwidth * angle)
+        r = rates[2]
+        # On the curve the closing rate falls at the braking rate; the spin turns k at −r.
+        slowing = -brake if speed < closing and speed < top else 0.0
+        ref_accel = (slowing * k[0] + r * speed * k[1], slowing * k[1] - r * speed * k[0])
+        step = min(abs(self.yaw_rate), self._yaw_accel * self.dt)
+        yaw_accel = -math.copysign(step, self.yaw_rate) / self.dt
+        self.yaw_rate += yaw_accel * self.dt
+        want = (speed * k[0], speed * k[1], self.yaw_rate)
+        ref = (ref_accel[0], ref_accel[1], yaw_accel)
+        out = []
+        for i, g in enumerate(self.gains):
+            k1, k2 = g.gains[0], g.gains[1]
+            out.append(ref[i] - k1 * (accel_state[i] - ref[i]) - k2 * (rates[i] - want[i]))
+        return tuple(out)
