@@ -116,7 +116,9 @@ class FlightController:
             config.heading)
         if old_heading is not None and old_heading.yaw is not None:
             self.heading.reset(old_heading.yaw, old_heading.rate)
-        self.recovery = Recovery(self.axis_gains, self.dt, self.authority, self.inertia,
+        lag = max(max(r.motor.time_constant_up, r.motor.time_constant_down)
+                  for r in self.airframe.rotors)
+        self.recovery = Recovery(self.axis_gains, self.dt, self.authority, self.inertia, lag,
                                  config.recovery)
         old_pos = getattr(self, "position", None)
         self.position = PositionController(self.dt, self.airframe.gravity, config.position)

@@ -10,18 +10,24 @@ thrust axes (the tilt part of the eigenaxis error (32)).  Its kinematics follow 
 
 so ``θ`` depends on the roll/pitch rates only: a spin about the thrust axis (``r``) does not
 disturb it.  The law commands a closing rate along ``k`` from a time-optimal braking curve at a
-share of the rotors' authority about ``k`` (the braking begins one lag ``τ_b`` early, the time the
-rate loop takes to follow), ``ω_c = k min(ω_max, √(2 a_b (θ − ω_k τ_b)), λ θ)``, zero rate across
-``k``, and tracks it with the per-axis LQR's own rate and actuator gains.  In a spinning body the
+share of the rotors' authority about ``k``, zero rate across ``k``, and tracks it with the per-axis
+LQR's own rate and actuator gains.  The rotors' angular acceleration ``a_k`` follows the command
+with the motors' lag τ (the slower, spin-down one): turning it from ``a_k`` to ``−a_b`` costs
+``(a_k + a_b) τ`` of rate beyond the ideal curve, so the curve is lowered by that much::
+
+    ω_c = k min(ω_max, √(2 a_b θ) − max(a_k + a_b, 0) τ, λ θ)
+
+(``θ`` is taken one tick ahead; λ the linear end near 0).  In a spinning body the
 axis ``k`` turns at ``−r`` about ``e3`` (it is fixed in NED, the body turns under it), so holding
 ``ω_c`` takes the angular acceleration ``−r e3 × ω_c``: fed forward here, as the controller feeds
 forward the gyroscopic ``ω × (Iω + h)`` of (12), so that the tilt rate points the same way in NED
 while the body spins.  Together the two are the precession of the spin's angular momentum
 ``H_z = I_z r + h`` (h: the rotors'): tipping it at ``ω_c`` takes the moment ``|H_z| ω_c``
 across ``k``, on top of the braking moment ``I_k a_b`` along ``k``.  Both come out of one budget,
-the share ``μ`` of the moment authority ``I_k A_k`` about ``k``, split evenly (``φ = 45°``)::
+the share ``μ`` of the moment authority ``I_k A_k`` about ``k``: the precession may take up to
+``sin φ`` of it (``φ = 45°``, an even split at most), the braking what the present rate leaves::
 
-    a_b = μ A_k cos φ,        ω_c ≤ μ I_k A_k sin φ / |H_z|
+    ω_c ≤ μ I_k A_k sin φ / |H_z|,        a_b = √((μ A_k)² − (|H_z| ω_k / I_k)²)
 
 so a heavy frame spinning fast tips its thrust axis slower, but never asks for more than the
 rotors have (a 2.2 kg X at 5 rad/s of yaw: the precession alone would take 1.2 times its roll
@@ -96,19 +102,19 @@ class Recovery:
         axis.
     inertia : sequence of 3 float
         Principal moments of inertia, kg m².
+    lag : float
+        τ, the slower of the motors' time constants, s.
     limits : RecoveryLimits
     """
 
-    def __init__(self, gains, dt: float, authority, inertia,
+    def __init__(self, gains, dt: float, authority, inertia, lag: float,
                  limits: RecoveryLimits = RecoveryLimits()):
         self.gains, self.dt, self.authority, self.limits = gains, dt, authority, limits
-        self.inertia = tuple(inertia)
+        self.inertia, self.lag = tuple(inertia), lag
         self.active = False
         self.axis: quat.Vec3 | None = None  # k, body (z = 0)
         self.yaw_rate = 0.0  # rad/s, the decaying yaw-rate reference
         self._yaw_accel = limits.yaw_share * authority((0.0, 0.0, 1.0))
-        # Lag of the rate loop: the actuator's time constant and one tick.
-        self._lead = gains[0].time_constant + dt
 
     def engaged(self, angle: float, rates) -> bool:
         """Whether the law flies this tick, for thrust-axis error angle (rad) and body rates."""
@@ -155,12 +161,15 @@ class Recovery:
         k = self._axis(d, rates)
         closing = rates[0] * k[0] + rates[1] * k[1]
         budget = lim.authority_share * self.authority(k)
-        brake = budget * math.cos(lim.split)
         inertia_k = self.inertia[0] * k[0] ** 2 + self.inertia[1] * k[1] ** 2
-        top = min(lim.max_rate,
-                  budget * math.sin(lim.split) * inertia_k / max(abs(spin_momentum), 1e-9))
-        ahead = max(angle - max(closing, 0.0) * self._lead, 0.0)
-        speed = min(top, math.sqrt(2.0 * brake * ahead), lim.bandwidth * angle)
+        spin = abs(spin_momentum) / inertia_k  # rad/s² of precession per rad/s of tilt rate
+        top = min(lim.max_rate, budget * math.sin(lim.split) / max(spin, 1e-9))
+        precession = spin * min(max(closing, 0.0), top)
+        brake = math.sqrt(max(budget**2 - precession**2, 0.0))
+        ahead = max(angle - max(closing, 0.0) * self.dt, 0.0)
+        turning = max(accel_state[0] * k[0] + accel_state[1] * k[1] + brake, 0.0) * self.lag
+        speed = max(min(top, math.sqrt(2.0 * brake * ahead) - turning, lim.bandwidth * angle),
+                    0.0)
         r = rates[2]
         # On the curve the closing rate falls at the braking rate; the spin turns k at −r.
         slowing = -brake if speed < closing and speed < top else 0.0

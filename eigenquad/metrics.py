@@ -54,6 +54,56 @@ def _tilt(attitude: np.ndarray) -> np.ndarray:
     return np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0))
 
 
+UPRIGHT_TILT = math.radians(30.0)  # upright: tilt at most this ...
+UPRIGHT_STAY = math.radians(45.0)  # ... and never again above this
+BACK_STAY = (1.0, math.radians(10.0))  # back: from then on within 1 m of the hold point, tilt 10°,
+BACK_AT = (0.5, math.radians(5.0))  # and within 0.5 m and 5° at that moment
+
+
+def upright_time(t: np.ndarray, tilt: np.ndarray) -> float:
+    """First time (s) the tilt is ≤ 30° and never again above 45° (nan if never).
+
+    Parameters
+    ----------
+    t : array (n,)
+        Times, s.
+    tilt : array (n,)
+        Angle between body z and NED down, rad.
+    """
+    return _first_for_good(t, tilt <= UPRIGHT_TILT, tilt > UPRIGHT_STAY)
+
+
+def back_time(t: np.ndarray, distance: np.ndarray, tilt: np.ndarray) -> float:
+    """First time (s) from which the vehicle stays within 1 m of the hold point with tilt ≤ 10°,
+    being within 0.5 m and 5° then (nan if never).
+
+    Parameters
+    ----------
+    t : array (n,)
+        Times, s.
+    distance : array (n,)
+        Distance to the hold point, m.
+    tilt : array (n,)
+        Tilt, rad.
+    """
+    at = (distance <= BACK_AT[0]) & (tilt <= BACK_AT[1])
+    leaves = (distance > BACK_STAY[0]) | (tilt > BACK_STAY[1])
+    return _first_for_good(t, at, leaves)
+
+
+def _first_for_good(t: np.ndarray, arrived: np.ndarray, left: np.ndarray) -> float:
+    """First time arrived holds after the last time left holds (nan if none)."""
+    out = np.nonzero(left)[0]
+    start = int(out[-1]) + 1 if len(out) else 0
+    hits = np.nonzero(arrived[start:])[0]
+    return float(t[start + int(hits[0])]) if len(hits) else math.nan
+
+
+def tilt_angles(attitude: np.ndarray) -> np.ndarray:
+    """Tilt (rad, angle between body z and NED down) of each row of an (n, 4) attitude array."""
+    return _tilt(attitude)
+
+
 def evaluate(flight) -> dict:
     """Figures of merit of a :class:`eigenquad.sim.Flight` (see the module docstring)."""
     sc, d = flight.scenario, flight.data
