@@ -12,7 +12,7 @@ from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
 from mixer.airframe import load_airframe
 
-AIRFRAMES = ("default", "quad-x")
+AIRFRAMES = ("default", "quad-x", "heavy-x")
 
 
 def flown(scenario: str, airframe: str = "default", controller: str = "eigenaxis", seed: int = 1):
