@@ -121,7 +121,10 @@ class FlightController:
         self.recovery = Recovery(self.axis_gains, self.dt, self.authority, self.inertia, lag,
                                  config.recovery)
         old_pos = getattr(self, "position", None)
-        self.position = PositionController(self.dt, self.airframe.gravity, config.position)
+        af = self.airframe
+        margin = sum(self.mixer.allocation.max_thrust) / af.mass - af.gravity
+        self.position = PositionController(self.dt, af.gravity, config.position,
+                                           config.recovery.arrest_share * margin)
         if old_pos is not None:
             self.position.integral = old_pos.integral
 

@@ -6,6 +6,12 @@ the control rate).  The output acceleration is limited: the horizontal part by t
 (``|a_h| ≤ (g − a_z) tan(max_tilt)``) and an absolute bound, the vertical part to what the rotors
 can push and what gravity can pull.  Large position errors are clipped first, which bounds the speed
 of a long move instead of tilting to the limit and overshooting.
+
+A vehicle falling faster than any commanded descent (an upset, a flip: over ``arrest_speed``) may
+use more of the rotors' thrust margin to stop: the upward limit ramps from ``max_up_accel`` to the
+``arrest_accel`` the controller gives (a share of ``T_max/m − g``) over ``arrest_span`` of extra
+sink rate, so the limit never jumps.  Every metre of a fall from 10 m/s stopped at 4 m/s² instead
+of 6 m/s² is 4 m lower.
 """
 
 from __future__ import annotations
@@ -33,6 +39,8 @@ class PositionLimits:
     integral_limit: float = 1.0  # m s
     integral_window: float = 0.3  # m: integrate only inside this error (no windup on moves) ...
     integral_speed: float = 0.2  # m/s: ... and while slower than this (the trim is learnt at rest)
+    arrest_speed: float = 2.0  # m/s down: falling faster than this (commanded descents are slower)
+    arrest_span: float = 2.0  # m/s over which the upward limit ramps to the arrest acceleration
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:
@@ -49,8 +57,10 @@ def design_position(limits: PositionLimits) -> tuple[float, float, float]:
 class PositionController:
     """Desired NED acceleration from position and velocity estimates."""
 
-    def __init__(self, dt: float, gravity: float, limits: PositionLimits = PositionLimits()):
+    def __init__(self, dt: float, gravity: float, limits: PositionLimits = PositionLimits(),
+                 arrest_accel: float = 0.0):
         self.dt, self.gravity, self.limits = dt, gravity, limits
+        self.arrest_accel = max(arrest_accel, limits.max_up_accel)  # m/s², upward
         self.gains = design_position(limits)
         self.integral = [0.0, 0.0, 0.0]
 
@@ -71,7 +81,9 @@ class PositionController:
                 self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
             accel.append(-kp * e - kv * (velocity[i] - target_velocity[i])
                          - ki * self.integral[i])
-        az = min(max(accel[2], -lim.max_up_accel), lim.max_down_accel)
+        falling = min(max((velocity[2] - lim.arrest_speed) / lim.arrest_span, 0.0), 1.0)
+        up = lim.max_up_accel + (self.arrest_accel - lim.max_up_accel) * falling
+        az = min(max(accel[2], -up), lim.max_down_accel)
         horizontal = math.hypot(accel[0], accel[1])
         cap = min(lim.max_horizontal_accel, (self.gravity - az) * math.tan(lim.max_tilt))
         if horizontal > cap:

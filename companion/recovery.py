@@ -35,7 +35,8 @@ authority at 9 rad/s of tilt rate).  The yaw rate is damped on its own, its refe
 a share of the yaw authority; the mixer keeps roll and pitch before yaw, so damping the spin never
 costs tilt.
 
-The law flies while the thrust-axis error exceeds :attr:`RecoveryLimits.enter` and hands back to the
+The law takes over when the thrust-axis error exceeds :attr:`RecoveryLimits.enter` or the vehicle
+tumbles faster than :attr:`RecoveryLimits.enter_rate`, and hands back to the
 eigenaxis loop (a bumpless reset of its reference) once the error is under
 :attr:`RecoveryLimits.leave` with the tilt rate under :attr:`RecoveryLimits.leave_rate` and the
 spin under :attr:`RecoveryLimits.leave_spin`: the slew reference lives in the body frame and its
@@ -59,15 +60,19 @@ _NEAR_FLIP = math.sin(math.radians(10.0))  # |e3 × d| below which (upside down)
 class RecoveryLimits:
     """When the recovery law flies, and the shape of its braking curve."""
 
-    enter: float = math.radians(60.0)  # rad, thrust-axis error above which the law takes over
+    enter: float = math.radians(60.0)  # rad, thrust-axis error above which the law takes over,
+    enter_rate: float = 4.0  # rad/s, or roll/pitch rate above which (a tumble the slew reference,
+    # braking at a share of the authority, would carry past the target)
     leave: float = math.radians(10.0)  # rad, error below which the eigenaxis loop takes over...
     leave_rate: float = 2.0  # rad/s, ... once the roll/pitch rate is also below this ...
     leave_spin: float = 1.0  # rad/s, ... and the yaw rate below this
     authority_share: float = 0.8  # μ: of the roll/pitch moment authority, for braking and
     # precession together; the rest is the feedback's
-    split: float = math.radians(45.0)  # φ: the budget's split between braking and precession
-    yaw_share: float = 0.5  # of the yaw authority for the decay of a spin
+    split: float = math.radians(80.0)  # φ: the budget's split between braking and precession
+    yaw_share: float = 1.0  # of the yaw authority for the decay of a spin
     max_rate: float = 12.0  # rad/s, closing rate limit
+    arrest_share: float = 1.0  # of the thrust margin T_max/m − g the position loop may use to stop
+    # a fall (the rest keeps the collective clear of the roll/pitch moments)
     bandwidth: float = 12.0  # 1/s, linear end of the curve near θ = 0 (λ)
 
 
@@ -119,7 +124,8 @@ class Recovery:
     def engaged(self, angle: float, rates) -> bool:
         """Whether the law flies this tick, for thrust-axis error angle (rad) and body rates."""
         lim = self.limits
-        if not self.active and angle > lim.enter:
+        if not self.active and (angle > lim.enter
+                                or math.hypot(rates[0], rates[1]) > lim.enter_rate):
             self.active, self.axis, self.yaw_rate = True, None, rates[2]
         elif (self.active and angle < lim.leave and abs(rates[2]) < lim.leave_spin
               and math.hypot(rates[0], rates[1]) < lim.leave_rate):
