@@ -30,7 +30,7 @@ from companion.eigenaxis import (
 from companion.heading import HeadingLimits, HeadingReference
 from companion.lqr_axis import AxisWeights, design_attitude
 from companion.position import PositionController, PositionLimits
-from companion.recovery import Recovery, RecoveryLimits, thrust_axis_error
+from companion.recovery import Recovery, RecoveryLimits
 from eigenquad import quaternion as quat
 from mixer.airframe import Airframe
 from mixer.allocation import Mixer
@@ -183,11 +183,11 @@ class FlightController:
     def _thrust_first(self, estimate, accel, yaw: float) -> quat.Vec3:
         """Angular acceleration (rad/s²) putting the thrust axis first: the recovery law while
         upset, else the attitude loop toward the tilt at once and the heading at yaw's pace."""
-        g = self.airframe.gravity
-        angle, d = thrust_axis_error(estimate.attitude, (-accel[0], -accel[1], g - accel[2]))
+        direction = (-accel[0], -accel[1], self.airframe.gravity - accel[2])
         was_active = self.recovery.active
-        if self.recovery.engaged(angle, estimate.rates):
-            return self.recovery.update(angle, d, estimate.rates, self.attitude.accel_state,
+        if self.recovery.engaged(estimate.attitude, direction, estimate.rates):
+            return self.recovery.update(estimate.attitude, direction, estimate.rates,
+                                        self.attitude.accel_state,
                                         self.inertia[2] * estimate.rates[2] + self._spin())
         if was_active:  # hand back without a jump: the loop starts from the vehicle's state
             state = list(self.attitude.accel_state)

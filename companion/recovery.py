@@ -120,15 +120,30 @@ class Recovery:
         self.axis: quat.Vec3 | None = None  # k, body (z = 0)
         self.yaw_rate = 0.0  # rad/s, the decaying yaw-rate reference
         self._yaw_accel = limits.yaw_share * authority((0.0, 0.0, 1.0))
+        self._cos_enter, self._cos_leave = math.cos(limits.enter), math.cos(limits.leave)
 
-    def engaged(self, angle: float, rates) -> bool:
-        """Whether the law flies this tick, for thrust-axis error angle (rad) and body rates."""
+    def engaged(self, attitude: quat.Quat, direction, rates) -> bool:
+        """Whether the law flies this tick.
+
+        Parameters
+        ----------
+        attitude : tuple of 4 float
+            Unit quaternion (w, x, y, z), body FRD to NED.
+        direction : sequence of 3 float
+            Desired direction of body +z in NED (any length > 0).
+        rates : sequence of 3 float
+            Body rates, rad/s.
+        """
         lim = self.limits
-        if not self.active and (angle > lim.enter
-                                or math.hypot(rates[0], rates[1]) > lim.enter_rate):
-            self.active, self.axis, self.yaw_rate = True, None, rates[2]
-        elif (self.active and angle < lim.leave and abs(rates[2]) < lim.leave_spin
-              and math.hypot(rates[0], rates[1]) < lim.leave_rate):
+        zb = quat.body_z(attitude)
+        n = math.sqrt(direction[0] ** 2 + direction[1] ** 2 + direction[2] ** 2)
+        cos_angle = (zb[0] * direction[0] + zb[1] * direction[1] + zb[2] * direction[2]) / n
+        tumble = rates[0] * rates[0] + rates[1] * rates[1]
+        if not self.active:
+            if cos_angle < self._cos_enter or tumble > lim.enter_rate**2:
+                self.active, self.axis, self.yaw_rate = True, None, rates[2]
+        elif (cos_angle > self._cos_leave and abs(rates[2]) < lim.leave_spin
+              and tumble < lim.leave_rate**2):
             self.active = False
         return self.active
 
@@ -147,15 +162,16 @@ class Recovery:
             self.axis = (c * kx + s_ * ky, -s_ * kx + c * ky, 0.0)
         return self.axis
 
-    def update(self, angle: float, d, rates, accel_state, spin_momentum: float) -> quat.Vec3:
+    def update(self, attitude: quat.Quat, direction, rates, accel_state,
+               spin_momentum: float) -> quat.Vec3:
         """Angular acceleration command (rad/s², body FRD) for one tick.
 
         Parameters
         ----------
-        angle : float
-            Thrust-axis error θ, rad (from :func:`thrust_axis_error`).
-        d : sequence of 3 float
-            Desired thrust axis in body axes, unit.
+        attitude : tuple of 4 float
+            Unit quaternion (w, x, y, z), body FRD to NED.
+        direction : sequence of 3 float
+            Desired direction of body +z in NED (any length > 0).
         rates : sequence of 3 float
             Body rates, rad/s.
         accel_state : sequence of 3 float
@@ -164,6 +180,7 @@ class Recovery:
             H_z, angular momentum about body z of body and rotors, N m s.
         """
         lim = self.limits
+        angle, d = thrust_axis_error(attitude, direction)
         k = self._axis(d, rates)
         closing = rates[0] * k[0] + rates[1] * k[1]
         budget = lim.authority_share * self.authority(k)

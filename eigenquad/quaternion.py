@@ -129,6 +129,12 @@ def as_euler(q: Quat) -> Vec3:
     return (roll, pitch, yaw)
 
 
+def body_z(q: Quat) -> Vec3:
+    """Body +z in NED: the third column of the rotation matrix, ``rotate(q, (0, 0, 1))``."""
+    w, x, y, z = q
+    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 def as_matrix(q: Quat) -> list[list[float]]:
     """Rotation matrix R (body to NED), rows as lists: ``v_ned = R v_body``."""
     w, x, y, z = q
