@@ -7,11 +7,11 @@ the control rate).  The output acceleration is limited: the horizontal part by t
 can push and what gravity can pull.  Large position errors are clipped first, which bounds the speed
 of a long move instead of tilting to the limit and overshooting.
 
-A vehicle falling faster than any commanded descent (an upset, a flip: over ``arrest_speed``) may
-use more of the rotors' thrust margin to stop: the upward limit ramps from ``max_up_accel`` to the
-``arrest_accel`` the controller gives (a share of ``T_max/m − g``) over ``arrest_span`` of extra
-sink rate, so the limit never jumps.  Every metre of a fall from 10 m/s stopped at 4 m/s² instead
-of 6 m/s² is 4 m lower.
+A vehicle sinking faster than a landing (an upset, a flip, or the end of a long commanded descent:
+over ``arrest_speed``) may use more of the rotors' thrust margin to stop: the upward limit ramps
+from ``max_up_accel`` to the ``arrest_accel`` the controller gives (a share of ``T_max/m − g``)
+over ``arrest_span`` of extra sink rate, so the limit never jumps.  A fall at 10 m/s stopped at
+7.8 m/s² (heavy-x's whole margin) instead of 4 m/s² ends 6 m higher.
 """
 
 from __future__ import annotations
@@ -39,8 +39,8 @@ class PositionLimits:
     integral_limit: float = 1.0  # m s
     integral_window: float = 0.3  # m: integrate only inside this error (no windup on moves) ...
     integral_speed: float = 0.2  # m/s: ... and while slower than this (the trim is learnt at rest)
-    arrest_speed: float = 2.0  # m/s down: falling faster than this (commanded descents are slower)
-    arrest_span: float = 2.0  # m/s over which the upward limit ramps to the arrest acceleration
+    arrest_speed: float = 1.0  # m/s down: sinking faster than a landing (0.7 m/s) ...
+    arrest_span: float = 1.0  # m/s ... ramps the upward limit to the arrest acceleration over this
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:
