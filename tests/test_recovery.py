@@ -118,9 +118,14 @@ def test_twenty_sweep_starts_upright_within_1_s_without_touching_the_ground(airf
     assert not any(r["touched"] for r in rows)
 
 
-@pytest.mark.xfail(strict=True, reason="measured: one start in 20 (seed 6) loses 12-21 m: it is "
-                   "upright only at 0.6-0.8 s, falling at 10 m/s, arrested at 4 m/s²")
-@pytest.mark.parametrize("airframe", AIRFRAMES)
+HEAVY_LOSS = pytest.mark.xfail(strict=True, reason=(
+    "measured on heavy-x: 3 starts in 20 lose 7.6-11.2 m (seeds 14, 19, 6): spinning at 3-6 rad/s "
+    "about yaw, the thrust axis tips at the precession rate the moment allows while the collective "
+    "that moment takes pushes the inverted vehicle down; upright at 0.5-0.6 s falling at 8-9 m/s"))
+
+
+@pytest.mark.parametrize("airframe", ("default", "quad-x",
+                                      pytest.param("heavy-x", marks=HEAVY_LOSS)))
 def test_twenty_sweep_starts_lose_at_most_8_m_at_p95(airframe):
     af = load_airframe(airframe)
     losses = sorted(fly_start(af, "eigenaxis", seed, duration=4.0)["loss"] for seed in range(20))
@@ -160,8 +165,9 @@ def test_flip_level_by_0_8_s_losing_at_most_3_m(axis, airframe):
     assert m["altitude_loss"] <= 3.0
 
 
-@pytest.mark.xfail(strict=True, reason="measured on heavy-x: settles in 3.8 s, 21% overshoot "
-                   "(the position loop outruns the heavy frame's attitude response)")
+@pytest.mark.xfail(strict=True, reason="measured on heavy-x (seed 1): settles in 2.87 s, 2.5% "
+                   "overshoot, but the distance grows by 5.0-7.6 cm (seeds 1-3) at 3.5 s, as the "
+                   "120° turn ends")
 def test_large_turn_step_on_heavy_x_only_closes_on_the_goal():
     flight = fly(load_scenario("turn-step"), load_airframe("heavy-x"), seed=1)
     m = evaluate(flight)
