@@ -112,8 +112,10 @@ class FlightController:
         if old is not None and old.reference is not None:
             self.attitude.reset(old.reference, old.reference_rate)
         old_heading = getattr(self, "heading", None)
+        # The heading reference may use what the slew reference may about yaw at rest: the
+        # authority less the slew's derived margin (companion.attitude), times the pilot's share.
         self.heading = HeadingReference(
-            config.heading.authority_share * self.authority((0.0, 0.0, 1.0)), self.dt,
+            config.heading.authority_share * self.attitude.available((0.0, 0.0, 1.0)), self.dt,
             config.heading)
         if old_heading is not None and old_heading.yaw is not None:
             self.heading.reset(old_heading.yaw, old_heading.rate)
@@ -195,7 +197,14 @@ class FlightController:
             self.attitude.reset(estimate.attitude, estimate.rates)
             self.attitude.accel_state = state
             self.heading.reset(quat.as_euler(estimate.attitude)[2], estimate.rates[2])
+        before = self.heading.yaw
         psi = self.heading.update(yaw)
+        turn = math.remainder(psi - before, 2.0 * math.pi)
+        if turn != 0.0 and self.attitude.reference is not None:
+            # The target turns about its own z axis, Q_t ⊗ Q_y(ψ) ⊗ Q_z(δψ): so does the reference,
+            # which keeps its thrust axis where it is instead of slewing the turn about an
+            # eigenaxis with a yaw part (the heading reference has already shaped it).
+            self.attitude.reference = quat.mul(self.attitude.reference, quat.from_yaw(turn))
         return self.attitude.update(estimate.attitude, estimate.rates,
                                     self._attitude_for(accel, psi))
 

@@ -3,10 +3,13 @@
 While a position is held the thrust axis comes first (issue 6; PX4's yaw weight is the same idea):
 the attitude target is the tilt the acceleration asks for, at once, composed with a heading ψ_r
 that moves toward the set-point yaw along a braking curve at the yaw angular acceleration the
-rotors can give (a share of it, :attr:`HeadingLimits.authority_share`).  So the eigenaxis error
-between the slew reference and the target is the tilt plus a small heading lag: its axis is nearly
-perpendicular to yaw, and the tilt gets the authority about that axis, not the yaw's
-(the paper's caveat after (32): one eigenaxis moves every axis at the pace of the slowest).
+rotors can give, less the margin the slew reference keeps for the LQR (:mod:`companion.attitude`).
+A change of ψ_r turns the target about its own z axis (``Q_t ⊗ Q_y(ψ + δψ) = Q_d ⊗ Q_z(δψ)``), and
+the controller turns the slew reference with it, which leaves the reference's thrust axis where it
+is: the eigenaxis error the slew works on is the tilt alone, about an axis perpendicular to both
+thrust axes, and gets the authority about that axis, not the yaw's (the paper's caveat after (32):
+one eigenaxis moves every axis at the pace of the slowest).  A tilt fixed in NED then stays fixed
+while the body turns under it, so a step with a large turn flies straight at the goal.
 
 The curve is the time-optimal one, ``ψ̇ = sign(e) min(r_max, √(2 a |e|), |e|/dt)``, its rate
 changed by at most ``a dt`` a tick; its end is met exactly, and the slew reference behind it
@@ -23,8 +26,8 @@ from dataclasses import dataclass
 class HeadingLimits:
     """Shape of the heading reference."""
 
-    authority_share: float = 0.5  # share of the yaw angular-acceleration authority the heading
-    # reference may use: the rest is the LQR's, to track it and reject drag torques
+    authority_share: float = 1.0  # share of the yaw acceleration the slew reference may use
+    # (the authority less its derived margin, companion.attitude) that the heading may use
     max_rate: float = 4.0  # rad/s
 
 
