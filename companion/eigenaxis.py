@@ -23,12 +23,14 @@ Thrust (25)-(26), in newtons (erratum 4): ``T = m |g e3 − a_des|`` ("norm"), o
 cos β`` ("vertical") with β the current angle between body z and NED down, which keeps the vertical
 thrust during a correction manoeuvre.
 
-Both laws are gated by how far the current thrust axis is from the desired one, by the
+The norm law is gated by how far the current thrust axis is from the desired one, by the
 projection on the axis the body has now: the thrust ``T ẑ`` that best supplies the wanted force
 ``F`` (least squares, ``T ≥ 0`` since a rotor cannot pull) is ``T = max(0, F · ẑ)``, i.e. the law's
 thrust times ``cos θ`` for an axis error θ (PX4 projects its thrust set-point the same way).  It is
 full thrust when aligned, half at 60°, none from 90° on: a vehicle that points up-ish is lifted,
-one that points sideways or down is not driven toward the ground while it turns.
+one that points sideways or down is not driven toward the ground while it turns.  The vertical
+law (26) is a projection already (on the vertical): its ``1/cos β`` is capped at ``1/min_cos`` and
+ramped to zero as the thrust axis reaches the horizon, and no thrust is given beyond.
 
 Eigenaxis error (27), (32) with erratum 5: ``Q_e = Q^-1 ⊗ Q_d`` (body frame) and
 ``r α = 2 ln(±Q_e)`` for the shorter of ``±Q_e``; the sign is kept until the angle passes 180° by a
@@ -80,18 +82,19 @@ def heading_frame(accel_ned, yaw: float) -> quat.Vec3:
 def desired_thrust(accel, gravity: float, mass: float, attitude: quat.Quat,
                    law: str = "norm", min_cos: float = 0.3) -> float:
     """Collective thrust (N) for NED acceleration accel: (25) "norm" or (26) "vertical"."""
-    w, x, y, z = attitude
-    # Current body z axis in NED: third column of R.
-    zb = (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+    zb = quat.body_z(attitude)
     want = (-accel[0], -accel[1], gravity - accel[2])
+    if law == "vertical":
+        # (26) is itself a projection, on the vertical: T cos β = m (g − a_z), its 1/cos β capped
+        # at 1/min_cos and then ramped to zero as the axis reaches the horizon (no push downward).
+        lift = mass * max(want[2], 0.0)
+        if zb[2] >= min_cos:
+            return lift / zb[2]
+        return lift * max(zb[2], 0.0) / min_cos**2
     norm = math.sqrt(want[0] ** 2 + want[1] ** 2 + want[2] ** 2)
-    if law == "norm":
-        thrust = mass * norm
-    else:
-        thrust = mass * max(want[2], 0.0) / max(zb[2], min_cos)
     if norm < 1e-9:
-        return thrust
-    return thrust * thrust_gate((zb[0] * want[0] + zb[1] * want[1] + zb[2] * want[2]) / norm)
+        return 0.0
+    return mass * norm * thrust_gate((zb[0] * want[0] + zb[1] * want[1] + zb[2] * want[2]) / norm)
 
 
 def thrust_gate(alignment: float) -> float:

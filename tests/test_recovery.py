@@ -78,6 +78,22 @@ def test_thrust_gate_is_the_projection_on_the_current_axis():
         assert t == pytest.approx(m * G * max(0.0, math.cos(deg * DEG)), abs=1e-9)
 
 
+def test_vertical_thrust_law_keeps_the_lift_then_ramps_to_zero_at_the_horizon():
+    m, lift = 1.5, 1.5 * (G + 1.0)
+    for deg in (0.0, 30.0, 60.0, 70.0):  # cos β ≥ 0.3: the vertical part is kept (26)
+        t = desired_thrust((0.0, 0.0, -1.0), G, m, quat.from_euler(deg * DEG, 0, 0), "vertical")
+        assert t * math.cos(deg * DEG) == pytest.approx(lift)
+    cap = math.degrees(math.acos(0.3))
+    thrusts = [desired_thrust((0.0, 0.0, -1.0), G, m, quat.from_euler(d * DEG, 0, 0), "vertical")
+               for d in np.linspace(cap, 90.0, 20)]
+    assert thrusts[0] == pytest.approx(lift / 0.3)  # continuous at the cap
+    assert all(a >= b for a, b in zip(thrusts, thrusts[1:]))
+    assert thrusts[-1] == pytest.approx(0.0, abs=1e-9)
+    for deg in (100.0, 180.0):
+        assert desired_thrust((0.0, 0.0, -1.0), G, m, quat.from_euler(deg * DEG, 0, 0),
+                              "vertical") == 0.0
+
+
 def test_a_yaw_spin_does_not_change_the_thrust_axis_error():
     """θ̇ = −ω·k: the error's rate is the same with and without a spin about body z."""
     q = quat.from_euler(2.0, -0.4, 0.7)
@@ -165,9 +181,6 @@ def test_flip_level_by_0_8_s_losing_at_most_3_m(axis, airframe):
     assert m["altitude_loss"] <= 3.0
 
 
-@pytest.mark.xfail(strict=True, reason="measured on heavy-x (seed 1): settles in 2.87 s, 2.5% "
-                   "overshoot, but the distance grows by 5.0-7.6 cm (seeds 1-3) at 3.5 s, as the "
-                   "120° turn ends")
 def test_large_turn_step_on_heavy_x_only_closes_on_the_goal():
     flight = fly(load_scenario("turn-step"), load_airframe("heavy-x"), seed=1)
     m = evaluate(flight)
