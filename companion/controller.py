@@ -199,7 +199,7 @@ class FlightController:
             self.heading.reset(quat.as_euler(estimate.attitude)[2], estimate.rates[2])
         before = self.heading.yaw
         psi = self.heading.update(yaw)
-        turn = math.remainder(psi - before, 2.0 * math.pi)
+        turn = 0.0 if psi == before else math.remainder(psi - before, 2.0 * math.pi)
         if turn != 0.0 and self.attitude.reference is not None:
             # The target turns about its own z axis, Q_t ⊗ Q_y(ψ) ⊗ Q_z(δψ): so does the reference,
             # which keeps its thrust axis where it is instead of slewing the turn about an

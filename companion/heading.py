@@ -56,6 +56,8 @@ class HeadingReference:
         """Advance one tick toward target yaw (rad); returns ψ_r (rad)."""
         if self.yaw is None:
             self.reset(target)
+        if self.yaw == target and self.rate == 0.0:
+            return target  # arrived: the common case, kept cheap for the control tick
         dt, a = self.dt, self.accel
         e = math.remainder(target - self.yaw, 2.0 * math.pi)
         # Brake for the angle left once this tick's motion has passed (a discrete-time curve).
