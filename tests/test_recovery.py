@@ -166,9 +166,10 @@ def test_flip_upright_within_0_6_s(axis, airframe):
     assert upright_time(t, tilt) <= 0.6
 
 
-@pytest.mark.xfail(strict=True, reason="measured: level (5°) at 0.87-1.05 s, loss 3.2-4.5 m: the "
-                   "thrust given while the axis swings through 90°..0° leaves ~1 m/s sideways, "
-                   "which the position loop corrects with ~18° of tilt")
+@pytest.mark.xfail(strict=True, reason="measured: upright at 0.31-0.35 s, but level (5°, then "
+                   "within 10°) only at 0.94-1.13 s, loss 2.4-3.1 m: the collective the flip's "
+                   "moment takes, and the thrust while the axis swings through 90°..0°, leave "
+                   "~1 m/s sideways, which the position loop then corrects with ~18° of tilt")
 @pytest.mark.parametrize("airframe", AIRFRAMES)
 @pytest.mark.parametrize("axis", ("roll", "pitch"))
 def test_flip_level_by_0_8_s_losing_at_most_3_m(axis, airframe):
