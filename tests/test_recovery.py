@@ -190,3 +190,18 @@ def test_large_turn_step_on_heavy_x_only_closes_on_the_goal():
     dist = np.linalg.norm(d["position"][after] - goal, axis=1)
     assert (dist - np.minimum.accumulate(dist)).max() <= 0.05
     assert m["settle_time"] <= 3.0
+
+
+def test_recovery_bench_prints_its_figures():
+    """The bench's real output, on one short start (its figures, not its timing)."""
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "eigenquad.cli", "bench", "recovery", "--starts",
+                          "2", "--duration", "1", "--airframes", "quad-x", "--controllers",
+                          "eigenaxis,single", "--workers", "1"], capture_output=True, text=True,
+                         timeout=600, check=True).stdout
+    for controller in ("eigenaxis", "single"):
+        assert f"quad-x   {controller:9s} upright by 1.0 s" in out
+    for key in ("upright", "loss", "back"):
+        assert out.count(f" {key} ") == 2, out
+    assert "(seed " in out
