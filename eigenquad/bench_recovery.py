@@ -101,7 +101,8 @@ def summarize(rows: list[dict], key: str) -> str:
     finite = np.where(np.isnan(values), np.inf, values)
     worst = int(np.argmax(finite))
     med, p95 = (np.percentile(finite, q, method="higher") for q in (50, 95))
-    return f"{med:6.2f} {p95:6.2f} {finite[worst]:6.2f} (seed {rows[worst]['seed']})"
+    cells = [f"{v:6.2f}" if math.isfinite(v) else " never" for v in (med, p95, finite[worst])]
+    return f"{' '.join(cells)} (seed {rows[worst]['seed']})"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -128,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     with Pool(args.workers, initializer=_nice) as pool:
         results = pool.map(_job, jobs, chunksize=4)
     print(f"{args.starts} starts per airframe, {args.duration:g} s each: upright/back in s, "
-          f"loss in m; median p95 worst (seed of the worst; nan counted as worst)")
+          f"loss in m; median p95 worst (seed of the worst; never: not within the flight)")
     for name in names:
         for c in controllers:
             rows = [r for n, cc, r in results if n == name and cc == c]

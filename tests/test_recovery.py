@@ -202,6 +202,7 @@ def test_recovery_bench_prints_its_figures():
                          timeout=600, check=True).stdout
     for controller in ("eigenaxis", "single"):
         assert f"quad-x   {controller:9s} upright by 1.0 s" in out
+    lines = out.splitlines()
     for key in ("upright", "loss", "back"):
-        assert out.count(f" {key} ") == 2, out
+        assert sum(line.split()[:1] == [key] for line in lines) == 2, out
     assert "(seed " in out
