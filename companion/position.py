@@ -7,6 +7,12 @@ horizontal part by the tilt limit (``|a_h| ≤ (g − a_z) tan(max_tilt)``) and 
 vertical part to what the rotors can push and what gravity can pull. Large position errors are
 clipped first, which bounds the speed of a long move instead of tilting to the limit and
 overshooting.
+
+A vehicle sinking faster than a landing (an upset, a flip, or the end of a long commanded descent:
+over ``arrest_speed``) may use more of the rotors' thrust margin to stop: the upward limit ramps
+from ``max_up_accel`` to the ``arrest_accel`` the controller gives (a share of ``T_max/m − g``)
+over ``arrest_span`` of extra sink rate, so the limit never jumps.  A fall at 10 m/s stopped at
+7.8 m/s² (heavy-x's whole margin) instead of 4 m/s² ends 6 m higher.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ class PositionLimits:
     integral_limit: float = 1.0  # m s
     integral_window: float = 0.3  # m: integrate only inside this error (no windup on moves) ...
     integral_speed: float = 0.2  # m/s: ... and while slower than this (the trim is learnt at rest)
+    arrest_speed: float = 1.0  # m/s down: sinking faster than a landing (0.7 m/s) ...
+    arrest_span: float = 1.0  # m/s ... ramps the upward limit to the arrest acceleration over this
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:
@@ -61,8 +69,10 @@ def _lqr(limits: PositionLimits) -> list[float]:
 class PositionController:
     """Desired NED acceleration from position and velocity estimates."""
 
-    def __init__(self, dt: float, gravity: float, limits: PositionLimits = PositionLimits()):
+    def __init__(self, dt: float, gravity: float, limits: PositionLimits = PositionLimits(),
+                 arrest_accel: float = 0.0):
         self.dt, self.gravity, self.limits = dt, gravity, limits
+        self.arrest_accel = max(arrest_accel, limits.max_up_accel)  # m/s², upward
         self.gains = design_position(limits)
         self.integral = [0.0, 0.0, 0.0]
 
@@ -83,7 +93,9 @@ class PositionController:
                 self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
             accel.append(-kp * e - kv * (velocity[i] - target_velocity[i])
                          - ki * self.integral[i])
-        az = min(max(accel[2], -lim.max_up_accel), lim.max_down_accel)
+        falling = min(max((velocity[2] - lim.arrest_speed) / lim.arrest_span, 0.0), 1.0)
+        up = lim.max_up_accel + (self.arrest_accel - lim.max_up_accel) * falling
+        az = min(max(accel[2], -up), lim.max_down_accel)
         horizontal = math.hypot(accel[0], accel[1])
         cap = min(lim.max_horizontal_accel, (self.gravity - az) * math.tan(lim.max_tilt))
         if horizontal > cap:
