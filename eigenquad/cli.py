@@ -106,7 +106,37 @@ def _run_bench(args) -> int:
     return module.main(args.rest)
 
 
-_PARSERS = [_sim_parser, _bench_parser]
+def _campaign_parser(sub) -> None:
+    p = sub.add_parser("campaign", help="Monte Carlo campaign on Dask (a LocalCluster or a "
+                                        "scheduler)",
+                       description="Fly a campaign of sampled flights on Dask distributed into a "
+                                   "Parquet dataset DIR/flights/ (resumes where it stopped), "
+                                   "then report pass rate, worst cases and plots.")
+    p.add_argument("spec", metavar="SPEC", help="campaign spec: shipped NAME (tumble, smoke) "
+                                                "or PATH.toml")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--workers", type=int, metavar="N",
+                       help="LocalCluster worker processes, 1 thread each (default 2)")
+    where.add_argument("--scheduler", metavar="tcp://HOST:PORT",
+                       help="use this running Dask cluster instead")
+    p.add_argument("--out", metavar="DIR", help="campaign directory (default campaign-NAME)")
+    p.add_argument("--flights", type=int, metavar="N", help="number of flights (the spec's)")
+    p.add_argument("--airframe", metavar="NAME|PATH", help="base airframe (the spec's)")
+    p.add_argument("--seed", type=int, metavar="BASE", help="base seed (the spec's)")
+    p.add_argument("--controller", metavar="eigenaxis,euler",
+                   help="controllers, comma-separated: each flight flown with each")
+    p.add_argument("--fresh", action="store_true", help="discard DIR's results and start over")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.set_defaults(func=_run_campaign)
+
+
+def _run_campaign(args) -> int:
+    from eigenquad.campaign_run import command
+
+    return command(args)
+
+
+_PARSERS = [_sim_parser, _bench_parser, _campaign_parser]
 
 
 def register(parser_function) -> None:
