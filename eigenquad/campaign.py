@@ -461,7 +461,7 @@ def fly_flight(scenario: Scenario, airframe: Airframe, controller: str, seed: in
 
 
 def _criteria_metrics(flight, c: Criteria) -> dict:
-    from eigenquad.metrics import _angles, _tilt, _stays_within
+    from eigenquad.metrics import _angles, _stays_within, _tilt
 
     sc, d = flight.scenario, flight.data
     t, pos, att = d["time"], d["position"], d["attitude"]

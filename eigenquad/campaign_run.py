@@ -291,8 +291,9 @@ def command(args) -> int:
         if cluster is not None:
             cluster.close()
     if result.interrupted:
-        print(f"eigenquad campaign: interrupted: {result.batches_done_before + result.batches_written}"
-              f" of {result.batches_total} batches written in {out}; run again to resume",
+        written = result.batches_done_before + result.batches_written
+        print(f"eigenquad campaign: interrupted: {written} of {result.batches_total} batches "
+              f"written in {out}; run again to resume",
               file=sys.stderr)
         return 130
     return _report(spec, out, result, args.json)
