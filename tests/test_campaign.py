@@ -258,11 +258,15 @@ def test_stopped_campaign_resumes_and_its_worst_flight_replays(tmp_path):
                          capture_output=True, text=True, timeout=WAIT,
                          env=dict(os.environ, PYTHONPATH=str(ROOT)))
     header, line = sim.stdout.strip().splitlines()[:2]
-    table = dict(zip(header.replace(" m", "_m").replace(" s", "_s").replace(" deg", "_deg")
-                     .split(), line.split()))
-    assert table["pos_rms_m"] == f"{row['position_rms']:.3f}"
-    assert table["final_pos_m"] == f"{row['final_position_error']:.3f}"
-    assert table["alt_loss_m"] == f"{row['altitude_loss']:.2f}"
+
+    def cell(label):  # the table is right-aligned: a value ends where its label ends
+        end = header.index(label) + len(label)
+        return line[:end].split()[-1]
+
+    assert cell("pos rms m") == f"{row['position_rms']:.3f}"
+    assert cell("final pos m") == f"{row['final_position_error']:.3f}"
+    assert cell("final att deg") == f"{row['final_attitude_error']:.2f}"
+    assert cell("alt loss m") == f"{row['altitude_loss']:.2f}"
 
 
 def test_a_changed_spec_refuses_and_fresh_starts_over(tmp_path):
