@@ -92,9 +92,10 @@ def _run_sim(args) -> int:
 
 
 def _bench_parser(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks (control, fixes, sitl)",
+    p = sub.add_parser("bench", help="benchmarks (control, fixes, sitl, campaign)",
                        description="Run a benchmark and print its figures.")
-    p.add_argument("which", choices=("control", "fixes", "sitl"), help="which benchmark")
+    p.add_argument("which", choices=("control", "fixes", "sitl", "campaign"),
+                   help="which benchmark")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark")
     p.set_defaults(func=_run_bench)
 
