@@ -32,6 +32,7 @@ from eigenquad import quaternion
 from eigenquad.config import ConfigError, Table, read_toml, resolve
 from eigenquad.scenario import Scenario, load_scenario
 from mixer.airframe import Airframe, load_airframe
+from sitl_plant.plant import CRASH_SPEED
 
 CONTROLLERS = ("eigenaxis", "euler")
 # Scalar parameters: what each scales or sets in the airframe.
@@ -417,7 +418,7 @@ def realize_airframe(airframe: Airframe, values: dict) -> Airframe:
 
 METRICS = ("altitude_loss", "settle_time", "level_time", "position_rms", "final_position_error",
            "final_attitude_error", "path_ratio", "attitude_error_after", "attitude_time",
-           "position_error_after", "clearance")
+           "position_error_after", "clearance", "impact_speed")
 
 
 def fly_flight(scenario: Scenario, airframe: Airframe, controller: str, seed: int,
@@ -474,17 +475,23 @@ def _criteria_metrics(flight, c: Criteria) -> dict:
     height = sc.ground - pos[:, 2]
     airborne = np.nonzero(height > 0.05)[0]  # a ground start counts from its lift-off
     clearance = float(height[airborne[0]:].min()) if len(airborne) else 0.0
+    impact = math.nan
+    if len(airborne):
+        contact = np.nonzero(height[airborne[0]:] <= 0.0)[0]
+        if len(contact):  # the step before the plant rests the body: its sink rate
+            impact = float(d["velocity"][airborne[0] + contact[0] - 1, 2])
     return {"attitude_error_after": math.degrees(float(ang[after].max())),
             "attitude_time": _stays_within(t, ang, math.radians(c.attitude_deg), 0.0),
             "position_error_after": float(perr[pafter].max()) if pafter.any() else math.nan,
-            "clearance": clearance}
+            "clearance": clearance, "impact_speed": impact}
 
 
 def judge(metrics: dict, c: Criteria) -> dict:
     """Pass or fail, the first failing criterion and its margin.
 
     Margins are relative, so that criteria of different units rank together: ground
-    ``clearance / 1 m`` (a contact gives ≤ 0, a crash -1), attitude
+    ``clearance / 1 m`` (at most 1) in the air, ``-impact speed / CRASH_SPEED`` after a contact
+    (-1 and below: a crash, the harder the lower), attitude
     ``(attitude_deg - error after attitude_by) / attitude_deg``, position likewise.  A failed
     flight's margin is that of its first failing criterion in :data:`CRITERIA` order (the most
     severe); a passed flight's is its least margin.
@@ -492,15 +499,19 @@ def judge(metrics: dict, c: Criteria) -> dict:
     Parameters
     ----------
     metrics : dict
-        At least ``clearance``, ``crashed``, ``attitude_error_after``, ``position_error_after``.
+        At least ``clearance``, ``impact_speed``, ``crashed``, ``attitude_error_after``,
+        ``position_error_after``.
     c : Criteria
         The pass criteria.
     """
     margins = {"ground": math.inf, "attitude": (c.attitude_deg - metrics["attitude_error_after"])
                / c.attitude_deg, "position": math.inf}
     if not c.ground_contact:
-        # A touch rests the body on the ground: the clearance is then exactly 0, and fails.
-        margins["ground"] = -1.0 if metrics["crashed"] else min(metrics["clearance"], 1.0)
+        impact = metrics["impact_speed"]
+        if metrics["crashed"] or math.isfinite(impact):  # -1 and below: a crash
+            margins["ground"] = -max(impact, 0.0) / CRASH_SPEED if math.isfinite(impact) else -1.0
+        else:
+            margins["ground"] = min(metrics["clearance"], 1.0)
     if math.isfinite(c.position_m):
         err = metrics["position_error_after"]
         margins["position"] = (c.position_m - err) / c.position_m if math.isfinite(err) else -1.0

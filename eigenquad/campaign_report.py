@@ -108,7 +108,8 @@ def _pairs(spec: CampaignSpec, rows: list[dict]) -> dict:
                else f"only_{b}" if rb["passed"] else "neither")
         counts[key] += 1
         ta, tb = ra["attitude_time"], rb["attitude_time"]
-        if math.isfinite(ta) and math.isfinite(tb):
+        in_air = ra["failed"] != "ground" and rb["failed"] != "ground"  # resting is level too
+        if in_air and math.isfinite(ta) and math.isfinite(tb):
             recovered += 1
             faster += ta < tb
             diffs.append(tb - ta)

@@ -12,6 +12,7 @@ digest: a campaign started again in DIR with another spec refuses, unless ``--fr
 from __future__ import annotations
 
 import json
+import math
 import os
 import shutil
 import sys
@@ -325,11 +326,18 @@ def _report(spec, out: Path, result: RunResult, as_json: bool) -> int:
     summary["plots"] = [str(p) for p in report.plot(spec, out, rows)] if rows else []
     summary["dataset"] = str(out / FLIGHTS)
     if as_json:
-        print(json.dumps(summary, allow_nan=False, default=_finite))
+        print(json.dumps(_finite(summary), allow_nan=False))
     else:
         print(report.format_report(summary))
     return 0
 
 
 def _finite(value):
-    return None
+    """JSON has no nan or inf: they become null."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite(v) for v in value]
+    return value

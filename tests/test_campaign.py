@@ -7,6 +7,7 @@ Kept small (2 cores shared): flights of 1-2 s, a few dozen in all.
 from __future__ import annotations
 
 import json
+import math
 import os
 import queue
 import shutil
@@ -133,13 +134,14 @@ def test_realized_flight_files_load_back_to_the_same_dataclasses(tmp_path):
 def test_judge_ranks_the_first_failing_criterion():
     c = campaign.Criteria(10.0, 2.0, 1.0, 5.0, False)
     ok = {"clearance": 30.0, "crashed": False, "attitude_error_after": 5.0,
-          "position_error_after": 0.5}
+          "position_error_after": 0.5, "impact_speed": math.nan}
     assert campaign.judge(ok, c) == {"passed": True, "failed": "", "margin": 0.5}
     late = dict(ok, attitude_error_after=15.0, position_error_after=3.0)
     assert campaign.judge(late, c) == {"passed": False, "failed": "attitude", "margin": -0.5}
-    touched = dict(late, clearance=0.0)
-    assert campaign.judge(touched, c)["failed"] == "ground"
-    assert campaign.judge(dict(late, crashed=True), c)["margin"] == -1.0
+    touched = dict(late, clearance=0.0, impact_speed=0.5)  # a soft touch fails, a crash is worse
+    assert campaign.judge(touched, c) == {"passed": False, "failed": "ground", "margin": -0.25}
+    crash = campaign.judge(dict(touched, crashed=True, impact_speed=6.0), c)
+    assert crash["margin"] == -3.0 and crash["failed"] == "ground"
 
 
 # -- bad specs ------------------------------------------------------------------------------------
