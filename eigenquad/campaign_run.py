@@ -15,6 +15,7 @@ import json
 import math
 import os
 import shutil
+import signal
 import sys
 import time
 from dataclasses import dataclass
@@ -229,8 +230,14 @@ def local_cluster(workers: int):
     from distributed import Client, LocalCluster
 
     dashboard = ":0" if _has_bokeh() else None
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=dashboard, silence_logs=logging.ERROR)
+    # A Ctrl-C on a terminal reaches the whole process group: the workers start with SIGINT
+    # ignored (inherited, and Python then keeps it so), the client alone stops and closes them.
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=dashboard, silence_logs=logging.ERROR)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     return cluster, Client(cluster)
 
 
