@@ -10,6 +10,7 @@ import json
 import math
 import os
 import queue
+import re
 import shutil
 import signal
 import subprocess
@@ -353,3 +354,28 @@ def test_campaign_on_a_separately_started_scheduler_and_worker(tmp_path):
                 p.wait(timeout=60)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+def test_bench_campaign_prints_its_figures():
+    run = eigenquad("bench", "campaign", "--campaign", "smoke", "--flights", "2", "--batch", "1",
+                    "--sample", "1", "--workers", "1")
+    assert run.returncode == 0, run.stderr
+    out = run.stdout
+    assert "per-flight loop, in process" in out and "baseline:" in out
+    assert "LocalCluster, 1 worker" in out and "2 flights" in out
+    figures = [float(m) for m in re.findall(r"flights/min, +([0-9.]+) vehicle-steps/s", out)]
+    assert len(figures) == 2 and all(f > 0 for f in figures)  # in process, and on 1 worker
+    bad = eigenquad("bench", "campaign", "--workers", "0")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_campaign_help_names_every_option():
+    run = eigenquad("campaign", "--help")
+    assert run.returncode == 0
+    for option in ("--workers", "--scheduler", "--out", "--flights", "--airframe", "--seed",
+                   "--controller", "--fresh", "--json"):
+        assert option in run.stdout
+    both = eigenquad("campaign", "smoke", "--workers", "1", "--scheduler", "tcp://127.0.0.1:1")
+    assert both.returncode == 2 and "not allowed with" in both.stderr
+    bad = eigenquad("campaign", "smoke", "--controller", "eigenaxis,pid")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
