@@ -166,6 +166,10 @@ def load_campaign(name_or_path: str, *, flights: int | None = None, airframe: st
     base_airframe = _load_named(top, "airframe", airframe_name, load_airframe, path)
     if top.has("duration"):
         scenario = replace(scenario, duration=top.number("duration", positive=True))
+        late = [sp.t for sp in scenario.setpoints if sp.t > scenario.duration]
+        if late:
+            raise top.error("duration", f"{scenario.duration:g} s ends before the scenario's "
+                                        f"set-point at {late[0]:g} s")
     n = top.integer("flights", minimum=1)
     n = flights if flights is not None else n
     base_seed = top.integer("seed", 0, minimum=0)

@@ -156,6 +156,7 @@ def test_judge_ranks_the_first_failing_criterion():
     ("mass_scale = {normal", "mass_scale = {normall", ("vary.mass_scale", "give one of")),
     ('scenario = "upset"', 'scenario = "no-such"', ("scenario", "no such scenario")),
     ("attitude_by = 1.5", "attitude_by = 5.0", ("pass.attitude_by", "after the end")),
+    ('scenario = "upset"', 'scenario = "mission"', ("duration", "set-point at 5 s")),
     ("thrust_coefficient_scale = {uniform = [0.95, 1.05]}",
      "thrust_coefficient_scale = {uniform = [0.4, 1.05]}", ("vary", "cannot lift")),
 ])
