@@ -64,7 +64,8 @@ def summarize(spec: CampaignSpec, rows: list[dict], worst: int = 5) -> dict:
     worst : int
         How many worst failures to list.
     """
-    out: dict = {"campaign": spec.name, "flights": len(rows)}
+    out: dict = {"campaign": spec.name, "flights": len(rows),  # one per flight and controller
+                 "sampled_flights": len({r["index"] for r in rows})}
     passed = sum(r["passed"] for r in rows)
     out.update(passed=passed, failed=len(rows) - passed,
                pass_rate=passed / len(rows) if rows else math.nan)
@@ -87,6 +88,7 @@ def summarize(spec: CampaignSpec, rows: list[dict], worst: int = 5) -> dict:
     out["worst"] = [{"rank": k + 1, "index": r["index"], "seed": r["seed"],
                      "controller": r["controller"], "failed": r["failed"],
                      "margin": r["margin"]} for k, r in enumerate(failures[:worst])]
+    out["worst_seeds"] = [w["seed"] for w in out["worst"]]
     return out
 
 

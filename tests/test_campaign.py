@@ -97,6 +97,9 @@ def test_a_flight_depends_on_base_seed_and_index_alone():
     a, b = campaign.sample_flight(small, 2), campaign.sample_flight(large, 2)
     assert a.params == b.params and a.seed == b.seed == 2
     assert a.scenario == b.scenario and a.airframe == b.airframe
+    heavy = campaign.load_campaign("smoke", flights=3, airframe="heavy-x")
+    assert heavy.airframe.name != small.airframe.name and heavy.digest != small.digest
+    assert campaign.sample_flight(heavy, 2).params == a.params  # the same draws, another frame
     other = campaign.sample_flight(campaign.load_campaign("smoke", seed=7), 2)
     assert other.params["mass_scale"] != a.params["mass_scale"] and other.seed == 9
     # Within the spec's ranges, and applied to the airframe.
@@ -248,6 +251,7 @@ def test_stopped_campaign_resumes_and_its_worst_flight_replays(tmp_path):
     assert all((out / n).stat().st_size > 10000 for n in ("histograms.png", "failures.png"))
     # The worst flight, replayed from its two files, flies to the very same metrics.
     worst = summary["worst"][0]
+    assert summary["worst_seeds"][0] == worst["seed"]
     assert worst["seed"] == worst["index"] and not next(
         r for r in rows if r["index"] == worst["index"])["passed"]
     row = next(r for r in rows if r["index"] == worst["index"])
@@ -292,6 +296,7 @@ def test_a_changed_spec_refuses_and_fresh_starts_over(tmp_path):
     assert fresh.returncode == 0, fresh.stderr
     summary = json.loads(fresh.stdout)
     assert summary["resumed_batches"] == 0 and summary["flights"] == 4
+    assert summary["sampled_flights"] == 2
     assert summary["pairs"]["pairs"] == 2
     rows = rows_of(out)
     assert_exactly_once(rows, 2, ("eigenaxis", "euler"))
