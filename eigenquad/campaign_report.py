@@ -171,7 +171,8 @@ def plot(spec: CampaignSpec, out: Path, rows: list[dict]) -> list[Path]:
     import matplotlib.pyplot as plt
     import numpy as np
 
-    cols = [c for c in param_columns(spec) if c not in ("qw0", "qx0", "qy0", "qz0")]
+    cols = [c for c in param_columns(spec) if c not in ("qw0", "qx0", "qy0", "qz0")
+            and len({r[c] for r in rows}) > 1]  # fixed ones say nothing
     n = len(cols)
     ncol = min(4, n)
     nrow = -(-n // ncol)

@@ -385,3 +385,24 @@ def test_campaign_help_names_every_option():
     assert both.returncode == 2 and "not allowed with" in both.stderr
     bad = eigenquad("campaign", "smoke", "--controller", "eigenaxis,pid")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_a_known_failure_region_shows_in_the_results(tmp_path):
+    """The overload campaign loads the frame up to 1.8 times its mass (thrust-to-weight 1.9 down
+    to 1.07): heavy frames cannot right themselves in time, light ones can."""
+    out = tmp_path / "out"
+    run = eigenquad("campaign", "overload", "--flights", "12", "--out", str(out), "--workers",
+                    "1", "--json")
+    assert run.returncode == 0, run.stderr
+    rows = rows_of(out)
+    assert_exactly_once(rows, 12)
+    heavy = [r for r in rows if r["mass_scale"] > 1.4]
+    light = [r for r in rows if r["mass_scale"] < 1.35]
+    assert heavy and light
+    assert not any(r["passed"] for r in heavy)
+    assert any(r["passed"] for r in light)
+    mean = lambda rs: sum(r["margin"] for r in rs) / len(rs)  # noqa: E731
+    assert mean(heavy) < mean(light) - 1.0
+    summary = json.loads(run.stdout)
+    assert summary["failed"] == sum(not r["passed"] for r in rows)
+    assert set(summary["worst_seeds"][:2]) <= {r["seed"] for r in heavy}  # the worst are heavy
