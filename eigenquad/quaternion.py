@@ -129,6 +129,12 @@ def as_euler(q: Quat) -> Vec3:
     return (roll, pitch, yaw)
 
 
+def body_z(q: Quat) -> Vec3:
+    """Body +z in NED: the third column of the rotation matrix, ``rotate(q, (0, 0, 1))``."""
+    w, x, y, z = q
+    return (2.0 * (x * z + w * y), 2.0 * (y * z - w * x), 1.0 - 2.0 * (x * x + y * y))
+
+
 def body_rates_from_euler_rates(roll: float, pitch: float, euler_rates: Vec3) -> Vec3:
     """Body rates ``ω = W(φ, θ) [φ̇, θ̇, ψ̇]`` from ZYX Euler-angle rates (rad/s), at roll φ, pitch θ.
 
