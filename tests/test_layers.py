@@ -50,6 +50,12 @@ LAYERS = {
     "eigenquad.bench_sitl": 3,
     "eigenquad.startup_bound": 3,
     "eigenquad.transport_bound": 3,
+    "eigenquad.bench_recovery": 3,
+    "eigenquad.bench_campaign": 3,
+    "eigenquad.campaign": 3,
+    "eigenquad.campaign_run": 3,
+    "eigenquad.campaign_report": 3,
+    "eigenquad.describe": 3,
 }
 # Packages of layer 2 that must not reach each other, directly or through anything.
 PROCESSES = ("companion", "sitl_plant")
