@@ -48,6 +48,7 @@ __all__ = [
     "decode_hil_sensor",
     "decode_hil_state_quaternion",
     "geodetic_to_ned",
+    "geodetic_to_ned_array",
     "heartbeat",
     "highres_imu",
     "hil_actuator_controls",
@@ -521,6 +522,31 @@ def geodetic_to_ned(
     n = math.radians(lat_deg - home_lat_deg) * EARTH_RADIUS
     e = math.radians(lon_deg - home_lon_deg) * EARTH_RADIUS * math.cos(math.radians(home_lat_deg))
     return n, e, home_alt_m - alt_m
+
+
+def geodetic_to_ned_array(lat_deg, lon_deg, alt_m, home_lat_deg, home_lon_deg, home_alt_m):
+    """:func:`geodetic_to_ned` for numpy arrays (a whole log's fixes at once).
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : numpy.ndarray
+        Fixes, degrees.
+    alt_m : numpy.ndarray
+        Altitudes up, m (MSL, or above home with ``home_alt_m = 0``).
+    home_lat_deg, home_lon_deg, home_alt_m : float
+        The origin.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        North, east, down offsets from home, m.
+    """
+    import numpy as np
+
+    n = np.radians(np.asarray(lat_deg, float) - home_lat_deg) * EARTH_RADIUS
+    e = np.radians(np.asarray(lon_deg, float) - home_lon_deg) * EARTH_RADIUS * \
+        math.cos(math.radians(home_lat_deg))
+    return n, e, home_alt_m - np.asarray(alt_m, float)
 
 
 _ISA_P0 = 1013.25  # hPa

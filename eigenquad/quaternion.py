@@ -159,3 +159,75 @@ def from_two_vectors(u: Vec3, v: Vec3) -> Quat:
         return normalize((0.0, ax[0], ax[1], ax[2]))
     cx, cy, cz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
     return normalize((1.0 + d, cx, cy, cz))
+
+
+# Vectorized forms for whole logs (numpy arrays, one row per sample): the same formulas as
+# from_euler / as_euler above, so that a log's quaternions and a tick's agree to rounding.
+
+
+def from_euler_array(roll, pitch, yaw):
+    """ZYX Euler angles (rad, arrays of shape (N,)) to quaternions ``(N, 4)`` scalar first.
+
+    Parameters
+    ----------
+    roll, pitch, yaw : array_like
+        Angles in rad, shape (N,).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N, 4)`` float64, rows ``(w, x, y, z)``: the same as :func:`from_euler` per row.
+    """
+    import numpy as np
+
+    cr, sr = np.cos(0.5 * np.asarray(roll, float)), np.sin(0.5 * np.asarray(roll, float))
+    cp, sp = np.cos(0.5 * np.asarray(pitch, float)), np.sin(0.5 * np.asarray(pitch, float))
+    cy, sy = np.cos(0.5 * np.asarray(yaw, float)), np.sin(0.5 * np.asarray(yaw, float))
+    return np.stack((cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy), axis=-1)
+
+
+def as_euler_array(q):
+    """Quaternions ``(N, 4)`` scalar first to ZYX Euler angles ``(N, 3)`` (roll, pitch, yaw), rad.
+
+    Parameters
+    ----------
+    q : array_like
+        ``(N, 4)`` rows ``(w, x, y, z)``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N, 3)`` float64: the same as :func:`as_euler` per row.
+    """
+    import numpy as np
+
+    q = np.asarray(q, float)
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    roll = np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2.0 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return np.stack((roll, pitch, yaw), axis=-1)
+
+
+def normalize_array(q):
+    """Rows of ``q`` (N, 4) scaled to unit norm; the identity for a zero or non-finite row.
+
+    Parameters
+    ----------
+    q : array_like
+        ``(N, 4)`` quaternions, scalar first.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(N, 4)`` float64 unit quaternions.
+    """
+    import numpy as np
+
+    q = np.asarray(q, float)
+    n = np.linalg.norm(q, axis=1)
+    bad = ~(np.isfinite(n) & (n > 0.0))
+    out = q / np.where(bad, 1.0, n)[:, None]
+    out[bad] = IDENTITY
+    return out

@@ -131,11 +131,16 @@ class Frames:
         return self.data[s:s + int(self.size[i])].tobytes()
 
 
-def _crc_step(crc: np.ndarray, byte: np.ndarray) -> np.ndarray:
-    """One byte of the X.25 / MCRF4XX CRC (pymavlink's x25crc.accumulate), vectorized (uint32)."""
+def _crc_step(crc, byte):
+    """One byte of the X.25 / MCRF4XX CRC (pymavlink's x25crc.accumulate); ints or uint32 arrays."""
     tmp = (byte ^ (crc & 0xFF)) & 0xFF
     tmp = (tmp ^ (tmp << 4)) & 0xFF
     return ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
+
+
+# The step above depends on (crc ^ byte) & 0xFF alone, then on crc >> 8: one table lookup a byte.
+_CRC_TABLE = _crc_step(np.zeros(256, dtype=np.uint32), np.arange(256, dtype=np.uint32)).astype(
+    np.uint16)
 
 
 def _crc(data: np.ndarray, first: np.ndarray, count: np.ndarray, extra: np.ndarray) -> np.ndarray:
@@ -144,16 +149,17 @@ def _crc(data: np.ndarray, first: np.ndarray, count: np.ndarray, extra: np.ndarr
         return np.zeros(0, dtype=np.uint32)
     order = np.argsort(-count, kind="stable")
     first_s, count_s = first[order], count[order]
-    crc = np.full(len(first), 0xFFFF, dtype=np.uint32)
+    crc = np.full(len(first), 0xFFFF, dtype=np.uint16)
     # count_s is descending: the frames still running at byte k are the first alive[k] entries
     alive = np.searchsorted(-count_s, -np.arange(int(count_s[0])), side="left")
-    data32 = data.astype(np.uint32)
+    data16 = data.astype(np.uint16)
     for k, n_k in enumerate(alive.tolist()):
-        crc[:n_k] = _crc_step(crc[:n_k], data32[first_s[:n_k] + k])
-    crc = _crc_step(crc, extra[order].astype(np.uint32))
+        c = crc[:n_k]
+        crc[:n_k] = (c >> 8) ^ _CRC_TABLE[(c ^ data16[first_s[:n_k] + k]) & 0xFF]
+    crc = (crc >> 8) ^ _CRC_TABLE[(crc ^ extra[order].astype(np.uint16)) & 0xFF]
     out = np.empty_like(crc)
     out[order] = crc
-    return out
+    return out.astype(np.uint32)
 
 
 def _candidates(data: np.ndarray):
@@ -214,20 +220,23 @@ def frame_file(data: bytes | np.ndarray) -> Frames:
 
 def _non_overlapping(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Mask of the records kept left to right when each must start at or after the last end."""
-    if len(lo) == 0:
-        return np.zeros(0, dtype=bool)
-    prev_end = np.concatenate(([lo[0]], np.maximum.accumulate(hi)[:-1]))
-    keep = lo >= prev_end
-    keep[0] = True
-    if keep.all():
+    keep = np.ones(len(lo), dtype=bool)
+    if len(lo) < 2:
         return keep
-    # Rare (a CRC match inside damage): settle the conflicts greedily, one pass in Python.
-    keep[:] = False
+    # Drop records overlapping a kept earlier one, until nothing changes: each round settles one
+    # level of a chain of overlaps, and false CRC matches (1 in 65536) make chains short.
+    for _ in range(16):
+        ends = np.where(keep, hi, -1)
+        prev_end = np.concatenate(([-1], np.maximum.accumulate(ends)[:-1]))
+        new = lo >= prev_end
+        if np.array_equal(new, keep):
+            return keep
+        keep = new
+    keep[:] = False  # a long chain: settle it greedily in Python
     end = -1
     for i in range(len(lo)):
         if lo[i] >= end:
-            keep[i] = True
-            end = hi[i]
+            keep[i], end = True, hi[i]
     return keep
 
 
@@ -271,7 +280,10 @@ def _account_gaps(f: Frames, data, start, size, v2, msgid, fits) -> None:
     covered_start = np.concatenate((lo, [n]))
     # duplicates dropped above are covered too: their bytes were read, not skipped
     gaps = np.flatnonzero(covered_start > covered_end)
-    cand_pos = {int(s): i for i, s in enumerate(start)}
+    def candidate_at(pos):
+        i = int(np.searchsorted(start, pos))
+        return i if i < len(start) and start[i] == pos else None
+
     for g in gaps:
         a, b = int(covered_end[g]), int(covered_start[g])
         if _covered_by_duplicate(f, a, b):
@@ -279,8 +291,8 @@ def _account_gaps(f: Frames, data, start, size, v2, msgid, fits) -> None:
         f.skips.append((a, b - a))
         f.skipped_bytes += b - a
         pos = a + STAMP
-        while pos in cand_pos:  # records that look like frames: bad packets, or the cut last one
-            i = cand_pos[pos]
+        # records that look like frames: bad packets, or the cut last one
+        while (i := candidate_at(pos)) is not None:
             if not fits[i]:
                 f.truncated = (pos, int(msgid[i]), n - pos, int(size[i]))
                 break

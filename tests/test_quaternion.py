@@ -187,3 +187,16 @@ def test_angle_between_and_from_two_vectors():
         assert abs(quat.angle_between(quat.IDENTITY, q) - angle) < 1e-7
     q = quat.from_two_vectors((0.0, 0.0, 1.0), (0.0, 0.0, -2.0))
     assert np.allclose(quat.rotate(q, (0.0, 0.0, 1.0)), (0.0, 0.0, -1.0), atol=1e-15)
+
+
+def test_vectorized_euler_forms_agree_with_the_scalar_ones_row_by_row():
+    qs = random_quats(200, seed=11)
+    eul = quat.as_euler_array(np.array(qs))
+    for q, e in zip(qs, eul, strict=True):
+        assert np.allclose(e, quat.as_euler(q), atol=1e-12)
+    back = quat.from_euler_array(eul[:, 0], eul[:, 1], eul[:, 2])
+    for q, b in zip(qs, back, strict=True):
+        assert np.allclose(b, quat.from_euler(*quat.as_euler(q)), atol=1e-12)
+        assert quat.angle_between(q, tuple(b)) < 1e-7  # round trip is the same attitude
+    n = quat.normalize_array(np.array([[2.0, 0, 0, 0], [0, 0, 0, 0], [np.nan, 1, 0, 0]]))
+    assert np.allclose(n, [[1, 0, 0, 0], [1, 0, 0, 0], [1, 0, 0, 0]])
