@@ -91,10 +91,36 @@ def _run_sim(args) -> int:
     return 1 if flight.crashed else 0
 
 
+def _replay_parser(sub) -> None:
+    p = sub.add_parser("replay", help="inspect, plot, export or re-broadcast a flight log",
+                       description="Read a MAVLink tlog, PX4 ULog or ArduPilot DataFlash log into "
+                                   "one time series and inspect, plot, export or stream it.")
+    p.add_argument("log", metavar="LOG", help=".tlog, .ulg or .bin file (recognized by content)")
+    p.add_argument("--mode", default="inspect", choices=("inspect", "stream"),
+                   help="inspect (default): what is in the log; stream: re-broadcast it")
+    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    p.add_argument("--plot", metavar="FILE.png", help="draw attitude, rates, position, motors")
+    p.add_argument("--export", metavar="FILE.npz|FILE.csv", help="write the unified time series")
+    p.add_argument("--from", dest="start", type=float, metavar="S",
+                   help="window start, s on the log's time axis (export, plot, stream)")
+    p.add_argument("--to", dest="end", type=float, metavar="S", help="window end, s")
+    p.add_argument("--connect", metavar="URL", help="stream: udpout:/udpin:/tcp:/tcpin:HOST:PORT")
+    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+                   help="stream: X times real time (default 1)")
+    p.set_defaults(func=_run_replay)
+
+
+def _run_replay(args) -> int:
+    from eigenquad.replay import run  # lazy: other subcommands do not pay for numpy framing
+
+    return run(args)
+
+
 def _bench_parser(sub) -> None:
-    p = sub.add_parser("bench", help="benchmarks (control, fixes, sitl)",
+    p = sub.add_parser("bench", help="benchmarks (control, fixes, sitl, replay)",
                        description="Run a benchmark and print its figures.")
-    p.add_argument("which", choices=("control", "fixes", "sitl"), help="which benchmark")
+    p.add_argument("which", choices=("control", "fixes", "sitl", "replay"),
+                   help="which benchmark")
     p.add_argument("rest", nargs=argparse.REMAINDER, help="options of the benchmark")
     p.set_defaults(func=_run_bench)
 
@@ -106,7 +132,7 @@ def _run_bench(args) -> int:
     return module.main(args.rest)
 
 
-_PARSERS = [_sim_parser, _bench_parser]
+_PARSERS = [_sim_parser, _replay_parser, _bench_parser]
 
 
 def register(parser_function) -> None:
