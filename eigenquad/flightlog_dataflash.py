@@ -39,7 +39,9 @@ class _Table:
 
     def __init__(self, reader, data: np.ndarray, name: str):
         self.fmt = reader.formats[reader.name_to_id[name]]
-        self.offsets = np.asarray(reader.offsets[reader.name_to_id[name]], dtype=np.int64)
+        offsets = np.asarray(reader.offsets[reader.name_to_id[name]], dtype=np.int64)
+        whole = offsets + self.fmt.len <= len(data)
+        self.offsets, self.cut = offsets[whole], offsets[~whole]  # cut: runs past the file end
         self.data = data
 
     def decode(self) -> dict:
@@ -94,6 +96,11 @@ def read_dataflash(path: str) -> FlightLog:
               if reader.counts[reader.name_to_id[n]] > 0}
     log.counts = {n: len(t.offsets) for n, t in sorted(tables.items()) if n not in ("FMT", "FMTU")}
     log.messages = sum(log.counts.values())
+    for name, table in tables.items():
+        if len(table.cut):
+            log.truncated = (f"last message cut off at byte {int(table.cut[0])}: {name}, "
+                             f"{len(data) - int(table.cut[0])} of {table.fmt.len} bytes")
+            log.damage.append(log.truncated)
     offs, boot = _all_times(tables, data)
     if len(boot) == 0:
         raise LogError(f"{path}: no timed message (TimeUS) in the DataFlash log")
