@@ -80,6 +80,8 @@ class Frames:
         ``(offset, msgid, have, need)`` when the last frame runs past the end of the file.
     duplicates : int
         Records that repeat the record before them byte for byte (a duplicated write), dropped.
+    dup_spans : tuple of numpy.ndarray or None
+        Byte spans ``(lo, hi)`` of the dropped duplicates.
     """
 
     data: np.ndarray
@@ -96,6 +98,7 @@ class Frames:
     skips: list = field(default_factory=list)
     truncated: tuple | None = None
     duplicates: int = 0
+    dup_spans: tuple | None = None  # (lo, hi) byte spans of the dropped duplicate records
 
     @property
     def bad_packets(self) -> int:
@@ -267,6 +270,7 @@ def _dedupe(f: Frames) -> None:
     keep = np.ones(len(f.start), dtype=bool)
     keep[dup] = False
     f.duplicates = len(dup)
+    f.dup_spans = (f.start[dup] - STAMP, f.start[dup] + f.size[dup])  # read, not skipped
     for name in ("start", "size", "version", "msgid", "sysid", "compid", "seq", "stamp_us"):
         setattr(f, name, getattr(f, name)[keep])
 
@@ -276,6 +280,10 @@ def _account_gaps(f: Frames, data, start, size, v2, msgid, fits) -> None:
     n = len(data)
     lo = f.start - STAMP
     hi = f.start + f.size
+    if f.dup_spans is not None:  # dropped duplicates were read too: their bytes are covered
+        order = np.argsort(np.concatenate((lo, f.dup_spans[0])), kind="stable")
+        lo = np.concatenate((lo, f.dup_spans[0]))[order]
+        hi = np.concatenate((hi, f.dup_spans[1]))[order]
     covered_end = np.concatenate(([0], hi))
     covered_start = np.concatenate((lo, [n]))
     # duplicates dropped above are covered too: their bytes were read, not skipped
@@ -286,8 +294,6 @@ def _account_gaps(f: Frames, data, start, size, v2, msgid, fits) -> None:
 
     for g in gaps:
         a, b = int(covered_end[g]), int(covered_start[g])
-        if _covered_by_duplicate(f, a, b):
-            continue
         f.skips.append((a, b - a))
         f.skipped_bytes += b - a
         pos = a + STAMP
@@ -300,38 +306,6 @@ def _account_gaps(f: Frames, data, start, size, v2, msgid, fits) -> None:
                 break
             f.bad_ids[int(msgid[i])] = f.bad_ids.get(int(msgid[i]), 0) + 1
             pos += int(size[i]) + STAMP
-
-
-def _covered_by_duplicate(f: Frames, a: int, b: int) -> bool:
-    """A gap that is exactly a duplicated record of the frame before it."""
-    if f.duplicates == 0:
-        return False
-    i = int(np.searchsorted(f.start, a, side="right")) - 1
-    if i < 0:
-        return False
-    span = b - a
-    return span == int(f.size[i]) + STAMP and \
-        data_equal(f.data, int(f.start[i]) - STAMP, a, span)
-
-
-def data_equal(data: np.ndarray, x: int, y: int, n: int) -> bool:
-    """Whether ``data[x:x+n]`` equals ``data[y:y+n]``.
-
-    Parameters
-    ----------
-    data : numpy.ndarray
-        Bytes.
-    x, y : int
-        Offsets.
-    n : int
-        Length.
-
-    Returns
-    -------
-    bool
-        True when both spans hold the same bytes.
-    """
-    return bool(np.array_equal(data[x:x + n], data[y:y + n]))
 
 
 def _dtype(cls) -> np.dtype:
