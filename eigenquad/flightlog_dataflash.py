@@ -4,8 +4,9 @@ pymavlink's DFReader indexes the file (its FMT definitions and the offset of eve
 type); the messages used here are then decoded in bulk with numpy dtypes built from DFReader's
 own struct formats and multipliers, not one Python object per message.  Sources, converted once:
 ATT (Roll/Pitch/Yaw, deg) -> attitude; RATE (R/P/Y, deg/s) -> rates; IMU (rad/s, m/s², first
-instance) -> imu; NKF1/XKF1 (PN..PD, VN..VD, core 0) -> position, velocity; RCOU (µs, MOT_PWM_MIN/MAX
-from PARM) -> motors; MODE -> mode; ARM, else EV 10/11 -> armed.  Time: TimeUS, the vehicle clock.
+instance) -> imu; NKF1/XKF1 (PN..PD, VN..VD, core 0) -> position, velocity; RCOU (µs,
+MOT_PWM_MIN/MAX from PARM) -> motors; MODE -> mode; ARM, else EV 10/11 -> armed.
+Time: TimeUS, the vehicle clock.
 """
 
 from __future__ import annotations

@@ -194,7 +194,6 @@ def _vehicle(log: FlightLog, frames: tf.Frames) -> None:
 
 def _boot_clock(log: FlightLog, reader: _Reader) -> None:
     """duration_s and clock resets from every time_boot_ms the vehicle sent (file order)."""
-    frames = reader.frames
     parts_i, parts_b = [], []
     for msgid in reader.present():
         cls = tf.message_class(msgid)

@@ -1,0 +1,82 @@
+"""``eigenquad replay --mode stream``: a pymavlink listener receives the shared ArduCopter SITL
+tlog's messages paced by the log's clock: the received span within 5% of the log's span at 1x (on
+a cut window, the whole log being 137 s) and of a tenth of it at 10x (the whole log)."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("MAVLINK20", "1")
+from pymavlink import mavutil  # noqa: E402
+
+SITL = Path("/work/shared/logs/sitl_arducopter_guided_takeoff_ahmadkhanfar.tlog")
+pytestmark = pytest.mark.skipif(not SITL.exists(), reason="shared logs not present")
+
+
+def log_window(start=None, end=None):
+    """(messages, span s) of the log between start and end s, as pymavlink reads the file."""
+    m = mavutil.mavlink_connection(str(SITL), dialect="ardupilotmega")
+    stamps = []
+    while (msg := m.recv_match()) is not None:
+        if msg.get_type() != "BAD_DATA":
+            stamps.append(msg._timestamp)
+    t = [s - stamps[0] for s in stamps]
+    inside = [x for x in t if (start is None or x >= start) and (end is None or x <= end)]
+    return len(inside), inside[-1] - inside[0]
+
+
+def listen_while_streaming(*options, timeout=120.0):
+    """Start a pymavlink listener, stream the log at it, return (received, span s, stdout)."""
+    listener = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="ardupilotmega")
+    listener.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+    port = listener.port.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "eigenquad.cli", "replay", str(SITL),
+                             "--mode", "stream", "--connect", f"udpout:127.0.0.1:{port}",
+                             *options], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    first = last = None
+    received, deadline, quiet_since = 0, time.monotonic() + timeout, None
+    try:
+        while time.monotonic() < deadline:
+            msg = listener.recv_match(blocking=True, timeout=0.5)
+            now = time.monotonic()
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                received += 1
+                first = first if first is not None else now
+                last = now
+                quiet_since = None
+                continue
+            if proc.poll() is not None:  # the streamer is done: drain, then stop
+                quiet_since = quiet_since or now
+                if now - quiet_since > 2.0:
+                    break
+        out, err = proc.communicate(timeout=30)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        listener.close()
+    assert proc.returncode == 0, err
+    return received, (last - first) if received else 0.0, out
+
+
+def test_stream_1x_on_a_window_keeps_the_logs_pace():
+    count, span = log_window(40.0, 52.0)
+    received, wall_span, out = listen_while_streaming("--from", "40", "--to", "52")
+    assert f"streamed {count} packets" in out
+    assert received >= 0.98 * count  # UDP on a loaded machine may drop a few, not more
+    assert abs(wall_span - span) <= 0.05 * span, (wall_span, span)
+
+
+def test_stream_10x_whole_log_takes_a_tenth():
+    count, span = log_window()
+    received, wall_span, out = listen_while_streaming("--speed", "10")
+    assert f"streamed {count} packets" in out
+    assert received >= 0.98 * count
+    assert abs(wall_span - span / 10) <= 0.05 * span / 10, (wall_span, span / 10)
