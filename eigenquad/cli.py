@@ -133,6 +133,7 @@ def _run_bench(args) -> int:
 
 
 _PARSERS = [_sim_parser, _replay_parser, _bench_parser]
+_BUILTIN = ("sim", "replay", "bench")  # subcommands defined here (skip importing the others)
 
 
 def register(parser_function) -> None:
@@ -168,7 +169,9 @@ def _load_networked() -> None:
 
 def main(argv: list[str] | None = None) -> int:
     """Run ``eigenquad``; the exit status (2 for a one-line user error)."""
-    _load_networked()
+    words = sys.argv[1:] if argv is None else argv
+    if not words or words[0] not in _BUILTIN:  # a built-in job needs none of the networked ones
+        _load_networked()
     args = build_parser().parse_args(argv)
     try:
         return args.func(args) or 0

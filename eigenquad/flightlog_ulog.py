@@ -97,7 +97,7 @@ def _clock(log, topics, t0):
 
 
 def _vehicle(topics, params) -> str:
-    from eigenquad import tlog_frames as tf
+    from pymavlink.dialects.v20 import minimal  # MAV_TYPE names; a full dialect costs 0.1 s
 
     status = topics.get("vehicle_status")
     mav_type = None
@@ -105,7 +105,7 @@ def _vehicle(topics, params) -> str:
         mav_type = int(np.bincount(status["system_type"]).argmax())
     if mav_type is None and "MAV_TYPE" in params:
         mav_type = int(params["MAV_TYPE"])
-    entry = tf.dialect.enums["MAV_TYPE"].get(mav_type) if mav_type is not None else None
+    entry = minimal.enums["MAV_TYPE"].get(mav_type) if mav_type is not None else None
     return entry.name[len("MAV_TYPE_"):].lower() if entry is not None else "unknown"
 
 
