@@ -50,6 +50,7 @@ __all__ = [
     "geodetic_to_ned",
     "geodetic_to_ned_array",
     "heartbeat",
+    "servo_output_raw",
     "highres_imu",
     "hil_actuator_controls",
     "hil_gps",
@@ -388,6 +389,15 @@ def highres_imu(
                        *_imu_fields(gyro, accel, mag, abs_pressure_hpa, pressure_alt_m,
                                     temperature_c),
                        ALL_SENSOR_FIELDS, 0)
+
+
+def servo_output_raw(time_s: float, outputs, pwm_min: float = 1000.0, pwm_max: float = 2000.0
+                     ) -> mavlink.MAVLink_servo_output_raw_message:
+    """SERVO_OUTPUT_RAW (36): motor outputs 0..1 (up to 8) as µs pulses between pwm_min and
+    pwm_max; ``time_s`` to time_usec."""
+    us = [int(round(pwm_min + min(max(u, 0.0), 1.0) * (pwm_max - pwm_min))) for u in outputs[:8]]
+    us += [0] * (8 - len(us))
+    return mavlink.MAVLink_servo_output_raw_message(_usec(time_s) & 0xFFFFFFFF, 0, *us)
 
 
 def heartbeat(

@@ -346,11 +346,16 @@ def stream(log: FlightLog, args) -> int:
     """
     if not args.connect:
         raise UsageError("stream needs --connect URL")
-    if log.frames is None:
-        print(f"eigenquad replay: {log.path}: stream needs MAVLink packets; a {log.format} log "
-              "has none to re-broadcast", file=sys.stderr)
-        return EXIT_NOTHING
-    pace = log.pace_t
+    if log.frames is not None:
+        pace, packet = log.pace_t, log.frames.raw
+    else:  # ULog / DataFlash: no packets in the file; send the unified series as MAVLink
+        pace, packets = synthesize(log)
+        if len(packets) == 0:
+            print(f"eigenquad replay: {log.path}: nothing to stream (no attitude, position, "
+                  "IMU or motor outputs)", file=sys.stderr)
+            return EXIT_NOTHING
+        packet = packets.__getitem__
+        log.pace_clock = "vehicle clock"
     sel = np.flatnonzero(_window(pace, args.start, args.end))
     if len(sel) == 0:
         print(f"eigenquad replay: {log.path}: no packet between --from and --to",
@@ -360,7 +365,7 @@ def stream(log: FlightLog, args) -> int:
 
     link = open_link(args.connect, peers="heartbeat", blocking_send=True, connect_tries=10,
                      report=lambda text: print(f"eigenquad replay: {text}", file=sys.stderr))
-    sent, wall = _send_paced(link, log, sel, pace, args.speed)
+    sent, wall = _send_paced(link, packet, sel, pace, args.speed)
     link.close()
     span = float(pace[sel[-1]] - pace[sel[0]])
     report = {"streamed": sent, "log_span_s": span, "wall_s": wall, "speed": args.speed,
@@ -373,9 +378,8 @@ def stream(log: FlightLog, args) -> int:
     return 0 if sent else EXIT_NOTHING
 
 
-def _send_paced(link, log: FlightLog, sel, pace, speed):
-    """Send frames ``sel`` when their time comes; (packets sent, wall seconds)."""
-    frames = log.frames
+def _send_paced(link, packet, sel, pace, speed):
+    """Send packets ``packet(k)`` for k in ``sel`` when their time comes; (sent, wall seconds)."""
     rel = (pace[sel] - pace[sel[0]]) / speed
     bar = _progress(len(sel))
     t0 = time.perf_counter()
@@ -388,7 +392,7 @@ def _send_paced(link, log: FlightLog, sel, pace, speed):
             continue
         j = int(np.searchsorted(rel, now, side="right"))  # every frame due by now
         for k in sel[i:j].tolist():
-            sent += bool(link.send(frames.raw(k)))
+            sent += bool(link.send(packet(k)))
         if bar is not None:
             bar.update(j - i)
         i = j
@@ -416,3 +420,83 @@ def _progress(total: int):
     except ImportError:
         return None
     return tqdm(total=total, unit="pkt", file=sys.stderr, leave=False)
+
+
+def synthesize(log: FlightLog):
+    """MAVLink 2 packets of a log's unified series (for formats that hold no packets).
+
+    HEARTBEAT at 1 Hz (armed flag, ArduPilot mode number where known), ATTITUDE_QUATERNION (rates
+    at the attitude's times), LOCAL_POSITION_NED, HIGHRES_IMU and SERVO_OUTPUT_RAW, encoded by
+    :mod:`eigenquad.link`, the one place SI meets MAVLink's units, from system 1 component 1.
+
+    Parameters
+    ----------
+    log : FlightLog
+        A read log.
+
+    Returns
+    -------
+    t : numpy.ndarray
+        Each packet's time on the log's axis (s), sorted.
+    packets : list of bytes
+        The packets, in time order.
+    """
+    from eigenquad import link
+
+    mav = link.make_mav(1, 1)
+    items = []  # (t, message)
+    s = log.series
+    t_end = log.span_s
+    if "attitude" in s:
+        a = s["attitude"]
+        if "rates" in s and len(s["rates"]["t"]):
+            r = s["rates"]
+            w = np.stack([np.interp(a["t"], r["t"], r["omega"][:, j]) for j in range(3)], 1)
+        else:
+            w = np.zeros((len(a["t"]), 3))
+        items += [(t, link.attitude_quaternion(max(t, 0.0), tuple(q), tuple(o)))
+                  for t, q, o in zip(a["t"].tolist(), a["q"].tolist(), w.tolist())]
+    if "position" in s and "velocity" in s:
+        p, v = s["position"], s["velocity"]
+        items += [(t, link.local_position_ned(max(t, 0.0), tuple(x), tuple(y)))
+                  for t, x, y in zip(p["t"].tolist(), p["pos"].tolist(), v["vel"].tolist())]
+    if "imu" in s:
+        m = s["imu"]
+        items += [(t, link.highres_imu(max(t, 0.0), tuple(g), tuple(f), (0.0, 0.0, 0.0), 0.0,
+                                       0.0, 0.0))
+                  for t, g, f in zip(m["t"].tolist(), m["gyro"].tolist(), m["accel"].tolist())]
+    if "motors" in s:
+        lo, hi = 1000.0, 2000.0
+        items += [(t, link.servo_output_raw(max(t, 0.0), u, lo, hi))
+                  for t, u in zip(s["motors"]["t"].tolist(), s["motors"]["u"].tolist())]
+    if not items:
+        return np.zeros(0), []
+    items += [(t, _heartbeat(log, t)) for t in np.arange(0.0, t_end + 1e-9, 1.0).tolist()]
+    items.sort(key=lambda item: item[0])
+    return np.array([t for t, _ in items]), [link.pack(mav, msg) for _, msg in items]
+
+
+def _state_at(series, key, t, default):
+    if not series or len(series["t"]) == 0:
+        return default
+    i = int(np.searchsorted(series["t"], t, side="right")) - 1
+    return series[key][max(i, 0)] if i >= 0 else default
+
+
+def _heartbeat(log: FlightLog, t: float):
+    from eigenquad import link
+    from eigenquad.flightlog_tlog import ARDUPILOT_MODE_ENUM, ARMED, CUSTOM_MODE_ENABLED
+    from eigenquad.tlog_frames import dialect
+
+    armed = bool(_state_at(log.series.get("armed"), "armed", t, False))
+    custom = 0
+    mode = str(_state_at(log.series.get("mode"), "mode", t, ""))
+    if log.autopilot == "ardupilotmega" and mode:
+        enum = ARDUPILOT_MODE_ENUM.get(log.vehicle, "COPTER_MODE")
+        custom = getattr(dialect, f"{enum}_{mode}", 0)
+    mav_type = getattr(dialect, f"MAV_TYPE_{log.vehicle.upper()}", dialect.MAV_TYPE_QUADROTOR)
+    autopilot = dialect.MAV_AUTOPILOT_PX4 if log.autopilot == "px4" else \
+        dialect.MAV_AUTOPILOT_ARDUPILOTMEGA
+    return link.heartbeat(mav_type, autopilot, CUSTOM_MODE_ENABLED | (ARMED if armed else 0),
+                          dialect.MAV_STATE_ACTIVE if armed else dialect.MAV_STATE_STANDBY,
+                          custom)

@@ -254,8 +254,9 @@ def test_log_without_the_messages_a_mode_needs(tmp_path):
 
 @needs_logs
 def test_stream_needs_packets_and_a_link(tmp_path):
-    code, out, err = replay_cli(ULOG, "--mode", "stream", "--connect", "udpout:127.0.0.1:9")
-    assert code == 2 and "stream needs MAVLink packets" in err
+    code, out, err = replay_cli(ULOG, "--mode", "stream", "--connect", "udpout:127.0.0.1:9",
+                                "--from", "500", "--to", "600")
+    assert code == 2 and "no packet between --from and --to" in err
     one_line_no_traceback(err)
     code, out, err = replay_cli(SITL, "--mode", "stream")
     assert code == 2 and "--connect" in err

@@ -32,12 +32,13 @@ def log_window(start=None, end=None):
     return len(inside), inside[-1] - inside[0]
 
 
-def listen_while_streaming(*options, timeout=120.0):
-    """Start a pymavlink listener, stream the log at it, return (received, span s, stdout)."""
+def listen_while_streaming(*options, timeout=120.0, log=SITL, keep=None):
+    """Start a pymavlink listener, stream a log at it, return (received, span s, stdout);
+    messages for which ``keep(msg)`` is true are appended to ``keep.got``."""
     listener = mavutil.mavlink_connection("udpin:127.0.0.1:0", dialect="ardupilotmega")
     listener.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
     port = listener.port.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "eigenquad.cli", "replay", str(SITL),
+    proc = subprocess.Popen([sys.executable, "-m", "eigenquad.cli", "replay", str(log),
                              "--mode", "stream", "--connect", f"udpout:127.0.0.1:{port}",
                              *options], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -49,6 +50,8 @@ def listen_while_streaming(*options, timeout=120.0):
             now = time.monotonic()
             if msg is not None and msg.get_type() != "BAD_DATA":
                 received += 1
+                if keep is not None and keep(msg):
+                    keep.got.append(msg)
                 first = first if first is not None else now
                 last = now
                 quiet_since = None
@@ -80,3 +83,32 @@ def test_stream_10x_whole_log_takes_a_tenth():
     assert f"streamed {count} packets" in out
     assert received >= 0.98 * count
     assert abs(wall_span - span / 10) <= 0.05 * span / 10, (wall_span, span / 10)
+
+
+ULOG = Path("/work/shared/logs/real_px4_quad_fmuv6c_battery_brownout.ulg")
+
+
+def test_stream_ulog_sends_its_series_as_mavlink():
+    """A ULog holds no packets: its unified series go out as standard MAVLink messages."""
+    import numpy as np
+    from pyulog import ULog
+
+    u = ULog(str(ULOG), message_name_filter_list=["vehicle_attitude"])
+    att = u.get_dataset("vehicle_attitude").data
+    t = (att["timestamp"] - u.start_timestamp) * 1e-6
+    inside = (t >= 20.0) & (t <= 30.0)
+
+    def keep(msg):
+        return msg.get_type() in ("ATTITUDE_QUATERNION", "HEARTBEAT")
+    keep.got = []
+    received, span, out = listen_while_streaming("--from", "20", "--to", "30", "--speed", "5",
+                                                 log=ULOG, keep=keep)
+    quats = [m for m in keep.got if m.get_type() == "ATTITUDE_QUATERNION"]
+    beats = [m for m in keep.got if m.get_type() == "HEARTBEAT"]
+    assert len(quats) >= 0.98 * inside.sum()
+    expected = np.stack([att[f"q[{i}]"][inside] for i in range(4)], 1)
+    got = np.array([[m.q1, m.q2, m.q3, m.q4] for m in quats])
+    # each received quaternion is one of the log's, in order, to float32 precision
+    assert np.allclose(got[:5], expected[:5], atol=1e-6)
+    assert len(beats) >= 9 and all(m.base_mode & 128 for m in beats)  # armed while hovering
+    assert 10.0 / 5 * 0.5 < span < 10.0 / 5 * 1.5
