@@ -19,6 +19,8 @@ mode          ``t``, ``mode`` (N,) str: the flight mode's name (ArduPilot copter
               navigation states)
 landed        ``t``, ``landed`` (N,) bool, where the log says (EXTENDED_SYS_STATE,
               vehicle_land_detected)
+height        ``t``, ``up`` (N,): height above home, m, only where a log has no position (a
+              tlog without a fix: GLOBAL_POSITION_INT relative_alt), for in-air periods
 ============  =====================================================================================
 
 Time ``t`` is in seconds from the start of the log on the log's own axis: the receive time of each
@@ -140,17 +142,21 @@ class FlightLog:
             self.in_air_source = "landed flag"
             return [{"start_s": a, "end_s": b} for v, a, b in _runs(s["t"], s["landed"],
                                                                    self.span_s) if not v]
-        pos = self.series.get("position")
-        if not pos or len(pos["t"]) == 0:
+        pos, h = self.series.get("position"), self.series.get("height")
+        if pos and len(pos["t"]):
+            t_all, up_all = pos["t"], -pos["pos"][:, 2]
+        elif h and len(h["t"]):
+            t_all, up_all = h["t"], h["up"]
+        else:
             self.in_air_source = "none (no landed flag, no position)"
             return []
         self.in_air_source = "armed and climb"
         out = []
         for p in self.armed_periods:
-            inside = (pos["t"] >= p["start_s"]) & (pos["t"] <= p["end_s"])
+            inside = (t_all >= p["start_s"]) & (t_all <= p["end_s"])
             if not inside.any():
                 continue
-            t, height = pos["t"][inside], -(pos["pos"][inside, 2] - pos["pos"][inside, 2][0])
+            t, height = t_all[inside], up_all[inside] - up_all[inside][0]
             up = np.flatnonzero(height > CLIMB)
             if len(up):
                 out.append({"start_s": float(t[up[0]]), "end_s": float(t[up[-1]])})

@@ -239,6 +239,8 @@ def _series(log: FlightLog, r: _Reader) -> dict:
             s["position"] = {"t": gp["t"][ok], "pos": stack(n, e, d)}
             s["velocity"] = {"t": gp["t"][ok],
                              "vel": stack(gp["vx"][ok], gp["vy"][ok], gp["vz"][ok]) * 1e-2}
+    if "position" not in s and gp is not None:  # no fix (indoors): the barometric height still
+        s["height"] = {"t": gp["t"], "up": gp["relative_alt"] * 1e-3}
     imu = _imu(r)
     if imu is not None:
         s["imu"] = imu

@@ -222,7 +222,7 @@ CSV_COLUMNS = {"attitude": ("q", ("qw", "qx", "qy", "qz")),
                "velocity": ("vel", ("vn", "ve", "vd")),
                "imu": ("gyro", ("gyro_x", "gyro_y", "gyro_z")),
                "armed": ("armed", ("armed",)), "mode": ("mode", ("mode",)),
-               "landed": ("landed", ("landed",))}
+               "landed": ("landed", ("landed",)), "height": ("up", ("up",))}
 
 
 def _write_csv(path: str, series: dict) -> None:

@@ -217,3 +217,20 @@ def test_cli_text_plot_and_export(tmp_path):
     assert lines[0].startswith("series,t,qw,qx,qy,qz")
     t = np.array([float(x.split(",")[1]) for x in lines[1:]])
     assert t.min() >= 50 and t.max() <= 60 and len(t) > 100
+
+
+def test_export_csv_of_a_log_without_a_fix(tmp_path):
+    """The indoor log has no position fix: its barometric height is exported and marks the
+    in-air period (armed and climbing) instead."""
+    csv = tmp_path / "k.csv"
+    code, out, err = replay_cli(SQUILTER, "--export", csv, "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["in_air_source"] == "armed and climb" and len(d["in_air"]) >= 1
+    (armed,) = d["armed"]
+    assert armed["start_s"] <= d["in_air"][0]["start_s"] < d["in_air"][-1]["end_s"] <= armed[
+        "end_s"]
+    rows = [r.split(",") for r in csv.read_text().splitlines()]
+    col = rows[0].index("up")
+    heights = [float(r[col]) for r in rows[1:] if r[0] == "height"]
+    assert len(heights) == d["counts"]["GLOBAL_POSITION_INT"] and max(heights) > 1.0
