@@ -6,6 +6,8 @@ on the same machine and moment (figures on a shared machine are noisy: the ratio
 * tlog (default: the 2.7 MB dronekit log): pymavlink's ``mavlogdump.py --quiet``, a plain
   pymavlink ``recv_match`` loop, and ``eigenquad replay --json`` (the bulk numpy framer), each
   with the number of valid messages it read;
+* damage: the same tlog with one good record stamped far in the future just before a bad packet
+  at 30% of the file (pymavlink's timestamp scan then skips the rest), messages read by each;
 * ULog: ``eigenquad replay --json`` against a python process that imports pyulog and loads the
   log (the floor for anything built on pyulog).
 
@@ -62,6 +64,45 @@ def mavlogdump() -> str:
     return str(path)
 
 
+def bogus_stamp_copy(path: str, out: str) -> int:
+    """Write a copy of a tlog whose good record before the first skip past 30% of the file
+    carries a timestamp 2**62 µs (year 146 000): the frame itself stays valid.  The number of
+    valid frames in the original."""
+    import struct
+
+    import numpy as np
+
+    from eigenquad.tlog_frames import frame_file
+
+    data = bytearray(Path(path).read_bytes())
+    f = frame_file(bytes(data))
+    later = [a for a, _ in f.skips if a > 0.3 * len(data)]
+    at = later[0] if later else int(0.3 * len(data))
+    i = max(int(np.searchsorted(f.start, at)) - 1, 0)
+    s = int(f.start[i]) - 8
+    data[s:s + 8] = struct.pack(">Q", 2 ** 62)
+    Path(out).write_bytes(bytes(data))
+    return len(f.start)
+
+
+def damage(path: str, py: str, ours: list[str]) -> None:
+    """Messages pymavlink and eigenquad read from a copy with one bogus timestamp."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = str(Path(tmp) / "bogus_stamp.tlog")
+        total = bogus_stamp_copy(path, copy)
+        _, out = timed([py, "-c", RECV_LOOP, copy], 1)
+        n_pymav = int(out.strip())
+        _, out = timed([*ours, copy, "--json"], 1)
+        d = json.loads(out)
+    print(f"damage: one good record stamped 2**62 us before a bad packet at 30% of the file "
+          f"({total} valid frames):")
+    print(f"  pymavlink recv_match: {n_pymav} messages ({100 * (1 - n_pymav / total):.0f}% lost, "
+          "nothing said)")
+    print(f"  eigenquad replay:     {d['messages']} messages; reports: {'; '.join(d['damage'])}")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the replay benchmark and print its figures; exit status 0 (2 for a missing log)."""
     p = OneLineParser(prog="eigenquad bench replay", description=__doc__.split("\n")[0])
@@ -91,6 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"  eigenquad: {d['bad_packets']} bad packets {d['bad_ids']}, "
           f"{d['skipped_bytes']} bytes skipped, {len(d['clock_resets'])} clock reset(s); "
           f"{d['messages'] - n_pymav:+d} messages vs pymavlink")
+    damage(args.tlog, py, ours)
     size = Path(args.ulog).stat().st_size / 1e6
     print(f"ulog {args.ulog} ({size:.1f} MB):")
     t_pyulog, _ = timed([py, "-c", PYULOG_LOAD, args.ulog], args.repeat)

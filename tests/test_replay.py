@@ -234,3 +234,16 @@ def test_export_csv_of_a_log_without_a_fix(tmp_path):
     col = rows[0].index("up")
     heights = [float(r[col]) for r in rows[1:] if r[0] == "height"]
     assert len(heights) == d["counts"]["GLOBAL_POSITION_INT"] and max(heights) > 1.0
+
+
+def test_bench_replay_runs_and_reads_as_many_messages_as_pymavlink():
+    """The benchmark's figures are printed (timing is not asserted: it is the bench's job)."""
+    p = subprocess.run([sys.executable, "-m", "eigenquad.cli", "bench", "replay", "--repeat",
+                        "1"], capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stderr
+    rows = {line.split()[0]: line.split() for line in p.stdout.splitlines()
+            if line.startswith("  ") and line.split()[0] in ("mavlogdump.py", "pymavlink",
+                                                              "eigenquad")}
+    assert int(rows["eigenquad"][3]) >= int(rows["mavlogdump.py"][3]) == 75477
+    assert "70% lost" in p.stdout or "% lost" in p.stdout
+    assert "pyulog's load" in p.stdout

@@ -279,3 +279,20 @@ def test_pymavlink_reads_the_frames_we_write(tmp_path):
     while m.recv_match() is not None:
         n += 1
     assert read_log(str(p)).messages == n == 60
+
+
+DRONEKIT = LOGS / "real_arducopter_quad_3dr_dronekit_flight_replay.tlog"
+
+
+@needs_logs
+def test_a_bogus_stamp_before_a_bad_packet_loses_nothing(tmp_path):
+    """The damage that makes pymavlink's timestamp scan skip the rest of the dronekit log."""
+    from eigenquad.bench_replay import bogus_stamp_copy
+
+    copy = tmp_path / "bogus.tlog"
+    total = bogus_stamp_copy(str(DRONEKIT), str(copy))
+    log = read_log(str(copy))
+    assert log.messages == total == 75477
+    assert log.bad_ids == {142: 1314}
+    assert any("1 records with a bad timestamp" in d for d in log.damage)
+    assert log.span_s < 1400  # the bogus stamp is not the end of the log
