@@ -241,9 +241,12 @@ def test_bench_replay_runs_and_reads_as_many_messages_as_pymavlink():
     p = subprocess.run([sys.executable, "-m", "eigenquad.cli", "bench", "replay", "--repeat",
                         "1"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
-    rows = {line.split()[0]: line.split() for line in p.stdout.splitlines()
-            if line.startswith("  ") and line.split()[0] in ("mavlogdump.py", "pymavlink",
-                                                              "eigenquad")}
-    assert int(rows["eigenquad"][3]) >= int(rows["mavlogdump.py"][3]) == 75477
+    rows = {}
+    for line in p.stdout.splitlines():
+        words = line.split()
+        if line.startswith("  ") and words[0] in ("mavlogdump.py", "pymavlink", "eigenquad"):
+            numbers = [w for w in words if w.replace(".", "").rstrip("x").isdigit()]
+            rows[words[0]] = int(numbers[1])  # wall s, messages, msg/s, ratio
+    assert rows["eigenquad"] >= rows["mavlogdump.py"] == rows["pymavlink"] == 75477
     assert "70% lost" in p.stdout or "% lost" in p.stdout
     assert "pyulog's load" in p.stdout
