@@ -242,7 +242,7 @@ def test_bench_replay_runs_and_reads_as_many_messages_as_pymavlink():
                         "1"], capture_output=True, text=True, timeout=300)
     assert p.returncode == 0, p.stderr
     rows = {}
-    for line in p.stdout.splitlines():
+    for line in p.stdout.split("damage:")[0].splitlines():  # the throughput table
         words = line.split()
         if line.startswith("  ") and words[0] in ("mavlogdump.py", "pymavlink", "eigenquad"):
             numbers = [w for w in words if w.replace(".", "").rstrip("x").isdigit()]
