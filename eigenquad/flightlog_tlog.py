@@ -115,8 +115,10 @@ def _receive_time(stamp_us: np.ndarray):
         idx = np.flatnonzero(odd) + 1
         t[idx] = t[idx - 1]
         bogus = len(idx)
-        if len(t) and abs(t[0] - t[1]) > BOGUS and abs(t[1] - t[2]) <= BOGUS:
+        if abs(t[0] - t[1]) > BOGUS and abs(t[1] - t[2]) <= BOGUS:  # the first record
             t[0], bogus = t[1], bogus + 1
+        if abs(t[-1] - t[-2]) > BOGUS and abs(t[-2] - t[-3]) <= BOGUS:  # the last record
+            t[-1], bogus = t[-2], bogus + 1
     back = int(np.count_nonzero(t[1:] < t[:-1]))
     return np.maximum.accumulate(t), back, bogus
 

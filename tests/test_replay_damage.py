@@ -146,6 +146,7 @@ def test_timestamps_backwards_and_bogus_do_not_lose_frames(tmp_path, clean):
     # one bogus stamp (year 2106) a third of the way in: pymavlink's recovery scan can lose
     # the rest of a file after one; and a stretch stamped 5 s back (a host clock stepped)
     recs[n // 3][:8] = struct.pack(">Q", 2 ** 62)
+    recs[-1][:8] = struct.pack(">Q", 2 ** 61)  # and the last record's
     for r in recs[n // 2:n // 2 + 50]:
         t = struct.unpack(">Q", bytes(r[:8]))[0] - 5_000_000
         r[:8] = struct.pack(">Q", t)
@@ -155,7 +156,7 @@ def test_timestamps_backwards_and_bogus_do_not_lose_frames(tmp_path, clean):
     assert log.messages == n  # no frame lost to a bad stamp
     assert np.all(np.diff(log.frame_t) >= 0)  # per-type (and overall) times sorted
     assert log.backwards >= 1
-    assert any("bad timestamp" in d for d in log.damage)
+    assert any("2 records with a bad timestamp" in d for d in log.damage)
     # the span is the log's, not the bogus stamp's
     assert log.span_s < 200
     # the pacing clock falls back to the vehicle's boot clock
