@@ -19,6 +19,9 @@ mode          ``t``, ``mode`` (N,) str: the flight mode's name (ArduPilot copter
               navigation states)
 landed        ``t``, ``landed`` (N,) bool, where the log says (EXTENDED_SYS_STATE,
               vehicle_land_detected)
+att_setpoint  ``t``, ``q`` (N, 4) the commanded attitude (same convention as ``attitude``),
+              ``thrust`` (N,) collective 0..1 (NaN where the log has none)
+pos_setpoint  ``t``, ``pos`` (N, 3): the commanded NED position, m (NaN axes not commanded)
 height        ``t``, ``up`` (N,): height above home, m, only where a log has no position (a
               tlog without a fix: GLOBAL_POSITION_INT relative_alt), for in-air periods
 ============  =====================================================================================

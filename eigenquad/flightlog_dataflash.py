@@ -179,6 +179,11 @@ def _series(log, get, params, t0) -> dict:
     if att is not None:
         s["attitude"] = euler_series(t(att), np.radians(att["Roll"]), np.radians(att["Pitch"]),
                                      np.radians(att["Yaw"]))
+    if att is not None:  # ArduPilot logs its attitude target beside the attitude
+        sp = euler_series(t(att), np.radians(att["DesRoll"]), np.radians(att["DesPitch"]),
+                          np.radians(att["DesYaw"]))
+        sp["thrust"] = np.full(len(sp["t"]), np.nan)
+        s["att_setpoint"] = sp
     rate = get("RATE")
     if rate is not None:
         s["rates"] = {"t": t(rate), "omega": np.radians(stack(rate["R"], rate["P"], rate["Y"]))}

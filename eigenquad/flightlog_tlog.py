@@ -243,6 +243,7 @@ def _series(log: FlightLog, r: _Reader) -> dict:
                              "vel": stack(gp["vx"][ok], gp["vy"][ok], gp["vz"][ok]) * 1e-2}
     if "position" not in s and gp is not None:  # no fix (indoors): the barometric height still
         s["height"] = {"t": gp["t"], "up": gp["relative_alt"] * 1e-3}
+    s.update(_setpoints(r))
     imu = _imu(r)
     if imu is not None:
         s["imu"] = imu
@@ -254,6 +255,23 @@ def _series(log: FlightLog, r: _Reader) -> dict:
     if ext is not None and (ext["landed_state"] > 0).any():
         known = ext["landed_state"] > 0  # 0: MAV_LANDED_STATE_UNDEFINED
         s["landed"] = {"t": ext["t"][known], "landed": ext["landed_state"][known] == 1}
+    return s
+
+
+def _setpoints(r: _Reader) -> dict:
+    """ATTITUDE_TARGET and POSITION_TARGET_LOCAL_NED, where the vehicle sent them."""
+    s = {}
+    at = r.get("ATTITUDE_TARGET")
+    if at is not None:
+        from eigenquad.quaternion import normalize_array
+
+        s["att_setpoint"] = {"t": at["t"], "q": normalize_array(at["q"].astype(float)),
+                             "thrust": at["thrust"].astype(float)}
+    pt = r.get("POSITION_TARGET_LOCAL_NED")
+    if pt is not None:
+        pos = stack(pt["x"], pt["y"], pt["z"])
+        pos[(pt["type_mask"] & 0x7) != 0] = np.nan  # bits 0-2: position ignored
+        s["pos_setpoint"] = {"t": pt["t"], "pos": pos}
     return s
 
 

@@ -138,6 +138,12 @@ def _series(log, topics, params, t0) -> dict:
               for i in range(k)]
         log.pwm_range = (lo, hi)
         s["motors"] = {"t": t(d), "u": normalize_pwm(_cols(d, "output", k), lo, hi)}
+    if (d := topics.get("vehicle_attitude_setpoint")) is not None:
+        # thrust_body z is negative up (FRD): the collective command 0..1 is its magnitude
+        s["att_setpoint"] = {"t": t(d), "q": normalize_array(_cols(d, "q_d", 4)),
+                             "thrust": -np.asarray(d["thrust_body[2]"], float)}
+    if (d := topics.get("vehicle_local_position_setpoint")) is not None:
+        s["pos_setpoint"] = {"t": t(d), "pos": stack(d["x"], d["y"], d["z"])}
     if (d := topics.get("vehicle_status")) is not None:
         s["armed"] = {"t": t(d), "armed": d["arming_state"] == ARMING_STATE_ARMED}
         s["mode"] = {"t": t(d), "mode": np.array([NAV_STATE.get(n, f"nav_state {n}")

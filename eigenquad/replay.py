@@ -222,7 +222,9 @@ CSV_COLUMNS = {"attitude": ("q", ("qw", "qx", "qy", "qz")),
                "velocity": ("vel", ("vn", "ve", "vd")),
                "imu": ("gyro", ("gyro_x", "gyro_y", "gyro_z")),
                "armed": ("armed", ("armed",)), "mode": ("mode", ("mode",)),
-               "landed": ("landed", ("landed",)), "height": ("up", ("up",))}
+               "landed": ("landed", ("landed",)), "height": ("up", ("up",)),
+               "att_setpoint": ("q", ("sp_qw", "sp_qx", "sp_qy", "sp_qz")),
+               "pos_setpoint": ("pos", ("sp_north", "sp_east", "sp_down"))}
 
 
 def _write_csv(path: str, series: dict) -> None:
@@ -230,6 +232,7 @@ def _write_csv(path: str, series: dict) -> None:
     k = series["motors"]["u"].shape[1] if "motors" in series else 0
     columns = [c for _, cs in CSV_COLUMNS.values() for c in cs]
     columns[columns.index("gyro_z") + 1:columns.index("gyro_z") + 1] = ["acc_x", "acc_y", "acc_z"]
+    columns.insert(columns.index("sp_qz") + 1, "sp_thrust")
     columns += [f"u{i + 1}" for i in range(k)]
     where = {c: i for i, c in enumerate(columns)}
     with open(path, "w") as fh:
@@ -251,6 +254,8 @@ def _series_columns(name, s, k):
     cols = [(c, v[:, j] if v.ndim == 2 else v) for j, c in enumerate(names)]
     if name == "imu":
         cols += [(c, s["accel"][:, j]) for j, c in enumerate(("acc_x", "acc_y", "acc_z"))]
+    if name == "att_setpoint":
+        cols.append(("sp_thrust", s["thrust"]))
     return cols
 
 

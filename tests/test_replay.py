@@ -250,3 +250,20 @@ def test_bench_replay_runs_and_reads_as_many_messages_as_pymavlink():
     assert rows["eigenquad"] >= rows["mavlogdump.py"] == rows["pymavlink"] == 75477
     assert "70% lost" in p.stdout or "% lost" in p.stdout
     assert "pyulog's load" in p.stdout
+
+
+@pytest.mark.parametrize("path", [ULOG, BIN], ids=lambda p: p.name)
+def test_attitude_setpoints_are_what_the_vehicle_tracked(path):
+    """The logged attitude target and the attitude agree to a few degrees in flight (the
+    autopilots track it): the setpoint series is in the same convention as the attitude."""
+    from eigenquad import quaternion as quat
+
+    log = read_log(str(path))
+    sp, att = log.series["att_setpoint"], log.series["attitude"]
+    air = log.in_air_periods[0]
+    pick = np.flatnonzero((sp["t"] > air["start_s"] + 5) & (sp["t"] < air["end_s"] - 5))
+    near = np.searchsorted(att["t"], sp["t"][pick]).clip(0, len(att["t"]) - 1)
+    angles = [quat.angle_between(tuple(a), tuple(b))
+              for a, b in zip(att["q"][near], sp["q"][pick])]
+    assert np.degrees(np.median(angles)) < 3.0
+    assert np.degrees(np.percentile(angles, 99)) < 30.0
