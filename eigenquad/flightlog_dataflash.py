@@ -11,7 +11,11 @@ Time: TimeUS, the vehicle clock.
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
 import re
+import sys
 
 import numpy as np
 
@@ -67,6 +71,26 @@ class _Table:
         return out
 
 
+@contextlib.contextmanager
+def _quiet_stdout():
+    """Silence file descriptors 1 and 2: DFReader's compiled indexer prints a line per byte it
+    cannot place there, below Python."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+        with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+            yield
+    finally:
+        os.dup2(saved[0], 1)
+        os.dup2(saved[1], 2)
+        for fd in (*saved, devnull):
+            os.close(fd)
+
+
 def read_dataflash(path: str) -> FlightLog:
     """Read an ArduPilot DataFlash log.
 
@@ -88,7 +112,10 @@ def read_dataflash(path: str) -> FlightLog:
     from pymavlink import DFReader
 
     try:
-        reader = DFReader.DFReader_binary(path, zero_time_base=False)
+        # DFReader prints a line per byte it cannot place ("bad header"); the bytes are counted
+        # below and reported once instead
+        with _quiet_stdout():
+            reader = DFReader.DFReader_binary(path, zero_time_base=False)
     except Exception as exc:  # DFReader raises bare Exceptions on damaged formats
         raise LogError(f"{path}: not a readable DataFlash log ({exc})") from None
     data = np.frombuffer(reader.data_map, dtype=np.uint8)
@@ -102,6 +129,12 @@ def read_dataflash(path: str) -> FlightLog:
             log.truncated = (f"last message cut off at byte {int(table.cut[0])}: {name}, "
                              f"{len(data) - int(table.cut[0])} of {table.fmt.len} bytes")
             log.damage.append(log.truncated)
+    # DFReader steps over bytes that are no message: what no whole message covers was skipped
+    covered = sum(len(t.offsets) * t.fmt.len for t in tables.values())
+    cut = sum(len(data) - int(t.cut[0]) for t in tables.values() if len(t.cut))
+    log.skipped_bytes = max(len(data) - covered - cut, 0)
+    if log.skipped_bytes:
+        log.damage.append(f"{log.skipped_bytes} bytes skipped (no DataFlash message there)")
     offs, boot = _all_times(tables, data)
     if len(boot) == 0:
         raise LogError(f"{path}: no timed message (TimeUS) in the DataFlash log")

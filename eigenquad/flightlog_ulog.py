@@ -76,6 +76,8 @@ def read_ulog(path: str) -> FlightLog:
     log.vehicle = _vehicle(topics, params)
     log.series = _series(log, topics, params, t0)
     log.gaps = find_gaps((stamps - t0) * 1e-6, log.span_s)
+    if getattr(ulog, "file_corruption", False):
+        log.damage.append("pyulog found corrupt data and skipped it")
     for drop in ulog.dropouts:
         log.damage.append(f"logger dropout of {drop.duration} ms at "
                           f"{(drop.timestamp - t0) * 1e-6:.1f} s")

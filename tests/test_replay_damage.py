@@ -297,3 +297,25 @@ def test_a_bogus_stamp_before_a_bad_packet_loses_nothing(tmp_path):
     assert log.bad_ids == {142: 1314}
     assert any("1 records with a bad timestamp" in d for d in log.damage)
     assert log.span_s < 1400  # the bogus stamp is not the end of the log
+
+
+BIN = LOGS / "sitl_arducopter_guided_cweekiat_00000006.BIN"
+
+
+@needs_logs
+def test_dataflash_with_junk_and_a_cut_end(tmp_path):
+    clean = read_log(str(BIN))
+    data = BIN.read_bytes()
+    junk = np.random.default_rng(1).integers(0, 256, 777, dtype=np.uint8).tobytes()
+    p = tmp_path / "junk.bin"
+    p.write_bytes(data[:1_000_000] + junk + data[1_000_000:])
+    code, out, err = replay_cli(p, "--json")
+    assert code == 0 and "bad header" not in out + err  # DFReader's per-byte lines muted
+    d = json.loads(out)
+    assert d["skipped_bytes"] == 777 and "777 bytes skipped" in err
+    assert d["messages"] == clean.messages  # every message on both sides of the junk
+    cut = tmp_path / "cut.bin"
+    cut.write_bytes(data[:1_000_000])
+    log = read_log(str(cut))
+    assert log.truncated and "cut off" in log.truncated
+    assert 0 < log.messages < clean.messages
