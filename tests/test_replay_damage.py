@@ -319,3 +319,16 @@ def test_dataflash_with_junk_and_a_cut_end(tmp_path):
     log = read_log(str(cut))
     assert log.truncated and "cut off" in log.truncated
     assert 0 < log.messages < clean.messages
+
+
+def test_px4_tlog_modes_are_named_as_pymavlink_names_them(tmp_path):
+    p = tmp_path / "px4.tlog"
+    posctl, mission = 3 << 16, (4 << 16) | (4 << 24)  # PX4 main mode 3; main 4 sub 4
+    beats = [(1.0 * k, apm.MAVLink_heartbeat_message(2, 12, 1 | 128, posctl if k < 5 else mission,
+                                                     4, 3)) for k in range(10)]
+    write_tlog(p, beats)
+    log = read_log(str(p))
+    assert (log.vehicle, log.autopilot) == ("quadrotor", "px4")
+    assert [m["mode"] for m in log.modes] == [mavutil.interpret_px4_mode(129, posctl),
+                                              mavutil.interpret_px4_mode(129, mission)]
+    assert [m["mode"] for m in log.modes] == ["POSCTL", "MISSION"]
