@@ -200,8 +200,8 @@ def boot_duration(t_log, boot_s):
     resets, duration, first = [], 0.0, 0
     for i in back.tolist():  # a handful: each step back of the clock, not each reading
         seg_max = float(boot_s[first:i].max())
-        after = boot_s[i:i + 5]
-        if np.median(after) >= seg_max - RESET_STEP:
+        after = np.sort(boot_s[i:i + 5])  # the middle of the next readings (np.median would
+        if after[len(after) // 2] >= seg_max - RESET_STEP:  # import numpy.ma: 15 ms a process
             continue  # one odd reading, not a restarted clock
         duration += seg_max - float(boot_s[first:i].min())
         resets.append({"at_s": float(t_log[i]), "from_s": seg_max, "to_s": float(boot_s[i])})

@@ -84,7 +84,7 @@ def read_tlog(path: str) -> FlightLog:
     _report_damage(log, frames, bogus)
     _vehicle(log, frames)
     mine = frames.sysid == log.sysid if log.sysid is not None else np.ones(len(t), bool)
-    names, counts = np.unique(frames.msgid[mine], return_counts=True)
+    names, counts = unique_counts(frames.msgid[mine])
     log.counts = {_name(i): int(c) for i, c in zip(names.tolist(), counts.tolist())}
     reader = _Reader(frames, t, mine & (frames.compid == log.compid))
     _boot_clock(log, reader)
@@ -92,6 +92,29 @@ def read_tlog(path: str) -> FlightLog:
     log.gaps = find_gaps(t[mine], log.span_s)
     _pace(log, reader)
     return log
+
+
+def unique_counts(values: np.ndarray):
+    """Sorted distinct values of an integer array and how often each occurs.
+
+    ``np.unique`` does the same but imports ``numpy.ma`` on first use (15 ms of a process
+    whose whole job takes a few hundred).
+
+    Parameters
+    ----------
+    values : numpy.ndarray
+        1-D integer array.
+
+    Returns
+    -------
+    distinct, counts : numpy.ndarray
+        Sorted distinct values, and the number of each.
+    """
+    v = np.sort(values, kind="stable")
+    if len(v) == 0:
+        return v, np.zeros(0, dtype=np.int64)
+    first = np.concatenate(([0], np.flatnonzero(v[1:] != v[:-1]) + 1))
+    return v[first], np.diff(np.concatenate((first, [len(v)])))
 
 
 def _name(msgid: int) -> str:
@@ -153,7 +176,7 @@ class _Reader:
 
     def present(self) -> list:
         """Message ids the vehicle component sent."""
-        return np.unique(self._ids).tolist()
+        return unique_counts(self._ids)[0].tolist()
 
     def get(self, name: str):
         """Fields (dict of arrays, ``t`` and ``_index`` added) of message ``name``, or None."""
@@ -183,7 +206,7 @@ def _vehicle(log: FlightLog, frames: tf.Frames) -> None:
         log.damage.append("no HEARTBEAT from a vehicle (only ground stations or companions)")
         return
     key = frames.sysid[index].astype(np.int64) * 256 + frames.compid[index]
-    keys, counts = np.unique(key[vehicle], return_counts=True)
+    keys, counts = unique_counts(key[vehicle])
     best = int(keys[np.argmax(counts)])
     log.sysid, log.compid = best // 256, best % 256
     pick = vehicle & (key == best)
@@ -345,10 +368,9 @@ def mode_names(autopilot: str, vehicle: str, base_mode, custom_mode) -> np.ndarr
         Mode name per heartbeat (str).
     """
     out = np.empty(len(custom_mode), dtype=object)
-    pairs = np.unique(np.stack((base_mode.astype(np.int64), custom_mode.astype(np.int64)), 1),
-                      axis=0)
-    for b, c in pairs.tolist():
-        out[(base_mode == b) & (custom_mode == c)] = _mode_name(autopilot, vehicle, b, c)
+    key = (base_mode.astype(np.int64) << 32) | custom_mode.astype(np.int64)
+    for k in unique_counts(key)[0].tolist():
+        out[key == k] = _mode_name(autopilot, vehicle, k >> 32, k & 0xFFFFFFFF)
     return out.astype(str)
 
 
