@@ -207,18 +207,42 @@ def frame_file(data: bytes | np.ndarray) -> Frames:
     in_range = msgid < _MAX_ID
     known[in_range] = _KNOWN[msgid[in_range]]
     check = fits & known
-    c_start, c_len, c_id = start[check], length[check], msgid[check]
-    crc_end = c_start + header[check] + c_len
-    crc = _crc(data, c_start + 1, header[check] - 1 + c_len, _CRC_EXTRA[c_id])
-    wire = data[crc_end].astype(np.uint32) | (data[crc_end + 1].astype(np.uint32) << 8)
-    good = np.zeros(len(start), dtype=bool)
-    good[np.flatnonzero(check)[crc == wire]] = True
-    keep = _non_overlapping(start[good] - STAMP, start[good] + size[good])
-    sel = np.flatnonzero(good)[keep]
+    # Stage 1: candidates whose end is where another candidate's record starts (or the file
+    # ends): nearly every real frame, few false ones.  Stage 2: the rest, only where stage 1
+    # left bytes uncovered (a frame before damage is not linked to the next one).
+    nxt = start + size + STAMP
+    at = np.searchsorted(start, nxt).clip(0, max(len(start) - 1, 0))
+    linked = (start[at] == nxt) | (start + size == n) if len(start) else np.zeros(0, bool)
+    good = _crc_ok(data, start, length, header, msgid, check & linked)
+    sel = np.flatnonzero(good)[_non_overlapping(start[good] - STAMP, start[good] + size[good])]
+    rest = check & ~linked & ~_covered(start, start[sel] - STAMP, start[sel] + size[sel])
+    if rest.any():
+        good |= _crc_ok(data, start, length, header, msgid, rest)
+        sel = np.flatnonzero(good)[_non_overlapping(start[good] - STAMP,
+                                                    start[good] + size[good])]
     frames = _make_frames(data, start[sel], size[sel], v2[sel], msgid[sel])
     _dedupe(frames)
     _account_gaps(frames, data, start, size, v2, msgid, fits)
     return frames
+
+
+def _crc_ok(data, start, length, header, msgid, pick) -> np.ndarray:
+    """Mask (over all candidates) of the candidates ``pick`` whose CRC matches."""
+    c_start, c_len, c_id = start[pick], length[pick], msgid[pick]
+    crc_end = c_start + header[pick] + c_len
+    crc = _crc(data, c_start + 1, header[pick] - 1 + c_len, _CRC_EXTRA[c_id])
+    wire = data[crc_end].astype(np.uint32) | (data[crc_end + 1].astype(np.uint32) << 8)
+    good = np.zeros(len(start), dtype=bool)
+    good[np.flatnonzero(pick)[crc == wire]] = True
+    return good
+
+
+def _covered(pos, lo, hi) -> np.ndarray:
+    """Mask: positions inside one of the sorted, disjoint spans [lo, hi)."""
+    if len(lo) == 0:
+        return np.zeros(len(pos), dtype=bool)
+    i = np.searchsorted(lo, pos, side="right") - 1
+    return (i >= 0) & (pos < hi[np.maximum(i, 0)])
 
 
 def _non_overlapping(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -288,9 +312,10 @@ def _account_gaps(f: Frames, data, start, size, v2, msgid, fits) -> None:
     covered_start = np.concatenate((lo, [n]))
     # duplicates dropped above are covered too: their bytes were read, not skipped
     gaps = np.flatnonzero(covered_start > covered_end)
-    def candidate_at(pos):
-        i = int(np.searchsorted(start, pos))
-        return i if i < len(start) and start[i] == pos else None
+    # the candidates in the gaps, by position (a few: the gaps are the damage)
+    in_gap = ~_covered(start, lo, hi)
+    by_pos = dict(zip(start[in_gap].tolist(), np.flatnonzero(in_gap).tolist()))
+    candidate_at = by_pos.get
 
     for g in gaps:
         a, b = int(covered_end[g]), int(covered_start[g])
