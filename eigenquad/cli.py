@@ -70,7 +70,32 @@ def _run_sim(args) -> int:
     return 1 if flight.crashed else 0
 
 
-BENCHES = ("control", "recovery", "fixes", "sitl", "campaign")  # eigenquad.bench_<name>
+def _replay_parser(sub) -> None:
+    p = sub.add_parser("replay", help="inspect, plot, export or re-broadcast a flight log",
+                       description="Read a MAVLink tlog, PX4 ULog or ArduPilot DataFlash log into "
+                                   "one time series and inspect, plot, export or stream it.")
+    p.add_argument("log", metavar="LOG", help=".tlog, .ulg or .bin file (recognized by content)")
+    p.add_argument("--mode", default="inspect", choices=("inspect", "stream"),
+                   help="inspect (default): what is in the log; stream: re-broadcast it")
+    p.add_argument("--json", action="store_true", help="print the results as one JSON object")
+    p.add_argument("--plot", metavar="FILE.png", help="draw attitude, rates, position, motors")
+    p.add_argument("--export", metavar="FILE.npz|FILE.csv", help="write the unified time series")
+    p.add_argument("--from", dest="start", type=float, metavar="S",
+                   help="window start, s on the log's time axis (export, plot, stream)")
+    p.add_argument("--to", dest="end", type=float, metavar="S", help="window end, s")
+    p.add_argument("--connect", metavar="URL", help="stream: udpout:/udpin:/tcp:/tcpin:HOST:PORT")
+    p.add_argument("--speed", type=positive_float, default=1.0, metavar="X",
+                   help="stream: X times real time (default 1)")
+    p.set_defaults(func=_run_replay)
+
+
+def _run_replay(args) -> int:
+    from eigenquad.replay import run  # lazy: other subcommands do not pay for numpy framing
+
+    return run(args)
+
+
+BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay")  # eigenquad.bench_<name>
 
 
 def _bench_parser(sub) -> None:
@@ -119,7 +144,8 @@ def _run_campaign(args) -> int:
     return command(args)
 
 
-_PARSERS = [_sim_parser, _bench_parser, _campaign_parser]
+_PARSERS = [_sim_parser, _replay_parser, _bench_parser, _campaign_parser]
+_BUILTIN = ("sim", "replay", "bench", "campaign")  # defined here: import no networked module
 
 
 def register(parser_function) -> None:
@@ -163,7 +189,8 @@ def _load_networked(argv: list[str]) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run ``eigenquad``; the exit status (2 for a one-line user error)."""
     argv = sys.argv[1:] if argv is None else argv
-    _load_networked(argv)
+    if not argv or argv[0] not in _BUILTIN:  # a built-in job needs none of the networked ones
+        _load_networked(argv)
     args = build_parser().parse_args(argv)
     try:
         return args.func(args) or 0

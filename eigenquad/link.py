@@ -48,7 +48,9 @@ __all__ = [
     "decode_hil_sensor",
     "decode_hil_state_quaternion",
     "geodetic_to_ned",
+    "geodetic_to_ned_array",
     "heartbeat",
+    "servo_output_raw",
     "highres_imu",
     "hil_actuator_controls",
     "hil_gps",
@@ -389,6 +391,15 @@ def highres_imu(
                        ALL_SENSOR_FIELDS, 0)
 
 
+def servo_output_raw(time_s: float, outputs, pwm_min: float = 1000.0, pwm_max: float = 2000.0
+                     ) -> mavlink.MAVLink_servo_output_raw_message:
+    """SERVO_OUTPUT_RAW (36): motor outputs 0..1 (up to 8) as µs pulses between pwm_min and
+    pwm_max; ``time_s`` to time_usec."""
+    us = [int(round(pwm_min + min(max(u, 0.0), 1.0) * (pwm_max - pwm_min))) for u in outputs[:8]]
+    us += [0] * (8 - len(us))
+    return mavlink.MAVLink_servo_output_raw_message(_usec(time_s) & 0xFFFFFFFF, 0, *us)
+
+
 def heartbeat(
     mav_type: int, autopilot: int, base_mode: int, system_status: int, custom_mode: int = 0
 ) -> mavlink.MAVLink_heartbeat_message:
@@ -521,6 +532,31 @@ def geodetic_to_ned(
     n = math.radians(lat_deg - home_lat_deg) * EARTH_RADIUS
     e = math.radians(lon_deg - home_lon_deg) * EARTH_RADIUS * math.cos(math.radians(home_lat_deg))
     return n, e, home_alt_m - alt_m
+
+
+def geodetic_to_ned_array(lat_deg, lon_deg, alt_m, home_lat_deg, home_lon_deg, home_alt_m):
+    """:func:`geodetic_to_ned` for numpy arrays (a whole log's fixes at once).
+
+    Parameters
+    ----------
+    lat_deg, lon_deg : numpy.ndarray
+        Fixes, degrees.
+    alt_m : numpy.ndarray
+        Altitudes up, m (MSL, or above home with ``home_alt_m = 0``).
+    home_lat_deg, home_lon_deg, home_alt_m : float
+        The origin.
+
+    Returns
+    -------
+    tuple of numpy.ndarray
+        North, east, down offsets from home, m.
+    """
+    import numpy as np
+
+    n = np.radians(np.asarray(lat_deg, float) - home_lat_deg) * EARTH_RADIUS
+    e = np.radians(np.asarray(lon_deg, float) - home_lon_deg) * EARTH_RADIUS * \
+        math.cos(math.radians(home_lat_deg))
+    return n, e, home_alt_m - np.asarray(alt_m, float)
 
 
 _ISA_P0 = 1013.25  # hPa

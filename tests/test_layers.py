@@ -38,6 +38,11 @@ LAYERS = {
     "eigenquad.params": 0,
     "eigenquad.commands": 0,
     "eigenquad.streams": 0,
+    "eigenquad.tlog_frames": 0,
+    "eigenquad.flightlog": 0,
+    "eigenquad.flightlog_tlog": 0,
+    "eigenquad.flightlog_ulog": 0,
+    "eigenquad.flightlog_dataflash": 0,
     "mixer.*": 1,
     "companion.*": 2,
     "sitl_plant.*": 2,
@@ -56,6 +61,8 @@ LAYERS = {
     "eigenquad.campaign_run": 3,
     "eigenquad.campaign_report": 3,
     "eigenquad.describe": 3,
+    "eigenquad.replay": 3,
+    "eigenquad.bench_replay": 3,
 }
 # Packages of layer 2 that must not reach each other, directly or through anything.
 PROCESSES = ("companion", "sitl_plant")
