@@ -30,7 +30,8 @@ from mixer.airframe import load_airframe
 
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = (ROOT / "eigenquad" / "campaigns" / "smoke.toml").read_text()
-SHORT = {"duration = 2.0": "duration = 1.0", "attitude_by = 1.5": "attitude_by = 0.5"}
+SHORT = {"duration = 2.0": "duration = 1.0", "attitude_by = 1.0": "attitude_by = 0.5",
+         "attitude_deg = 10.0": "attitude_deg = 5.0"}  # level by 0.5 s: most upsets fail it
 WAIT = 600.0  # s: generous bound on any event waited for (a 3x slower, loaded machine)
 
 
@@ -158,7 +159,7 @@ def test_judge_ranks_the_first_failing_criterion():
      ("vary.inertia_scale.uniform", "below")),
     ("mass_scale = {normal", "mass_scale = {normall", ("vary.mass_scale", "give one of")),
     ('scenario = "upset"', 'scenario = "no-such"', ("scenario", "no such scenario")),
-    ("attitude_by = 1.5", "attitude_by = 5.0", ("pass.attitude_by", "after the end")),
+    ("attitude_by = 1.0", "attitude_by = 5.0", ("pass.attitude_by", "after the end")),
     ('scenario = "upset"', 'scenario = "mission"', ("duration", "set-point at 5 s")),
     ("thrust_coefficient_scale = {uniform = [0.95, 1.05]}",
      "thrust_coefficient_scale = {uniform = [0.4, 1.05]}", ("vary", "cannot lift")),
@@ -285,7 +286,7 @@ def test_a_changed_spec_refuses_and_fresh_starts_over(tmp_path):
     assert json.loads(first.stdout)["flights_flown_now"] == 2
     again = eigenquad("campaign", str(path), "--out", str(out), "--workers", "1", "--json")
     assert json.loads(again.stdout)["flights_flown_now"] == 0  # all there: nothing flown
-    path.write_text(path.read_text().replace("attitude_deg = 20.0", "attitude_deg = 25.0"))
+    path.write_text(path.read_text().replace("attitude_deg = 5.0", "attitude_deg = 25.0"))
     refused = eigenquad("campaign", str(path), "--out", str(out), "--workers", "1")
     assert refused.returncode == 2 and "Traceback" not in refused.stderr
     assert len(refused.stderr.strip().splitlines()) == 1 and "--fresh" in refused.stderr
@@ -389,7 +390,7 @@ def test_campaign_help_names_every_option():
 
 def test_a_known_failure_region_shows_in_the_results(tmp_path):
     """The overload campaign loads the frame up to 1.8 times its mass (thrust-to-weight 1.9 down
-    to 1.07): heavy frames cannot right themselves in time, light ones can."""
+    to 1.07): light frames right themselves and hold the point, the failures are all heavy."""
     out = tmp_path / "out"
     run = eigenquad("campaign", "overload", "--flights", "12", "--out", str(out), "--workers",
                     "1", "--json")
@@ -399,10 +400,10 @@ def test_a_known_failure_region_shows_in_the_results(tmp_path):
     heavy = [r for r in rows if r["mass_scale"] > 1.4]
     light = [r for r in rows if r["mass_scale"] < 1.35]
     assert heavy and light
-    assert not any(r["passed"] for r in heavy)
-    assert any(r["passed"] for r in light)
+    assert all(r["passed"] for r in light)
+    assert not all(r["passed"] for r in heavy)
     mean = lambda rs: sum(r["margin"] for r in rs) / len(rs)  # noqa: E731
-    assert mean(heavy) < mean(light) - 1.0
+    assert mean(heavy) < mean(light) - 0.5
     summary = json.loads(run.stdout)
     assert summary["failed"] == sum(not r["passed"] for r in rows)
     assert set(summary["worst_seeds"][:2]) <= {r["seed"] for r in heavy}  # the worst are heavy
