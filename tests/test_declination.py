@@ -12,13 +12,13 @@ import dataclasses
 import math
 import os
 import re
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl_pair import fly_pair
 
 from eigenquad import environment
 from eigenquad import quaternion as quat
@@ -119,31 +119,8 @@ def test_networked_heading_is_true_north_where_the_declination_is_15_degrees(tmp
     text = text.replace("ground = 0.0", "home = [{}, {}, {}]\nground = 0.0".format(*SEATTLE), 1)
     scenario, result = tmp_path / "seattle.toml", tmp_path / "seattle.npz"
     scenario.write_text(text)
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1")
-
-    def start(*args):
-        return subprocess.Popen([sys.executable, "-m", "eigenquad.cli", *args], env=env,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True)
-
-    plant = start("plant", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", str(scenario),
-                  "--result", str(result))
-    companion = start("companion", "--connect", f"udpout:127.0.0.1:{port}", "--scenario",
-                      str(scenario))
-    try:
-        _, comp_err = companion.communicate(timeout=300)  # it exits at the scenario's end
-        plant.terminate()
-        _, plant_err = plant.communicate(timeout=60)
-    finally:
-        for p in (companion, plant):
-            if p.poll() is None:
-                p.kill()
-                p.wait(5)
-    assert companion.returncode == 0, comp_err
-    assert plant.returncode == 0, plant_err
+    fly_pair(["--scenario", str(scenario), "--result", str(result)],
+             ["--scenario", str(scenario)])
     with np.load(result) as r:
         t, attitude, crashed = r["time"], r["attitude"], bool(r["crashed"])
     late = (t >= HOLD_FROM) & (t < HOLD_FROM + 2.0)  # the disarm at the end is not flight

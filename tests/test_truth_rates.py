@@ -10,14 +10,11 @@ once (a line and a STATUSTEXT) for it, never for the FRD plant.
 from __future__ import annotations
 
 import math
-import os
-import socket
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl_pair import fly_pair
 
 from companion.truth import SUSTAIN, RateCheck
 
@@ -69,32 +66,10 @@ def test_rate_check_is_silent_on_noise_lag_and_pure_roll():
 def _fly_truth(tmp_path, state_rates: str) -> dict:
     """The shipped step (2 m north, 90° turn) flown by the real plant and companion processes in
     truth mode; the plant's true state, the companion's stderr and STATUSTEXTs."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
     result, tlog = tmp_path / f"{state_rates}.npz", tmp_path / f"{state_rates}.tlog"
-    env = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1")
-
-    def start(*args):
-        return subprocess.Popen([sys.executable, "-m", "eigenquad.cli", *args], env=env,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.PIPE, text=True)
-
-    plant = start("plant", "--connect", f"udpin:127.0.0.1:{port}", "--scenario", "step",
-                  "--result", str(result), "--state-rates", state_rates)
-    companion = start("companion", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", "step",
-                      "--estimator", "truth", "--log", str(tlog))
-    try:
-        _, comp_err = companion.communicate(timeout=300)  # it exits at the scenario's end
-        plant.terminate()
-        _, plant_err = plant.communicate(timeout=60)
-    finally:
-        for p in (companion, plant):
-            if p.poll() is None:
-                p.kill()
-                p.wait(5)
-    assert companion.returncode == 0, comp_err
-    assert plant.returncode == 0, plant_err
+    comp_err, _ = fly_pair(["--scenario", "step", "--result", str(result), "--state-rates",
+                            state_rates],
+                           ["--scenario", "step", "--estimator", "truth", "--log", str(tlog)])
     from pymavlink import mavutil
 
     conn = mavutil.mavlink_connection(str(tlog), dialect="common")
