@@ -46,7 +46,10 @@ class ControllerConfig:
     kind: str = "eigenaxis"  # "eigenaxis" or "euler"
     composition: str = "tilt_yaw"  # (24): "tilt_yaw" (Q_t ⊗ Q_y) or "yaw_tilt" (Q_y ⊗ Q_t)
     thrust_law: str = "norm"  # (25) "norm" or (26) "vertical"
-    priority: str = "thrust_first"  # position mode: "thrust_first" or one "eigenaxis" (paper)
+    # Position mode: "thrust_first", or one "eigenaxis" for the whole error (the paper's loop).
+    # None: thrust_first for the eigenaxis controller; the Euler baseline flies the paper's one
+    # loop on its Euler error, so that comparing the two compares the errors, not two structures.
+    priority: str | None = None
     axis: AxisWeights = field(default_factory=AxisWeights)
     slew: SlewLimits = field(default_factory=SlewLimits)
     position: PositionLimits = field(default_factory=PositionLimits)
@@ -54,6 +57,9 @@ class ControllerConfig:
     recovery: RecoveryLimits = field(default_factory=RecoveryLimits)
 
     def __post_init__(self):
+        if self.priority is None:
+            object.__setattr__(self, "priority",
+                               "thrust_first" if self.kind == "eigenaxis" else "eigenaxis")
         for name, value, allowed in (("kind", self.kind, CONTROLLERS),
                                      ("composition", self.composition, COMPOSITIONS),
                                      ("thrust_law", self.thrust_law, THRUST_LAWS),

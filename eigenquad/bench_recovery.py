@@ -10,9 +10,10 @@ whether the vehicle touched the ground.  It prints, per airframe and controller,
 by 1.0 s, the share that never touches the ground, and upright / loss / back as median, p95 and
 worst with the seed of the worst.
 
-Controllers: ``eigenaxis`` and ``euler`` put the thrust axis first (the recovery law while upset);
-``single`` is the paper's single eigenaxis for the whole error (today's behaviour before issue 6),
-so that the claim and its limit are both measured.  Two worker processes, niced.
+Controllers: ``eigenaxis`` puts the thrust axis first (the recovery law while upset); ``single`` is
+the paper's single eigenaxis for the whole error (the behaviour before issue 6) and ``euler`` the
+fair Euler baseline in that same single loop, so that the paper's claim (single against euler) and
+its limit (single against eigenaxis) are both measured.  Two worker processes, niced.
 """
 
 from __future__ import annotations
