@@ -20,6 +20,7 @@ mavlink = link.mavlink
 
 COMMAND_RETRY = 0.5  # s wall between COMMAND_LONG retries
 COMMAND_TRIES = 10
+LOG_STATE_US = 20_000  # µs between true-state, estimate and set-point records of a log (50 Hz)
 
 
 class CommandsMixin:
@@ -63,19 +64,31 @@ class CommandsMixin:
 
     def _request_streams(self) -> None:
         """Ask for the streams the companion needs and, with no ground station attached, stop
-        the telemetry nobody reads (less to pack, send and parse in the lockstep loop).  Sent
-        before the first tick's answer, so every lockstep run sees the same streams."""
+        the telemetry nobody reads (less to pack, send and parse in the lockstep loop).  With a
+        log, the plant's true state (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) at
+        :data:`LOG_STATE_US`, for the log.  Sent before the first tick's answer, so every lockstep
+        run sees the same streams."""
+        aq = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
+        lp = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
         interval = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
                     self.period_us if self.truth_mode else -1}
         if self.gcs is None:
-            for mid in (mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
-                        mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                        mavlink.MAVLINK_MSG_ID_HIGHRES_IMU):
+            for mid in (aq, lp, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU):
                 interval[mid] = -1
         elif not self.truth_mode:
             interval = {}  # a ground station may want the true state too
+        if self.tlog is not None:
+            interval[aq] = interval[lp] = LOG_STATE_US
         for mid, us in interval.items():
             self._send(interval_request(VEHICLE_SYSTEM, VEHICLE_COMPONENT, mid, us))
+
+    def _request_truth(self) -> None:
+        """A PX4-protocol simulator's true state, HIL_STATE_QUATERNION at :data:`LOG_STATE_US`,
+        for the log alone (some simulators send it only when asked)."""
+        if self.tlog is not None:
+            self._send(interval_request(VEHICLE_SYSTEM, VEHICLE_COMPONENT,
+                                        mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION,
+                                        LOG_STATE_US))
 
     def _retry_command(self, now: float) -> None:
         """Send the COMMAND_LONG waiting for its ACK again, every COMMAND_RETRY s, up to

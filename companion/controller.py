@@ -93,6 +93,8 @@ class FlightController:
         self._spin_inertia = [r.spin * r.motor.rotor_inertia for r in airframe.rotors]
         self._kt = [r.motor.thrust_coefficient for r in airframe.rotors]
         self.thrusts = list(self._hover_thrusts)
+        self.collective = airframe.hover_thrust  # N, the last tick's collective thrust
+        self.moment = (0.0, 0.0, 0.0)  # N m, the last tick's body moment
         inv = self.mixer.allocation.inverse
         # Per rotor: thrust per unit moment about x, y, z, and the room above and below hover.
         self._authority_rows = tuple(
@@ -171,6 +173,7 @@ class FlightController:
             thrust = af.hover_thrust if target.thrust is None else target.thrust
             v = self.attitude.update(estimate.attitude, estimate.rates, target.attitude)
         moment = self._moment(v, estimate.rates)
+        self.collective, self.moment = thrust, moment  # N and N m: what this tick asked for
         self.thrusts = self.mixer.allocation.thrusts(thrust, *moment)
         achieved = self.mixer.allocation.forward(self.thrusts)
         self.attitude.achieved(tuple((achieved[k + 1] - self._ff[k]) / self.inertia[k]

@@ -10,6 +10,7 @@ import time
 import traceback
 from typing import TYPE_CHECKING
 
+from companion.commands import LOG_STATE_US
 from companion.vehicle_link import _ARM, VEHICLE_COMPONENT, VEHICLE_SYSTEM
 from eigenquad import link
 from eigenquad import quaternion as quat
@@ -70,6 +71,9 @@ class Flight:
         self.announced = False  # the "flying" line printed
         self.wall_start = time.monotonic()
         self.sim_end = 0.0
+        self.est = None  # the estimate and target of the last tick (for the log)
+        self.target = None
+        self.next_log_us = 0  # µs: the next estimate and set-point record
 
 
 class FlightMixin:
@@ -214,6 +218,7 @@ class FlightMixin:
         f.wall_start = self.now
         f.armed = True
         if self.px4:
+            self._request_truth()
             self._heartbeat()  # PX4 arms by its heartbeat
             return
         self._request_streams()
@@ -336,6 +341,9 @@ class FlightMixin:
                       f"control tick at {t:.3f} s failed, sending a safe command: {exc!r}\n"
                       f"{traceback.format_exc()}")
         self._answer(t_us, commands, safe)
+        if self.tlog is not None and t_us >= f.next_log_us:
+            f.next_log_us = t_us + LOG_STATE_US
+            self._log_state(t_us)
         if not f.announced and any(commands):
             f.announced = True  # the event a supervisor (or a test) waits for
             self.report(f"flying: first motor command at vehicle time {t_us * 1e-6:.3f} s, "
@@ -343,6 +351,28 @@ class FlightMixin:
         if f.finished and self.px4 and f.finish_us is not None and \
                 (t_us - f.finish_us) * 1e-6 >= PX4_END_GRACE:
             self.exit_code = 0
+
+    def _log_state(self, t_us: int) -> None:
+        """The estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) and set-points (ATTITUDE_TARGET,
+        POSITION_TARGET_LOCAL_NED) of this tick, from component 191: into the log, and to the
+        ground station when one is attached (never to the vehicle)."""
+        f = self.flight
+        est, target = f.est, f.target
+        if est is None or target is None:
+            return
+        fc, s = f.fc, t_us * 1e-6
+        ref = fc.attitude.reference or est.attitude
+        msgs = (link.attitude_quaternion(s, est.attitude, est.rates),
+                link.local_position_ned(s, est.position, est.velocity),
+                link.attitude_target(s, ref, fc.attitude.reference_rate,
+                                     fc.collective / self.full_thrust),
+                link.position_target_local_ned(s, target.position, target.velocity, target.yaw))
+        tlog, gcs = self.tlog, self.gcs
+        for msg in msgs:
+            buf = link.pack(self.mav, msg)
+            tlog.write_bytes(self.log_time, buf)
+            if gcs is not None:
+                gcs.send(buf)
 
     def _control(self, t_us: int, t: float):
         f = self.flight
@@ -359,6 +389,7 @@ class FlightMixin:
             f.reset_refs = False
             f.fc.reset(est)
         target = f.mission.target(t, est)
+        f.est, f.target = est, target
         if target is None:
             self._finish(t_us, "landed")
             return zeros

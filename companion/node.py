@@ -123,6 +123,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
                                  option="--gcs")
             self.gcs.parser = link.make_mav(255, 0)
         self.tlog = link.TlogWriter(args.log, self.mav) if args.log else None
+        self.full_thrust = sum(r.motor.max_thrust for r in airframe.rotors)  # N, all rotors
         self.log_time = 0.0  # s, time_usec of the latest HIL_SENSOR: the tlog's clock
         # counters
         self.ticks = self.safe = self.bad_packets = self.bad_values = self.stale = 0

@@ -99,6 +99,17 @@ _SetActuatorControlTarget = mavlink.MAVLink_set_actuator_control_target_message
 _AttitudeQuaternion = mavlink.MAVLink_attitude_quaternion_message
 _Attitude = mavlink.MAVLink_attitude_message
 _LocalPositionNed = mavlink.MAVLink_local_position_ned_message
+_AttitudeTarget = mavlink.MAVLink_attitude_target_message
+_PositionTarget = mavlink.MAVLink_position_target_local_ned_message
+# POSITION_TARGET_LOCAL_NED type_mask: acceleration and yaw rate ignored; position ignored too
+# where there is no position set-point (attitude mode).
+_PT_IGNORE_ACCEL_RATE = (mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+                         | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+                         | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+                         | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE)
+_PT_IGNORE_POSITION = (mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+                       | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE)
 _HighresImu = mavlink.MAVLink_highres_imu_message
 _Heartbeat = mavlink.MAVLink_heartbeat_message
 
@@ -373,6 +384,28 @@ def local_position_ned(
         position[0], position[1], position[2],
         velocity[0], velocity[1], velocity[2],
     )  # fmt: skip
+
+
+def attitude_target(
+    time_s: float, q: Quat, rates: Vec3, thrust: float
+) -> mavlink.MAVLink_attitude_target_message:
+    """ATTITUDE_TARGET (83): the commanded attitude ``q`` (w, x, y, z, body FRD to NED), body
+    rates ``rates`` (rad/s) and collective ``thrust`` (0..1 of full thrust)."""
+    return _AttitudeTarget(_ms(time_s), 0, list(q), rates[0], rates[1], rates[2], thrust)
+
+
+def position_target_local_ned(
+    time_s: float, position: Vec3 | None, velocity: Vec3, yaw: float
+) -> mavlink.MAVLink_position_target_local_ned_message:
+    """POSITION_TARGET_LOCAL_NED (85): the commanded NED ``position`` (m; None: none, masked
+    out), ``velocity`` (m/s feed-forward) and ``yaw`` (rad)."""
+    mask = _PT_IGNORE_ACCEL_RATE
+    if position is None:
+        mask |= _PT_IGNORE_POSITION
+        position = (0.0, 0.0, 0.0)
+    return _PositionTarget(_ms(time_s), mavlink.MAV_FRAME_LOCAL_NED, mask,
+                           position[0], position[1], position[2],
+                           velocity[0], velocity[1], velocity[2], 0.0, 0.0, 0.0, yaw, 0.0)
 
 
 def highres_imu(
