@@ -124,6 +124,14 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
             self.gcs.parser = link.make_mav(255, 0)
         self.tlog = link.TlogWriter(args.log, self.mav) if args.log else None
         self.full_thrust = sum(r.motor.max_thrust for r in airframe.rotors)  # N, all rotors
+        # Vehicle messages only the log reads (with no ground station to forward them to).
+        self.log_only = frozenset()
+        if self.tlog is not None and self.gcs is None:
+            ids = [link.mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                   link.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
+            if not self.truth_mode:
+                ids.append(link.mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
+            self.log_only = frozenset(ids)
         self.log_time = 0.0  # s, time_usec of the latest HIL_SENSOR: the tlog's clock
         # counters
         self.ticks = self.safe = self.bad_packets = self.bad_values = self.stale = 0

@@ -176,6 +176,12 @@ class LinkMixin:
         if t.datagram:
             n = len(data)
             if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0:
+                if t is self.vehicle and self.log_only and \
+                        data[7] | data[8] << 8 | data[9] << 16 in self.log_only:
+                    # The true state asked for the log alone: logged as it came, not decoded
+                    # (the log's reader checks its CRC).
+                    self.tlog.write_bytes(self.log_time, data)
+                    return
                 # One unsigned MAVLink 2 packet, the whole datagram (what a vehicle sends):
                 # decode it without the byte-wise framing.
                 try:
