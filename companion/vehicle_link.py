@@ -26,6 +26,7 @@ SENSOR_TIMEOUT = 0.2  # s wall: no sensor data for this long is a lost link
 HEARTBEAT_TIMEOUT = 3.0  # s wall: no vehicle heartbeat for this long is a lost link
 DISCOVERY_HEARTBEAT = 0.05  # s wall between heartbeats until the vehicle answers (or after a
 # link loss): a plant that starts listening a moment after us starts streaming at once
+LOG_STAMP_AHEAD = 0.01  # s a logged state's own time may be ahead of the last sensor's
 PX4_END_WALL = 1.0  # s wall after a px4-sim disarm, at most, before the companion exits
 
 _ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
@@ -180,6 +181,7 @@ class LinkMixin:
                         data[7] | data[8] << 8 | data[9] << 16 in self.log_only:
                     # The true state asked for the log alone: logged as it came, not decoded
                     # (the log's reader checks its CRC).
+                    self.log_time = self._stamp(data)  # what follows is of that step too
                     self.tlog.write_bytes(self.log_time, data)
                     return
                 # One unsigned MAVLink 2 packet, the whole datagram (what a vehicle sends):
@@ -224,6 +226,17 @@ class LinkMixin:
                 self.bad_packets += 1
                 reset_parser(parser)
                 return
+
+    def _stamp(self, data: bytes) -> float:
+        """The log time of a log-only state packet: its own time_boot_ms (the first field of
+        ATTITUDE_QUATERNION and LOCAL_POSITION_NED) where that is within LOG_STAMP_AHEAD after
+        the last sensor's time (in lockstep the plant sends a step's streams just before its
+        HIL_SENSOR, so they are stamped with the time they describe), else the last sensor's."""
+        now = self.log_time
+        if data[7] == _ID_HIL_STATE or data[1] < 4:  # (a payload cut short: zeros)
+            return now
+        sent = int.from_bytes(data[10:14], "little") * 1e-3
+        return sent if now <= sent <= now + LOG_STAMP_AHEAD else now
 
     def _intake(self, m) -> bool:
         """Count a bad packet, or log a good one; True for a message to handle."""

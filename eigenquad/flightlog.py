@@ -22,6 +22,11 @@ landed        ``t``, ``landed`` (N,) bool, where the log says (EXTENDED_SYS_STAT
 att_setpoint  ``t``, ``q`` (N, 4) the commanded attitude (same convention as ``attitude``),
               ``thrust`` (N,) collective 0..1 (NaN where the log has none)
 pos_setpoint  ``t``, ``pos`` (N, 3): the commanded NED position, m (NaN axes not commanded)
+              (set-points and motors of a tlog: the vehicle's, else its system's other components)
+est_attitude  a tlog's other components of the vehicle's system (a companion, component 191):
+est_rates,    its estimate, same keys as ``attitude``, ``rates``, ``position``, ``velocity``
+est_position,
+est_velocity
 height        ``t``, ``up`` (N,): height above home, m, only where a log has no position (a
               tlog without a fix: GLOBAL_POSITION_INT relative_alt), for in-air periods
 ============  =====================================================================================

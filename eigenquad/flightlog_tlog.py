@@ -89,6 +89,7 @@ def read_tlog(path: str) -> FlightLog:
     reader = _Reader(frames, t, mine & (frames.compid == log.compid))
     _boot_clock(log, reader)
     log.series.update(_series(log, reader))
+    _companion_series(log, _Reader(frames, t, mine & (frames.compid != log.compid)))
     log.gaps = find_gaps(t[mine], log.span_s)
     _pace(log, reader)
     return log
@@ -281,6 +282,26 @@ def _series(log: FlightLog, r: _Reader) -> dict:
     return s
 
 
+def _companion_series(log: FlightLog, r: _Reader) -> None:
+    """What other components of the vehicle's system logged (a companion's estimate, set-points
+    and motor commands: component 191 of ``eigenquad companion``), where the vehicle did not."""
+    s = log.series
+    aq, lp = r.get("ATTITUDE_QUATERNION"), r.get("LOCAL_POSITION_NED")
+    if aq is not None:
+        s["est_attitude"] = {"t": aq["t"], "q": stack(aq["q1"], aq["q2"], aq["q3"], aq["q4"])}
+        s["est_rates"] = {"t": aq["t"],
+                          "omega": stack(aq["rollspeed"], aq["pitchspeed"], aq["yawspeed"])}
+    if lp is not None:
+        s["est_position"] = {"t": lp["t"], "pos": stack(lp["x"], lp["y"], lp["z"])}
+        s["est_velocity"] = {"t": lp["t"], "vel": stack(lp["vx"], lp["vy"], lp["vz"])}
+    for k, v in _setpoints(r).items():
+        s.setdefault(k, v)
+    if "motors" not in s:
+        motors = _motors(log, r)
+        if motors is not None:
+            s["motors"] = motors
+
+
 def _setpoints(r: _Reader) -> dict:
     """ATTITUDE_TARGET and POSITION_TARGET_LOCAL_NED, where the vehicle sent them."""
     s = {}
@@ -299,7 +320,9 @@ def _setpoints(r: _Reader) -> dict:
 
 
 def _imu(r: _Reader):
-    hi = r.get("HIGHRES_IMU")
+    hi, hs = r.get("HIGHRES_IMU"), r.get("HIL_SENSOR")
+    if hs is not None and (hi is None or len(hs["t"]) > len(hi["t"])):
+        hi = hs  # a simulator's sensors (same fields and units as HIGHRES_IMU)
     if hi is not None:
         return {"t": hi["t"], "gyro": stack(hi["xgyro"], hi["ygyro"], hi["zgyro"]),
                 "accel": stack(hi["xacc"], hi["yacc"], hi["zacc"])}

@@ -140,6 +140,41 @@ def evaluate(flight) -> dict:
     return row
 
 
+def evaluate_log(log, scenario, airframe, controller: str = "eigenaxis") -> dict:
+    """Figures of merit of a flight graded from its log alone: :func:`evaluate` on the vehicle's
+    true state as the log holds it (an ``eigenquad fly --log`` tlog: the plant's
+    ATTITUDE_QUATERNION and LOCAL_POSITION_NED, 50 Hz).
+
+    Parameters
+    ----------
+    log : eigenquad.flightlog.FlightLog
+        The log (``attitude``, ``rates`` and ``position`` series needed).
+    scenario : eigenquad.scenario.Scenario
+        The scenario flown (its set-points and times: the log's time axis starts with it).
+    airframe : mixer.airframe.Airframe
+        The airframe flown (its name goes into the row).
+    controller : str
+        The controller's name, for the row.
+
+    Returns
+    -------
+    dict
+        The row :func:`evaluate` gives (``crashed`` False: a log does not say).
+    """
+    from eigenquad.sim import Flight
+
+    s = log.series
+    missing = [k for k in ("attitude", "rates", "position") if k not in s]
+    if missing:
+        raise ValueError(f"{log.path}: no {', '.join(missing)} in the log: cannot grade the flight")
+    t = s["attitude"]["t"]
+    pos = s["position"]
+    position = np.column_stack([np.interp(t, pos["t"], pos["pos"][:, k]) for k in range(3)])
+    data = {"time": t, "attitude": s["attitude"]["q"], "rates": s["rates"]["omega"],
+            "position": position}
+    return evaluate(Flight(scenario, airframe, controller, data=data))
+
+
 def _path_ratio(t, rates, angle_error, i0) -> float:
     """∫|ω|dt from i0 until the error first falls within 2°, over the error at i0."""
     within = np.nonzero(angle_error[i0:] <= ATTITUDE_BAND)[0]
