@@ -75,8 +75,13 @@ def _replay_parser(sub) -> None:
                        description="Read a MAVLink tlog, PX4 ULog or ArduPilot DataFlash log into "
                                    "one time series and inspect, plot, export or stream it.")
     p.add_argument("log", metavar="LOG", help=".tlog, .ulg or .bin file (recognized by content)")
-    p.add_argument("--mode", default="inspect", choices=("inspect", "stream"),
-                   help="inspect (default): what is in the log; stream: re-broadcast it")
+    p.add_argument("--mode", default="inspect", choices=("inspect", "controller", "stream"),
+                   help="inspect (default): what is in the log; controller: what the eigenaxis "
+                        "controller would have commanded beside the autopilot; stream: "
+                        "re-broadcast it")
+    p.add_argument("--airframe", default="default", metavar="NAME|PATH",
+                   help="controller: the airframe file (default: default; "
+                        "px4-fmuv6c-example for the shared PX4 log)")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="draw attitude, rates, position, motors")
     p.add_argument("--export", metavar="FILE.npz|FILE.csv", help="write the unified time series")

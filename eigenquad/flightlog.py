@@ -21,7 +21,8 @@ landed        ``t``, ``landed`` (N,) bool, where the log says (EXTENDED_SYS_STAT
               vehicle_land_detected)
 att_setpoint  ``t``, ``q`` (N, 4) the commanded attitude (same convention as ``attitude``),
               ``thrust`` (N,) collective 0..1 (NaN where the log has none)
-pos_setpoint  ``t``, ``pos`` (N, 3): the commanded NED position, m (NaN axes not commanded)
+pos_setpoint  ``t``, ``pos`` (N, 3): the commanded NED position, m (NaN axes not commanded),
+              ``yaw`` (N,) the commanded heading, rad (NaN: none; tlog and ULog)
               (set-points and motors of a tlog: the vehicle's, else its system's other components)
 est_attitude  a tlog's other components of the vehicle's system (a companion, component 191):
 est_rates,    its estimate, same keys as ``attitude``, ``rates``, ``position``, ``velocity``

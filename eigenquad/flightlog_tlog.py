@@ -315,7 +315,9 @@ def _setpoints(r: _Reader) -> dict:
     if pt is not None:
         pos = stack(pt["x"], pt["y"], pt["z"])
         pos[(pt["type_mask"] & 0x7) != 0] = np.nan  # bits 0-2: position ignored
-        s["pos_setpoint"] = {"t": pt["t"], "pos": pos}
+        yaw = pt["yaw"].astype(float)
+        yaw[(pt["type_mask"] & 0x400) != 0] = np.nan  # bit 10: yaw ignored
+        s["pos_setpoint"] = {"t": pt["t"], "pos": pos, "yaw": yaw}
     return s
 
 

@@ -145,7 +145,8 @@ def _series(log, topics, params, t0) -> dict:
         s["att_setpoint"] = {"t": t(d), "q": normalize_array(_cols(d, "q_d", 4)),
                              "thrust": -np.asarray(d["thrust_body[2]"], float)}
     if (d := topics.get("vehicle_local_position_setpoint")) is not None:
-        s["pos_setpoint"] = {"t": t(d), "pos": stack(d["x"], d["y"], d["z"])}
+        s["pos_setpoint"] = {"t": t(d), "pos": stack(d["x"], d["y"], d["z"]),
+                             "yaw": np.asarray(d["yaw"], float)}
     if (d := topics.get("vehicle_status")) is not None:
         s["armed"] = {"t": t(d), "armed": d["arming_state"] == ARMING_STATE_ARMED}
         s["mode"] = {"t": t(d), "mode": np.array([NAV_STATE.get(n, f"nav_state {n}")

@@ -58,6 +58,8 @@ def run(args) -> int:
     status = 0
     if args.mode == "stream":
         status = stream(log, args)
+    if args.mode == "controller":
+        return controller(log, args)
     if args.plot:
         status = max(status, plot(log, args.plot, args.start, args.end))
     if args.export:
@@ -66,6 +68,47 @@ def run(args) -> int:
         summary = inspect_summary(log)
         _print(json.dumps(summary) if args.json else format_summary(summary))
     return status
+
+
+def controller(log: FlightLog, args) -> int:
+    """``--mode controller``: the eigenaxis controller over the log beside the autopilot
+    (:mod:`eigenquad.replay_controller`); ``--plot`` draws the comparison.
+
+    Parameters
+    ----------
+    log : FlightLog
+        The read log.
+    args : argparse.Namespace
+        ``airframe``, ``start``, ``end``, ``json``, ``plot``.
+
+    Returns
+    -------
+    int
+        0, or 2 when the log lacks the state or the motor outputs.
+    """
+    from eigenquad.replay_controller import (
+        ReplayError,
+        format_report,
+        plot_comparison,
+        replay_controller,
+    )
+    from mixer.airframe import load_airframe
+
+    airframe = load_airframe(args.airframe)
+    try:
+        result = replay_controller(log, airframe, args.start, args.end)
+    except ReplayError as exc:
+        print(f"eigenquad replay: {exc}", file=sys.stderr)
+        return EXIT_NOTHING
+    m = result["metrics"]
+    _print(json.dumps(m) if args.json else format_report(m))
+    if args.plot:
+        try:
+            plot_comparison(result, args.plot, f"{log.path}: eigenaxis ({airframe.name}) "
+                            "against the autopilot")
+        except OSError as exc:
+            raise UsageError(f"--plot {args.plot}: {exc.strerror or exc}") from None
+    return 0
 
 
 def _print(text: str) -> None:
