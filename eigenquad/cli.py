@@ -75,13 +75,17 @@ def _replay_parser(sub) -> None:
                        description="Read a MAVLink tlog, PX4 ULog or ArduPilot DataFlash log into "
                                    "one time series and inspect, plot, export or stream it.")
     p.add_argument("log", metavar="LOG", help=".tlog, .ulg or .bin file (recognized by content)")
-    p.add_argument("--mode", default="inspect", choices=("inspect", "controller", "stream"),
+    p.add_argument("--mode", default="inspect",
+                   choices=("inspect", "controller", "plant", "stream"),
                    help="inspect (default): what is in the log; controller: what the eigenaxis "
-                        "controller would have commanded beside the autopilot; stream: "
-                        "re-broadcast it")
+                        "controller would have commanded beside the autopilot; plant: how far "
+                        "the plant driven by the recorded motors drifts from the record; "
+                        "stream: re-broadcast it")
     p.add_argument("--airframe", default="default", metavar="NAME|PATH",
-                   help="controller: the airframe file (default: default; "
+                   help="controller, plant: the airframe file (default: default; "
                         "px4-fmuv6c-example for the shared PX4 log)")
+    p.add_argument("--window", type=positive_float, default=1.0, metavar="S",
+                   help="plant: length of each restarted window, s (default 1)")
     p.add_argument("--json", action="store_true", help="print the results as one JSON object")
     p.add_argument("--plot", metavar="FILE.png", help="draw attitude, rates, position, motors")
     p.add_argument("--export", metavar="FILE.npz|FILE.csv", help="write the unified time series")

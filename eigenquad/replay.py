@@ -58,8 +58,8 @@ def run(args) -> int:
     status = 0
     if args.mode == "stream":
         status = stream(log, args)
-    if args.mode == "controller":
-        return controller(log, args)
+    if args.mode in ("controller", "plant"):
+        return model_mode(log, args)
     if args.plot:
         status = max(status, plot(log, args.plot, args.start, args.end))
     if args.export:
@@ -70,33 +70,42 @@ def run(args) -> int:
     return status
 
 
-def controller(log: FlightLog, args) -> int:
-    """``--mode controller``: the eigenaxis controller over the log beside the autopilot
-    (:mod:`eigenquad.replay_controller`); ``--plot`` draws the comparison.
+def model_mode(log: FlightLog, args) -> int:
+    """``--mode controller`` (:mod:`eigenquad.replay_controller`: the eigenaxis controller over
+    the log beside the autopilot) or ``--mode plant`` (:mod:`eigenquad.replay_plant`: the plant
+    driven by the recorded motors against the record); ``--plot`` draws the comparison.
 
     Parameters
     ----------
     log : FlightLog
         The read log.
     args : argparse.Namespace
-        ``airframe``, ``start``, ``end``, ``json``, ``plot``.
+        ``mode``, ``airframe``, ``window``, ``start``, ``end``, ``json``, ``plot``.
 
     Returns
     -------
     int
-        0, or 2 when the log lacks the state or the motor outputs.
+        0, or 2 when the log lacks what the mode needs.
     """
-    from eigenquad.replay_controller import (
-        ReplayError,
-        format_report,
-        plot_comparison,
-        replay_controller,
-    )
+    from eigenquad.replay_controller import ReplayError
     from mixer.airframe import load_airframe
 
     airframe = load_airframe(args.airframe)
+    if args.mode == "controller":
+        from eigenquad.replay_controller import format_report, replay_controller
+        from eigenquad.replay_controller import plot_comparison as draw
+
+        run_mode = lambda: replay_controller(log, airframe, args.start, args.end)  # noqa: E731
+        title = f"{log.path}: eigenaxis ({airframe.name}) against the autopilot"
+    else:
+        from eigenquad.replay_plant import format_report, replay_plant
+        from eigenquad.replay_plant import plot_drift as draw
+
+        run_mode = lambda: replay_plant(log, airframe, args.start, args.end,  # noqa: E731
+                                        getattr(args, "window", 1.0))
+        title = f"{log.path}: plant ({airframe.name}) driven by the recorded motors"
     try:
-        result = replay_controller(log, airframe, args.start, args.end)
+        result = run_mode()
     except ReplayError as exc:
         print(f"eigenquad replay: {exc}", file=sys.stderr)
         return EXIT_NOTHING
@@ -104,8 +113,7 @@ def controller(log: FlightLog, args) -> int:
     _print(json.dumps(m) if args.json else format_report(m))
     if args.plot:
         try:
-            plot_comparison(result, args.plot, f"{log.path}: eigenaxis ({airframe.name}) "
-                            "against the autopilot")
+            draw(result, args.plot, title)
         except OSError as exc:
             raise UsageError(f"--plot {args.plot}: {exc.strerror or exc}") from None
     return 0

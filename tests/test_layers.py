@@ -63,6 +63,7 @@ LAYERS = {
     "eigenquad.describe": 3,
     "eigenquad.replay": 3,
     "eigenquad.replay_controller": 3,
+    "eigenquad.replay_plant": 3,
     "eigenquad.bench_replay": 3,
 }
 # Packages of layer 2 that must not reach each other, directly or through anything.

@@ -16,9 +16,7 @@ import pytest
 from eigenquad import link
 
 ROOT = Path(__file__).resolve().parent.parent
-SHARED = ROOT.parent.parent / "shared" / "logs"
-if not SHARED.is_dir():
-    SHARED = Path("/work/shared/logs")
+SHARED = Path("/work/shared/logs")
 ULOG = SHARED / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 DATAFLASH = SHARED / "sitl_arducopter_guided_cweekiat_00000006.BIN"
 
