@@ -34,7 +34,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--actuator-message", default="hil_actuator_controls",
                    choices=("hil_actuator_controls", "set_actuator_control_target"),
                    help="motor command message (default hil_actuator_controls)")
-    p.add_argument("--log", metavar="FILE.tlog", help="write every message received and sent")
+    p.add_argument("--log", metavar="FILE.tlog",
+                   help="write every message received and sent, the vehicle's true state "
+                        "(asked for at 50 Hz) and the companion's estimate and set-points")
     p.add_argument("--gcs", metavar="URL",
                    help="ground-station link: vehicle messages forwarded there, its messages "
                         "forwarded to the vehicle (the companion's own handled here)")

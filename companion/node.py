@@ -54,6 +54,13 @@ COMMAND_LONG to component 191 is answered with COMMAND_ACK (UNSUPPORTED but for
 MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the companion is also a router: vehicle
 messages go to the ground station, the ground station's to the vehicle (its own answered here).
 
+Log (``--log FILE.tlog``): every message received and sent; the vehicle's true state asked for at
+50 Hz by SET_MESSAGE_INTERVAL (the plant's ATTITUDE_QUATERNION and LOCAL_POSITION_NED; a
+PX4-protocol simulator's HIL_STATE_QUATERNION), logged as it came and stamped with its own time;
+and at 50 Hz the companion's estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) and set-points
+(ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED) from component 191, written to the log only (and to
+the ground station when one is attached, never to the vehicle).
+
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
 from the vehicle's address.  Bad packets (CRC, framing, unknown ids) and bad values (non-finite

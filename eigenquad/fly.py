@@ -51,7 +51,9 @@ def add_parser(subparsers) -> None:
                       help="physics on the wall clock")
     p.add_argument("--control-rate", type=float, default=250.0, metavar="HZ",
                    help="control ticks per second (default 250)")
-    p.add_argument("--log", metavar="FILE.tlog", help="the companion's telemetry log")
+    p.add_argument("--log", metavar="FILE.tlog",
+                   help="the companion's telemetry log: every message both ways, the plant's "
+                        "true state (50 Hz), the companion's estimate and set-points")
     p.add_argument("--result", metavar="FILE.npz",
                    help="keep the plant's record of the flight (true state at 100 Hz, motor "
                         "commands, counters; numpy npz)")
