@@ -54,6 +54,13 @@ COMMAND_LONG to component 191 is answered with COMMAND_ACK (UNSUPPORTED but for
 MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the companion is also a router: vehicle
 messages go to the ground station, the ground station's to the vehicle (its own answered here).
 
+Log (``--log FILE.tlog``): every message received and sent; the vehicle's true state asked for at
+50 Hz by SET_MESSAGE_INTERVAL (the plant's ATTITUDE_QUATERNION and LOCAL_POSITION_NED; a
+PX4-protocol simulator's HIL_STATE_QUATERNION), logged as it came and stamped with its own time;
+and at 50 Hz the companion's estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) and set-points
+(ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED) from component 191, written to the log only (and to
+the ground station when one is attached, never to the vehicle).
+
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
 from the vehicle's address.  Bad packets (CRC, framing, unknown ids) and bad values (non-finite
@@ -123,6 +130,15 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
                                  option="--gcs")
             self.gcs.parser = link.make_mav(255, 0)
         self.tlog = link.TlogWriter(args.log, self.mav) if args.log else None
+        self.full_thrust = sum(r.motor.max_thrust for r in airframe.rotors)  # N, all rotors
+        # Vehicle messages only the log reads (with no ground station to forward them to).
+        self.log_only = frozenset()
+        if self.tlog is not None and self.gcs is None:
+            ids = [link.mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+                   link.mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
+            if not self.truth_mode:
+                ids.append(link.mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION)
+            self.log_only = frozenset(ids)
         self.log_time = 0.0  # s, time_usec of the latest HIL_SENSOR: the tlog's clock
         # counters
         self.ticks = self.safe = self.bad_packets = self.bad_values = self.stale = 0
