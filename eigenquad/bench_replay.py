@@ -25,7 +25,9 @@ from pathlib import Path
 
 from eigenquad.cli import OneLineParser
 
-LOGS = Path("/work/shared/logs")
+# The project's shared logs: shared/logs beside the checkout, or the folder EIGENQUAD_LOGS names.
+LOGS = Path(os.environ.get("EIGENQUAD_LOGS")
+            or Path(__file__).resolve().parent.parent.parent / "shared" / "logs")
 TLOG = LOGS / "real_arducopter_quad_3dr_dronekit_flight_replay.tlog"
 ULOG = LOGS / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 

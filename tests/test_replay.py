@@ -8,7 +8,6 @@ import os
 import subprocess
 import sys
 from collections import Counter
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,8 +17,8 @@ from eigenquad.quaternion import as_euler_array
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import DFReader, mavutil  # noqa: E402
+from shared_logs import LOGS  # noqa: E402
 
-LOGS = Path("/work/shared/logs")
 TLOGS = sorted(LOGS.glob("*.tlog"))
 DRONEKIT = LOGS / "real_arducopter_quad_3dr_dronekit_flight_replay.tlog"
 SQUILTER = LOGS / "real_arducopter_quad_stabilize_kresge01_squilter.tlog"

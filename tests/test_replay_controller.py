@@ -16,7 +16,8 @@ import pytest
 from eigenquad import link
 
 ROOT = Path(__file__).resolve().parent.parent
-SHARED = Path("/work/shared/logs")
+from shared_logs import LOGS as SHARED  # noqa: E402
+
 ULOG = SHARED / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 DATAFLASH = SHARED / "sitl_arducopter_guided_cweekiat_00000006.BIN"
 

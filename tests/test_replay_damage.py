@@ -10,7 +10,6 @@ import os
 import struct
 import subprocess
 import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,8 +20,8 @@ from eigenquad.flightlog import read_log
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as apm  # noqa: E402
+from shared_logs import LOGS  # noqa: E402
 
-LOGS = Path("/work/shared/logs")
 SITL = LOGS / "sitl_arducopter_guided_takeoff_ahmadkhanfar.tlog"
 ULOG = LOGS / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 needs_logs = pytest.mark.skipif(not LOGS.is_dir(), reason="shared logs not present")

@@ -9,14 +9,14 @@ import socket
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
+from shared_logs import LOGS  # noqa: E402
 
-SITL = Path("/work/shared/logs/sitl_arducopter_guided_takeoff_ahmadkhanfar.tlog")
+SITL = LOGS / "sitl_arducopter_guided_takeoff_ahmadkhanfar.tlog"
 pytestmark = pytest.mark.skipif(not SITL.exists(), reason="shared logs not present")
 
 
@@ -85,7 +85,7 @@ def test_stream_10x_whole_log_takes_a_tenth():
     assert abs(wall_span - span / 10) <= 0.05 * span / 10, (wall_span, span / 10)
 
 
-ULOG = Path("/work/shared/logs/real_px4_quad_fmuv6c_battery_brownout.ulg")
+ULOG = LOGS / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 
 
 def test_stream_ulog_sends_its_series_as_mavlink():
