@@ -135,9 +135,11 @@ def test_twenty_sweep_starts_upright_within_1_s_without_touching_the_ground(airf
 
 
 HEAVY_LOSS = pytest.mark.xfail(strict=True, reason=(
-    "measured on heavy-x: 3 starts in 20 lose 7.6-11.2 m (seeds 14, 19, 6): spinning at 3-6 rad/s "
-    "about yaw, the thrust axis tips at the precession rate the moment allows while the collective "
-    "that moment takes pushes the inverted vehicle down; upright at 0.5-0.6 s falling at 8-9 m/s"))
+    "measured on heavy-x: 3 starts in 20 lose 7.6-11.1 m (seeds 14, 19, 6), second worst 8.7 m: "
+    "spinning at 3-6 rad/s about yaw, the thrust axis tips at the precession rate the moment "
+    "allows while the collective that moment takes pushes the inverted vehicle down; upright at "
+    "0.5-0.6 s falling at 8-9 m/s.  The 200-start sweep (bench recovery) has p95 7.82 m, worst "
+    "13.5 m (seed 105): two of these 20 seeds (19, 6) lie above that p95"))
 
 
 @pytest.mark.parametrize("airframe", ("default", "quad-x",
