@@ -28,6 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
+from eigenquad import quaternion as quat
 from eigenquad.config import UsageError
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -319,10 +320,7 @@ def plot(data: dict, path: str, title: str) -> None:
     import matplotlib.pyplot as plt
 
     t = data["time"]
-    w, x, y, z = data["attitude"].T
-    roll = np.degrees(np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)))
-    pitch = np.degrees(np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0)))
-    yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    roll, pitch, yaw = np.degrees(quat.as_euler_array(data["attitude"])).T
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(9, 8))
     for series, label in ((roll, "roll"), (pitch, "pitch"), (yaw, "yaw")):
         axes[0].plot(t, series, label=label)

@@ -20,6 +20,8 @@ import math
 
 import numpy as np
 
+from eigenquad import quaternion
+
 POSITION_BAND = 0.05  # m
 ATTITUDE_BAND = math.radians(2.0)
 LEVEL_BAND = math.radians(5.0)
@@ -35,7 +37,7 @@ def _stays_within(t: np.ndarray, err: np.ndarray, band: float, t0: float) -> flo
     return float(t[last + 1] - t0) if last + 1 < len(t) else math.nan
 
 
-# Array forms of eigenquad.quaternion's angle_between, as_euler (yaw) and the tilt: a flight's
+# Array forms of angle_between and the tilt (yaw from quaternion.as_euler_array): a flight's
 # figures are computed over all its rows at once, where the scalar functions would loop.
 
 
@@ -45,8 +47,7 @@ def _angles(attitude: np.ndarray, target) -> np.ndarray:
 
 
 def _yaw(attitude: np.ndarray) -> np.ndarray:
-    w, x, y, z = attitude.T
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return quaternion.as_euler_array(attitude)[:, 2]
 
 
 def _tilt(attitude: np.ndarray) -> np.ndarray:
