@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sitl_pair import fly_pair
+from harness import fly_pair
 
 from eigenquad import environment
 from eigenquad import quaternion as quat

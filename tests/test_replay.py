@@ -16,8 +16,8 @@ from eigenquad.flightlog import read_log
 from eigenquad.quaternion import as_euler_array
 
 os.environ.setdefault("MAVLINK20", "1")
+from harness import LOGS  # noqa: E402
 from pymavlink import DFReader, mavutil  # noqa: E402
-from shared_logs import LOGS  # noqa: E402
 
 TLOGS = sorted(LOGS.glob("*.tlog"))
 DRONEKIT = LOGS / "real_arducopter_quad_3dr_dronekit_flight_replay.tlog"

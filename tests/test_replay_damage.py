@@ -18,9 +18,9 @@ from eigenquad import tlog_frames as tf
 from eigenquad.flightlog import read_log
 
 os.environ.setdefault("MAVLINK20", "1")
+from harness import LOGS  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as apm  # noqa: E402
-from shared_logs import LOGS  # noqa: E402
 
 SITL = LOGS / "sitl_arducopter_guided_takeoff_ahmadkhanfar.tlog"
 ULOG = LOGS / "real_px4_quad_fmuv6c_battery_brownout.ulg"

@@ -6,9 +6,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -16,20 +13,17 @@ import pytest
 from eigenquad import link
 
 ROOT = Path(__file__).resolve().parent.parent
-from shared_logs import LOGS as SHARED  # noqa: E402
+from harness import LOGS as SHARED  # noqa: E402
+from harness import run_cli  # noqa: E402
 
 ULOG = SHARED / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 DATAFLASH = SHARED / "sitl_arducopter_guided_cweekiat_00000006.BIN"
 
 
-def eq(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1")
-    return subprocess.run([sys.executable, "-m", "eigenquad.cli", *args], env=env,
-                          capture_output=True, text=True, timeout=timeout)
 
 
 def plant_json(log, *extra: str) -> dict:
-    r = eq("replay", str(log), "--mode", "plant", "--json", *extra)
+    r = run_cli("replay", str(log), "--mode", "plant", "--json", *extra)
     assert r.returncode == 0, r.stderr[-2000:]
     return json.loads(r.stdout)
 
@@ -45,7 +39,7 @@ def assert_finite(m: dict) -> None:
 @pytest.fixture(scope="module")
 def fly_log(tmp_path_factory):
     path = tmp_path_factory.mktemp("plant") / "step.tlog"
-    r = eq("fly", "--scenario", "step", "--log", str(path))
+    r = run_cli("fly", "--scenario", "step", "--log", str(path))
     assert r.returncode == 0, r.stderr[-2000:]
     return path
 
@@ -83,7 +77,7 @@ def test_a_log_without_motor_outputs_is_one_line_and_status_2(tmp_path):
     with link.TlogWriter(path, link.make_mav(1, 1)) as tlog:
         for k in range(20):
             tlog.write(0.1 * k, link.heartbeat(2, 3, 0, 4))
-    r = eq("replay", str(path), "--mode", "plant")
+    r = run_cli("replay", str(path), "--mode", "plant")
     assert r.returncode == 2
     last = r.stderr.strip().splitlines()[-1]
     assert "the plant mode needs" in last and str(path) in last

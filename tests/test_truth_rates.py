@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sitl_pair import fly_pair
+from harness import fly_pair
 
 from companion.truth import SUSTAIN, RateCheck
 

@@ -1,5 +1,6 @@
-"""A plant and a companion as real processes on a free UDP loopback port, flown to the end of
-their scenario: the shared harness of the networked tests that only need the flight's outcome."""
+"""What several test files need: the shared real logs, ``eigenquad`` run as a real process, and a
+plant and a companion as real processes on a free UDP loopback port, flown to the end of their
+scenario (for the networked tests that only need the flight's outcome)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,16 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+# The shared real flight logs: shared/logs beside the checkout (as sessions and CI lay it out), or
+# the folder named by EIGENQUAD_LOGS.
+LOGS = Path(os.environ.get("EIGENQUAD_LOGS") or ROOT.parent / "shared" / "logs")
+
+
+def run_cli(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
+    """``eigenquad ARGS`` as a real process of this checkout, its output captured as text."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1")
+    return subprocess.run([sys.executable, "-m", "eigenquad.cli", *args], env=env,
+                          capture_output=True, text=True, timeout=timeout)
 
 
 def free_udp_port() -> int:
