@@ -123,12 +123,12 @@ class Table:
         return value
 
     def vector(self, key: str, n: int, default: Any = _MISSING, *,
-               positive: bool = False) -> tuple[float, ...]:
-        """A list of n finite numbers."""
+               positive: bool = False, minimum: float | None = None) -> tuple[float, ...]:
+        """A list of n finite numbers, optionally each > 0 or ≥ minimum."""
         value = self._get(key, default)
         if not isinstance(value, list | tuple) or len(value) != n:
             raise self.error(key, f"must be a list of {n} numbers")
-        return tuple(self._check_number(key, v, None, positive) for v in value)
+        return tuple(self._check_number(key, v, minimum, positive) for v in value)
 
     def string(self, key: str, default: Any = _MISSING, *,
                choices: tuple[str, ...] | None = None) -> str:

@@ -9,6 +9,8 @@ Earth: the magnetic field (and so the declination) both processes assume is the 
 model's there (:mod:`eigenquad.environment`); without it, PX4 SITL's default home.  The optional
 ``declination`` (degrees, east positive, -180..180) turns that field to another declination, for
 both processes (the companion then takes it instead of the model's, as PX4 takes EKF2_MAG_DECL).
+Optional ``[[event]]`` tables (a motor losing thrust, wind, an impulse, a sensor fault, a link
+fault) are read by :mod:`eigenquad.events`.
 """
 
 from __future__ import annotations
@@ -22,6 +24,7 @@ import numpy
 from eigenquad import quaternion
 from eigenquad.config import ConfigError, Table, read_toml, resolve
 from eigenquad.environment import DEFAULT_HOME
+from eigenquad.events import Event, read_events
 
 Quat = quaternion.Quat
 Vec3 = quaternion.Vec3
@@ -96,6 +99,7 @@ class Scenario:
     source: str  # the file it was read from
     home: tuple[float, float, float] = DEFAULT_HOME  # deg lat, deg lon, m MSL of the NED origin
     declination: float | None = None  # rad, east positive; None: the magnetic model's
+    events: tuple[Event, ...] = ()  # what goes wrong in flight (:mod:`eigenquad.events`)
 
     def setpoint_at(self, t: float) -> Setpoint:
         """The set-point in force at time ``t`` (s).
@@ -137,9 +141,10 @@ def load_scenario(name_or_path: str) -> Scenario:
         setpoints.append(_setpoint(table, ground))
         table.done()
         _check_time(table, setpoints, i, duration)
+    events = read_events(top, duration)
     top.done()
     return Scenario(name, duration, ground, initial, tuple(setpoints), str(path), home,
-                    declination)
+                    declination, events)
 
 
 def _home(top: Table) -> tuple[float, float, float]:

@@ -10,7 +10,9 @@ Each physics step: the plant's due sensors feed the estimator, the controller (e
 plant integrates one step with them.  Simulated time is the only clock.
 
 The flight is recorded as a dict of numpy arrays (:class:`Flight`), and optionally written as a
-MAVLink telemetry log whose record timestamps and message times are simulated time.
+MAVLink telemetry log whose record timestamps and message times are simulated time.  A
+scenario's events start with the flight (after any wait for a fix); each one is a STATUSTEXT in
+the log at its time.  Link events are refused: there is no link here.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from companion.estimator import Estimator
 from companion.mission import Mission
 from eigenquad import link
 from eigenquad.environment import DeclinationCache
+from eigenquad.events import refuse_link
 from eigenquad.scenario import Scenario
 from mixer.airframe import Airframe
 from sitl_plant.plant import Plant
@@ -44,6 +47,7 @@ class Flight:
     bad_commands: int = 0
     steps: int = 0
     fix_wait: float = 0.0  # s of plant time spent waiting for the first fix before the flight
+    events: list = field(default_factory=list)  # (s of flight time, text) of each event action
 
 
 class NoFix(RuntimeError):
@@ -84,9 +88,13 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
     ------
     NoFix
         A ground start saw no position fix within :data:`FIX_WAIT_LIMIT`.
+    ConfigError
+        The scenario has a link event (there is no link here), or an event names a motor the
+        airframe does not have.
     """
     config = config or ControllerConfig(kind=controller)
-    plant = Plant.from_scenario(scenario, airframe, seed, rate, noise)
+    refuse_link(scenario.events, scenario.source, "eigenquad sim")
+    plant = Plant.from_scenario(scenario, airframe, seed, rate, noise, events=False)
     dt_control = control_every / rate
     fc = FlightController(airframe, dt_control, config)
     if position_delay is None:
@@ -109,10 +117,15 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
         first_fix = _wait_for_fix(plant)
         flight.fix_wait = plant.time
     t0 = plant.time
+    if scenario.events:  # scenario time starts with the flight, after any wait for a fix
+        plant.set_events(scenario.events, seed)
     try:
         for step in range(total + 1):
             now = plant.time
             t = now - t0
+            if writer and plant.events is not None:
+                for text in plant.take_event_messages():
+                    writer.statustext(t, text)
             imu = plant.sample_imu() if plant.imu_due else None
             if first_fix is not None:
                 pos, first_fix = first_fix, None
@@ -154,6 +167,7 @@ def fly(scenario: Scenario, airframe: Airframe, *, controller: str = "eigenaxis"
     flight.data = {k: np.array(v, dtype=float) for k, v in rec.items()}
     flight.crashed, flight.landed = plant.crashed, mission.landed
     flight.bad_commands, flight.steps = plant.bad_commands, total
+    flight.events = [(t - t0, text) for t, text in plant.event_log]
     return flight
 
 
@@ -201,6 +215,10 @@ class _LogWriter:
         if step % LOG_STATE_EVERY == 0:
             self.tlog.write(t, link.attitude_quaternion(t, plant.attitude, plant.body_rates))
             self.tlog.write(t, link.local_position_ned(t, plant.position, plant.velocity))
+
+    def statustext(self, t, text) -> None:
+        self.tlog.write(t, link.mavlink.MAVLink_statustext_message(
+            link.mavlink.MAV_SEVERITY_WARNING, text.encode("ascii", "replace")[:50]))
 
     def close(self) -> None:
         self.tlog.close()

@@ -78,6 +78,28 @@ class PositionSensorParams:
     drift_time: float = 30.0  # s, correlation time of that wander
 
 
+# Drag defaults (used for the keys a [drag] table leaves out, and for the whole model when an
+# airframe without [drag] flies through wind): per kg of mass, the order of what is identified on
+# small quadrotors (mass-normalized rotor drag 0.3-0.45 s⁻¹ horizontally, Faessler et al. 2018).
+DEFAULT_LINEAR_DRAG = 0.1  # N/(m/s) per kg, each body axis: the frame's parasitic drag
+DEFAULT_ROTOR_DRAG = 0.25  # N/(m/s) per kg at hover speed: all rotors' induced drag together
+
+
+@dataclass(frozen=True)
+class DragParams:
+    """The optional ``[drag]`` table: aerodynamic drag on the air-relative velocity.
+
+    The force in body FRD axes on the air-relative velocity ``v_b`` (m/s) is
+    ``F_x = −(linear_x + rotor Σω_j) v_bx``, ``F_y = −(linear_y + rotor Σω_j) v_by``,
+    ``F_z = −linear_z v_bz``: a linear parasitic drag per axis plus the rotor-induced (blade
+    flapping) drag of each rotor, proportional to its speed ω_j and to the velocity in the rotor
+    plane.  A key left out (None) takes its default from :func:`drag_coefficients`.
+    """
+
+    linear: tuple[float, float, float] | None = None  # N/(m/s), body FRD x, y, z
+    rotor: float | None = None  # N/(m/s) per rad/s of one rotor's speed
+
+
 @dataclass(frozen=True)
 class Airframe:
     """One vehicle, as read from its TOML file."""
@@ -90,6 +112,7 @@ class Airframe:
     imu: ImuParams = field(default_factory=ImuParams)
     position_sensor: PositionSensorParams = field(default_factory=PositionSensorParams)
     source: str = ""  # the file it was read from
+    drag: DragParams | None = None  # the [drag] table; None: the file has none
 
     @property
     def hover_thrust(self) -> float:
@@ -124,6 +147,45 @@ def _sensor_table(top: Table, key: str, cls):
     return cls(**values)
 
 
+def _drag(top: Table) -> DragParams | None:
+    if not top.has("drag"):
+        return None
+    table = top.table("drag")
+    linear = table.vector("linear", 3, minimum=0.0) if table.has("linear") else None
+    rotor = table.number("rotor", minimum=0.0) if table.has("rotor") else None
+    table.done()
+    return DragParams(linear, rotor)
+
+
+def drag_coefficients(airframe: Airframe) -> tuple[float, float, float, float]:
+    """The drag model's coefficients, defaults filled in.
+
+    Defaults: ``linear`` = :data:`DEFAULT_LINEAR_DRAG` · mass on each axis; ``rotor`` such that
+    the rotors at hover speed (each ``ω_h = √(m g / (n kT))``) give :data:`DEFAULT_ROTOR_DRAG` ·
+    mass together: ``rotor = 0.25 m / Σ ω_h``.
+
+    Parameters
+    ----------
+    airframe : Airframe
+        The vehicle (its ``drag`` may be None or leave keys out).
+
+    Returns
+    -------
+    tuple of 4 float
+        linear x, y, z (N/(m/s), body FRD) and rotor (N/(m/s) per rad/s).
+    """
+    drag = airframe.drag or DragParams()
+    m = airframe.mass
+    linear = drag.linear or (DEFAULT_LINEAR_DRAG * m,) * 3
+    rotor = drag.rotor
+    if rotor is None:
+        n = len(airframe.rotors)
+        hover = sum((airframe.hover_thrust / (n * r.motor.thrust_coefficient)) ** 0.5
+                    for r in airframe.rotors)
+        rotor = DEFAULT_ROTOR_DRAG * m / hover
+    return (*linear, rotor)
+
+
 def load_airframe(name_or_path: str) -> Airframe:
     """Read and check an airframe by shipped name or by path.
 
@@ -151,9 +213,10 @@ def load_airframe(name_or_path: str) -> Airframe:
         rotors.append(Rotor(position, 1 if spin == "cw" else -1, motor))
     imu = _sensor_table(top, "imu", ImuParams)
     position_sensor = _sensor_table(top, "position_sensor", PositionSensorParams)
+    drag = _drag(top)
     top.done()
     airframe = Airframe(name, mass, inertia, tuple(rotors), gravity, imu, position_sensor,
-                        str(path))
+                        str(path), drag)
     _check_authority(airframe)
     return airframe
 

@@ -130,6 +130,9 @@ class ClockMixin:
             if self.stop:
                 break
             p.step()
+            if p.events is not None and p.events.said:  # a scenario event: said at its time
+                for text in p.take_event_messages():
+                    self._say(M.MAV_SEVERITY_WARNING, text)
             if len(p.touchdowns) != self._touchdowns:
                 self._touchdown()
             elif self._airborne_since is None and not p.on_ground:

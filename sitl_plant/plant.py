@@ -15,9 +15,11 @@ import numpy as np
 
 from eigenquad import environment
 from eigenquad import quaternion as quat
+from eigenquad.events import Event, check_events
 from eigenquad.samples import ImuSample, PositionSample
-from mixer.airframe import Airframe
-from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, initial_state
+from mixer.airframe import Airframe, drag_coefficients
+from sitl_plant.events import EventRunner
+from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, External, initial_state
 from sitl_plant.sensors import GaussianStream, Imu, PositionSensor
 
 CRASH_SPEED = 2.0  # m/s: touching the ground faster than this is a crash
@@ -64,6 +66,8 @@ class Plant:
         self.airframe = airframe
         self.home = tuple(home)
         self.dynamics = Dynamics(airframe, options)
+        if airframe.drag is not None:  # an airframe with a [drag] table always feels drag
+            self.dynamics.external = External(drag_coefficients(airframe))
         self.n = self.dynamics.n
         self.rate = rate
         self.dt = 1.0 / rate
@@ -83,6 +87,9 @@ class Plant:
         self.commands = [0.0] * self.n
         self.bad_commands = 0  # non-finite motor commands received (applied as 0)
         self.touchdowns: list[Touchdown] = []
+        self.events: EventRunner | None = None  # a scenario's events (set_events)
+        self.event_log: list[tuple[float, str]] = []  # (s, what) of every event action so far
+        self.dropouts = 0  # fix dropouts in force (no fix is delivered while > 0)
         self.on_ground = False
         self.state = initial_state((0, 0, ground), (0, 0, 0), quat.IDENTITY, (0, 0, 0),
                                    [0.0] * self.n)
@@ -91,17 +98,48 @@ class Plant:
 
     @classmethod
     def from_scenario(cls, scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
-                      noise: bool = True, home=None) -> Plant:
+                      noise: bool = True, home=None, events: bool = True) -> Plant:
         """A plant placed at a scenario's initial state, its random parts drawn from the seed
         (``default_rng([seed, 1])``; the sensor noise has its own generator from the seed), at
         ``home`` (lat deg, lon deg, alt m MSL; default: the scenario's home) and with the
-        scenario's declination if it sets one."""
+        scenario's declination if it sets one; with its events from t = 0 unless ``events`` is
+        False (the caller then starts them with :meth:`set_events`).
+
+        Raises
+        ------
+        ConfigError
+            An event names a motor the airframe does not have.
+        """
         plant = cls(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground,
                     home=home or scenario.home, declination=scenario.declination)
         attitude, rates = scenario.initial.realize(np.random.default_rng([seed, 1]))
         init = scenario.initial
         plant.reset(init.position, init.velocity, attitude, rates, init.motors)
+        check_events(scenario.events, plant.n, scenario.source, airframe.name)
+        if events and scenario.events:
+            plant.set_events(scenario.events, seed)
         return plant
+
+    def set_events(self, events: tuple[Event, ...], seed: int) -> None:
+        """Apply scenario events from now on: event time 0 is the present step.
+
+        Parameters
+        ----------
+        events : tuple of Event
+            Checked against the airframe (:func:`eigenquad.events.check_events`).
+        seed : int
+            The flight's seed (turbulence has its own generators from it).
+        """
+        self.events = EventRunner(self, events, seed, self.steps)
+        self.events.fire()
+
+    def take_event_messages(self) -> list[str]:
+        """What events did since the last call (texts for a STATUSTEXT each), and forget it."""
+        ev = self.events
+        if ev is None or not ev.said:
+            return []
+        said, ev.said = ev.said, []
+        return said
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -143,7 +181,10 @@ class Plant:
         self.commands = out
 
     def step(self) -> None:
-        """Advance one physics step, with ground contact."""
+        """Advance one physics step, with ground contact; then apply the events due."""
+        ev = self.events
+        if ev is not None:
+            ev.before_step()
         s = self.dynamics.step(self.state, self.commands, self.dt)
         self.steps += 1
         if self.on_ground:
@@ -157,6 +198,8 @@ class Plant:
             self.on_ground = True
             self._rest(s)
         self.state = s
+        if ev is not None and self.steps >= ev.next:
+            ev.fire()
         self._measure_position()
 
     def _lifting(self, s) -> bool:
@@ -261,15 +304,16 @@ class Plant:
                                self.dynamics.gravity, -self.state[2])
 
     def sample_position(self) -> PositionSample | None:
-        """The fix delivered now, None for "no fix yet".
+        """The fix delivered now, None for "no fix" (none yet, or a dropout event in force).
 
         The sample's ``time`` is when it was measured (``position_delay`` before now); a receiver
         does not say that on the link, where only the delivery time travels.
         """
         if self.position_delay_steps == 0:
-            if self.steps < self.first_fix_steps:
+            if self.steps < self.first_fix_steps or self.dropouts:
                 return None
             return self.position_sensor.sample(self.time, self.position, self.velocity)
         if not self.position_due:
             return None
-        return self._fixes.popleft()[1]
+        fix = self._fixes.popleft()[1]
+        return None if self.dropouts else fix

@@ -30,6 +30,10 @@ velocity, which is equivalent to (4) and needs no ``Ω × V`` term::
     v̇ = q ⊗ (0, 0, −T/m) ⊗ q* + (0, 0, g)
 
 Quaternion kinematics (28)-(29): ``q̇ = ½ q ⊗ (0, ω)``, renormalized after every step.
+
+External loads (scenario events: wind through the drag model, impulses) enter through
+:class:`External`: a force ``F`` (NED) added to ``m v̇`` and a torque (body) added to ``I ω̇``.
+Without one (``Dynamics.external is None``) the equations above are all there is.
 """
 
 from __future__ import annotations
@@ -53,8 +57,40 @@ class DynamicsOptions:
     gravity: bool = True
 
 
+class External:
+    """External loads on the body: wind through the drag model, and an applied force and torque.
+
+    The drag force (coefficients of :func:`mixer.airframe.drag_coefficients`) acts on the
+    air-relative velocity ``v − wind`` in body axes: ``−(c_x + k_r Σω_j) v_bx``,
+    ``−(c_y + k_r Σω_j) v_by``, ``−c_z v_bz``.  ``drag`` None: no drag (an impulse alone).
+    """
+
+    def __init__(self, drag: tuple[float, float, float, float] | None):
+        self.drag = drag  # (c_x, c_y, c_z in N/(m/s), k_r in N/(m/s) per rad/s) or None
+        self.wind = (0.0, 0.0, 0.0)  # m/s, NED, the air's velocity
+        self.force = (0.0, 0.0, 0.0)  # N, NED
+        self.torque = (0.0, 0.0, 0.0)  # N m, body FRD
+
+    def load(self, s: list[float]) -> tuple[float, float, float]:
+        """Force on state s, N, NED (drag plus the applied force); the torque is ``torque``."""
+        fx, fy, fz = self.force
+        if self.drag is None:
+            return fx, fy, fz
+        cx, cy, cz, kr = self.drag
+        w = self.wind
+        q = (s[6], s[7], s[8], s[9])
+        vx, vy, vz = quat.rotate_inverse(q, (s[3] - w[0], s[4] - w[1], s[5] - w[2]))
+        spin = kr * sum(s[N_BODY:])
+        dx, dy, dz = quat.rotate(q, (-(cx + spin) * vx, -(cy + spin) * vy, -cz * vz))
+        return fx + dx, fy + dy, fz + dz
+
+
 class Dynamics:
-    """Equations of motion of one airframe; :meth:`step` advances the state by RK4."""
+    """Equations of motion of one airframe; :meth:`step` advances the state by RK4.
+
+    ``external`` (None, or an :class:`External`) adds drag, wind and applied loads;
+    :meth:`set_efficiency` scales one rotor's thrust and drag torque (a damaged rotor).
+    """
 
     def __init__(self, airframe: Airframe, options: DynamicsOptions = DynamicsOptions()):
         self.airframe = airframe
@@ -66,6 +102,24 @@ class Dynamics:
         self.gravity = airframe.gravity if options.gravity else 0.0
         self._rotors = tuple(self._rotor_constants(r, m)
                              for r, m in zip(airframe.rotors, self.motors))
+        self._healthy = self._rotors
+        self.external: External | None = None
+
+    def set_efficiency(self, j: int, efficiency: float) -> None:
+        """Scale rotor j's thrust and drag torque (kT, kQ) by ``efficiency``.
+
+        Parameters
+        ----------
+        j : int
+            0-based rotor index.
+        efficiency : float
+            0..1; 1 restores the rotor.  Its motor (speed dynamics) is unchanged: the propeller,
+            not the motor, lost its grip on the air.
+        """
+        c = self._healthy[j]
+        rotors = list(self._rotors)
+        rotors[j] = c[:3] + (c[3] * efficiency, c[4] * efficiency) + c[5:]
+        self._rotors = tuple(rotors)
 
     @staticmethod
     def _rotor_constants(rotor, motor: MotorModel) -> tuple:
@@ -103,6 +157,13 @@ class Dynamics:
             mz -= spin * ir * wd
             h += spin * ir * w
             speeds_dot.append(wd)
+        ext = self.external
+        if ext is not None:
+            ex, ey, ez = ext.load(s)
+            tx, ty, tz = ext.torque
+            mx += tx
+            my += ty
+            mz += tz
         ix, iy, iz = self.inertia
         hx, hy, hz = ix * p, iy * q, iz * r + h
         pd = (mx - (q * hz - r * hy)) / ix
@@ -113,21 +174,28 @@ class Dynamics:
         ax = 2.0 * (qx * qz + qw * qy) * f
         ay = 2.0 * (qy * qz - qw * qx) * f
         az = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + self.gravity
+        if ext is not None:
+            m = self.mass
+            ax, ay, az = ax + ex / m, ay + ey / m, az + ez / m
         return [s[3], s[4], s[5], ax, ay, az,
                 0.5 * (-qx * p - qy * q - qz * r), 0.5 * (qw * p + qy * r - qz * q),
                 0.5 * (qw * q + qz * p - qx * r), 0.5 * (qw * r + qx * q - qy * p),
                 pd, qd, rd] + speeds_dot
 
     def acceleration(self, s: list[float]) -> tuple[float, float, float]:
-        """NED acceleration (m/s²) of state s: the translational part of :meth:`derivative`,
-        which depends on the rotor speeds, not on the commands."""
+        """NED acceleration (m/s²) of state s: the translational part of :meth:`derivative`
+        (thrust, gravity and external loads), which depends on the rotor speeds, not on the
+        commands."""
+        ext = (0.0, 0.0, 0.0) if self.external is None else self.external.load(s)
+        m = self.mass
         if not self.options.thrust:
-            return (0.0, 0.0, self.gravity)
+            return (ext[0] / m, ext[1] / m, self.gravity + ext[2] / m)
         thrust = sum(c[3] * s[N_BODY + j] ** 2 for j, c in enumerate(self._rotors))
-        f = -thrust / self.mass
+        f = -thrust / m
         qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        return (2.0 * (qx * qz + qw * qy) * f, 2.0 * (qy * qz - qw * qx) * f,
-                (1.0 - 2.0 * (qx * qx + qy * qy)) * f + self.gravity)
+        return (2.0 * (qx * qz + qw * qy) * f + ext[0] / m,
+                2.0 * (qy * qz - qw * qx) * f + ext[1] / m,
+                (1.0 - 2.0 * (qx * qx + qy * qy)) * f + self.gravity + ext[2] / m)
 
     def step(self, s: list[float], u: list[float], dt: float) -> list[float]:
         """One classical RK4 step of length dt (s) with commands held; q renormalized."""

@@ -48,6 +48,30 @@ def _add(a, b):
     return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
 
 
+class ImuFaults:
+    """What scenario events do to the IMU: bias steps on gyro and accelerometer (added to the
+    biases it already has, noise or none) and a gyro that saturates."""
+
+    def __init__(self):
+        self.gyro_bias = (0.0, 0.0, 0.0)  # rad/s, body FRD
+        self.accel_bias = (0.0, 0.0, 0.0)  # m/s², body FRD
+        self.gyro_limit = math.inf  # rad/s, each axis
+
+    def apply(self, sample: ImuSample) -> None:
+        """Change a sample in place.
+
+        Parameters
+        ----------
+        sample : ImuSample
+            What the healthy IMU measured.
+        """
+        lim = self.gyro_limit
+        g = _add(sample.gyro, self.gyro_bias)
+        sample.gyro = (max(-lim, min(lim, g[0])), max(-lim, min(lim, g[1])),
+                       max(-lim, min(lim, g[2])))
+        sample.accel = _add(sample.accel, self.accel_bias)
+
+
 class Imu:
     """Gyro, accelerometer, magnetometer and barometer with noise and drifting biases.
 
@@ -63,6 +87,7 @@ class Imu:
         self._accel_sigma = params.accel_noise_density * math.sqrt(params.rate)
         self._gyro_walk = params.gyro_bias_random_walk * math.sqrt(dt)
         self._accel_walk = params.accel_bias_random_walk * math.sqrt(dt)
+        self.faults: ImuFaults | None = None  # scenario events: bias steps, gyro saturation
         if noise is None:
             self.gyro_bias = self.accel_bias = (0.0, 0.0, 0.0)
         else:
@@ -77,14 +102,18 @@ class Imu:
         mag = quat.rotate_inverse(attitude, self.field_ned)
         n = self.noise
         if n is None:
-            return ImuSample(time, tuple(rates), specific, mag, altitude)
-        p = self.params
-        self.gyro_bias = _add(self.gyro_bias, n.vec3(self._gyro_walk))
-        self.accel_bias = _add(self.accel_bias, n.vec3(self._accel_walk))
-        gyro = _add(_add(rates, self.gyro_bias), n.vec3(self._gyro_sigma))
-        accel = _add(_add(specific, self.accel_bias), n.vec3(self._accel_sigma))
-        mag = _add(mag, n.vec3(p.mag_noise))
-        return ImuSample(time, gyro, accel, mag, altitude + p.baro_noise * n.next())
+            sample = ImuSample(time, tuple(rates), specific, mag, altitude)
+        else:
+            p = self.params
+            self.gyro_bias = _add(self.gyro_bias, n.vec3(self._gyro_walk))
+            self.accel_bias = _add(self.accel_bias, n.vec3(self._accel_walk))
+            gyro = _add(_add(rates, self.gyro_bias), n.vec3(self._gyro_sigma))
+            accel = _add(_add(specific, self.accel_bias), n.vec3(self._accel_sigma))
+            mag = _add(mag, n.vec3(p.mag_noise))
+            sample = ImuSample(time, gyro, accel, mag, altitude + p.baro_noise * n.next())
+        if self.faults is not None:
+            self.faults.apply(sample)
+        return sample
 
 
 class PositionSensor:

@@ -34,6 +34,7 @@ LAYERS = {
     "eigenquad.link": 0,
     "eigenquad.transport": 0,
     "eigenquad.scenario": 0,
+    "eigenquad.events": 0,
     "eigenquad.options": 0,
     "eigenquad.params": 0,
     "eigenquad.commands": 0,

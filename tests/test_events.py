@@ -1,0 +1,422 @@
+"""Scenario events: each kind applied by the plant with an asserted physical effect, one seed one
+flight, and every bad event refused with one line naming the file and the key (exit 2)."""
+
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import textwrap
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from eigenquad import quaternion
+from eigenquad.config import ConfigError
+from eigenquad.events import event_table, read_events
+from eigenquad.scenario import load_scenario
+from eigenquad.sim import fly
+from mixer.airframe import drag_coefficients, load_airframe
+from sitl_plant.plant import Plant
+from sitl_plant.rigid_body import DynamicsOptions
+from sitl_plant.wind import DrydenGust
+
+HOVER = """
+name = "events"
+duration = {duration}
+[initial]
+position = [0.0, 0.0, -10.0]
+motors = "hover"
+[[setpoint]]
+t = 0.0
+position = [0.0, 0.0, -10.0]
+"""
+
+
+def scenario(tmp_path, events: str, duration: float = 10.0, name: str = "events"):
+    path = tmp_path / f"{name}.toml"
+    path.write_text(textwrap.dedent(HOVER.format(duration=duration)) + textwrap.dedent(events))
+    return load_scenario(str(path))
+
+
+def thrust_to_weight(airframe) -> float:
+    return sum(r.motor.max_thrust for r in airframe.rotors) / airframe.hover_thrust
+
+
+def statustexts(path):
+    """(time s, text) of every STATUSTEXT in a tlog."""
+    from pymavlink import mavutil
+
+    log = mavutil.mavlink_connection(str(path), dialect="common")
+    out = []
+    while (m := log.recv_match(type="STATUSTEXT")) is not None:
+        out.append((m._timestamp, m.text))
+    return out
+
+
+# -- motor --------------------------------------------------------------------------------------
+
+
+def light_default():
+    """The default frame at 1.2 kg: thrust-to-weight 2.4.  A quad holds roll, pitch and yaw with
+    one rotor at efficiency η only if its diagonal partner (same spin) can match it, i.e. if
+    η T_max ≥ W/4, η ≥ 1/(T/W): no shipped frame (T/W 1.72-1.92) has that margin at η = 0.5."""
+    return replace(load_airframe("default"), mass=1.2)
+
+
+def test_no_shipped_airframe_has_the_margin_for_half_a_motor():
+    for name in ("default", "quad-x", "heavy-x", "default-gnss", "px4-fmuv6c-example"):
+        assert thrust_to_weight(load_airframe(name)) < 2.0
+    assert thrust_to_weight(light_default()) == pytest.approx(2.4, abs=0.01)
+
+
+def test_efficiency_scales_that_rotors_thrust():
+    """At hover speeds, motor 1 at η = 0.5 takes 1/8 of the weight away: the body accelerates
+    down at g/8 (plant alone, noise off)."""
+    af = load_airframe("default")
+    sc = scenario(_tmp(), """
+        [[event]]
+        t = 0.0
+        kind = "motor"
+        motor = 1
+        efficiency = 0.5
+        """)
+    plant = Plant.from_scenario(sc, af, seed=0, noise=False)
+    assert plant.acceleration()[2] == pytest.approx(af.gravity / 8.0, rel=1e-9)
+    assert plant.event_log == [(0.0, "event 1: motor 1 efficiency 0.5")]
+
+
+_TMP = []
+
+
+def _tmp():
+    import tempfile
+    from pathlib import Path
+
+    if not _TMP:
+        _TMP.append(Path(tempfile.mkdtemp(prefix="eq-events-")))
+    return _TMP[0]
+
+
+def test_half_a_motor_lost_at_hover_keeps_altitude(tmp_path):
+    sc = scenario(tmp_path, """
+        [[event]]
+        t = 2.0
+        kind = "motor"
+        motor = 1
+        efficiency = 0.5
+        """)
+    log = tmp_path / "loss.tlog"
+    flight = fly(sc, light_default(), seed=1, control_every=4, log=str(log))
+    d = flight.data
+    after = d["time"] >= 2.0
+    altitude_loss = np.max(d["position"][after, 2] + 10.0)
+    # The dip is the position loop's answer to 20 % less thrust than it commands (the diagonal
+    # partner throttles back to balance the weak rotor); 0.51 m with seed 1 (see the report).
+    assert altitude_loss < 0.6
+    assert np.max(np.hypot(d["position"][after, 0], d["position"][after, 1])) < 0.3
+    assert abs(d["rates"][-1, 2]) < 0.2  # yaw still held: the margin is there
+    assert not flight.crashed
+    assert flight.events == [(2.0, "event 1: motor 1 efficiency 0.5")]
+    texts = statustexts(log)
+    assert [(round(t, 3), text) for t, text in texts] == [(2.0, "event 1: motor 1 efficiency 0.5")]
+
+
+def test_stuck_motor_holds_its_command():
+    af = load_airframe("default")
+    sc = scenario(_tmp(), """
+        [[event]]
+        t = 0.0
+        t_end = 0.5
+        kind = "motor"
+        motor = 2
+        stuck = 0.0
+        """, name="stuck")
+    plant = Plant.from_scenario(sc, af, seed=0, noise=False)
+    w0 = plant.rotor_speeds[1]
+    for _ in range(200):
+        plant.set_commands([0.7] * 4)
+        plant.step()
+    assert plant.commands[1] == 0.0 and plant.commands[0] == 0.7
+    assert plant.rotor_speeds[1] < 0.2 * w0  # spinning down with nothing commanded
+    for _ in range(400):
+        plant.set_commands([0.7] * 4)
+        plant.step()
+    assert plant.commands[1] == 0.7  # released at t_end
+    assert [text for _, text in plant.event_log] == ["event 1: motor 2 stuck at 0",
+                                                     "event 1 ends: motor"]
+
+
+# -- wind ---------------------------------------------------------------------------------------
+
+
+def test_crosswind_step_is_rejected(tmp_path):
+    """5 m/s from the west (the air moves east) at t = 2 s: the vehicle leans into it by the angle
+    whose tangent is drag over weight, and stays within 0.4 m of its point; from 2 s after the
+    step on it is at rest again (< 0.1 m/s)."""
+    sc = scenario(tmp_path, """
+        [[event]]
+        t = 2.0
+        kind = "wind"
+        velocity = [0.0, 5.0, 0.0]
+        """)
+    af = load_airframe("default")
+    flight = fly(sc, af, seed=1, control_every=4)
+    d = flight.data
+    t = d["time"]
+    horizontal = np.hypot(d["position"][:, 0], d["position"][:, 1])
+    assert np.max(horizontal[t < 2.0]) < 0.05
+    assert np.max(horizontal) < 0.4
+    late = t >= 4.0
+    assert np.max(np.linalg.norm(d["velocity"][late], axis=1)) < 0.1
+    # Drag at rest in the wind: (c_y + k_r Σω) · 5 m/s along +east; hover Σω ≈ 4 ω_h.
+    cx, cy, cz, kr = drag_coefficients(af)
+    omega_h = math.sqrt(af.hover_thrust / (4 * af.rotors[0].motor.thrust_coefficient))
+    drag = (cy + kr * 4 * omega_h) * 5.0
+    roll = np.mean([quaternion.as_euler(tuple(q))[0] for q in d["attitude"][late]])
+    # The air pushes east; the thrust must lean west: left side down, roll negative (FRD).
+    assert roll == pytest.approx(-math.atan(drag / af.hover_thrust), rel=0.05)
+
+
+def test_dryden_intensity_and_correlation():
+    """Long run of the generator at the physics step: each axis' sample standard deviation is the
+    stated intensity (MIL-HDBK-1797 low altitude, σ_u = σ_v from σ_w and h), and u decorrelates
+    to 1/e over L_u/V (its filter is first order)."""
+    dt, airspeed = 1e-3, 25.0
+    gust = DrydenGust(1.0, 10.0, airspeed, dt, np.random.default_rng(7))
+    su, sv, sw = gust.sigmas
+    assert sw == 1.0 and su == sv == pytest.approx(1.0 / (0.177 + 0.000823 * 10 / 0.3048) ** 0.4)
+    x = gust.samples(3_000_000)  # 3000 s: ~900 correlation times of u
+    std = x.std(axis=0)
+    assert std == pytest.approx(gust.sigmas, rel=0.08)
+    lag = round(gust.lengths[0] / airspeed / dt)
+    u = x[:, 0] - x[:, 0].mean()
+    assert np.dot(u[:-lag], u[lag:]) / np.dot(u, u) == pytest.approx(math.exp(-1.0), abs=0.06)
+
+
+def test_turbulence_same_seed_same_flight(tmp_path):
+    sc = scenario(tmp_path, """
+        [[event]]
+        t = 0.5
+        kind = "wind"
+        turbulence = 1.5
+        """, duration=2.0)
+    af = load_airframe("default")
+
+    def run(seed):
+        plant = Plant.from_scenario(sc, af, seed=seed)
+        winds = []
+        for _ in range(2000):
+            plant.step()
+            winds.append(plant.dynamics.external.wind)
+        return np.array(winds), np.array(plant.state)
+
+    w1, s1 = run(3)
+    w2, s2 = run(3)
+    w3, _ = run(4)
+    assert np.array_equal(w1, w2) and np.array_equal(s1, s2)
+    assert not np.allclose(w1[600:], w3[600:])
+    assert np.all(w1[:499] == 0.0) and np.std(w1[600:], axis=0).min() > 0.05
+
+
+# -- impulse ------------------------------------------------------------------------------------
+
+
+def test_impulse_changes_momentum_by_force_times_duration():
+    """Plant alone, no gravity, no thrust: a force F for Δt changes m v by F Δt; a torque τ about
+    a principal axis (rotors stopped) changes I ω by τ Δt."""
+    af = load_airframe("default")
+    sc = scenario(_tmp(), """
+        [[event]]
+        t = 0.1
+        t_end = 0.35
+        kind = "impulse"
+        force = [3.0, -1.5, 2.0]
+        torque = [0.0, 0.02, 0.0]
+        """, name="impulse")
+    plant = Plant(af, seed=0, noise=False,
+                  options=DynamicsOptions(thrust=False, gravity=False, aerodynamic_torques=False))
+    plant.reset((0, 0, -10), (0, 0, 0), quaternion.IDENTITY, (0, 0, 0), motors="stopped")
+    plant.on_ground = False
+    plant.set_events(sc.events, 0)
+    for _ in range(500):
+        plant.step()
+    dt = 0.25
+    momentum = af.mass * np.array(plant.velocity)
+    assert momentum == pytest.approx(np.array([3.0, -1.5, 2.0]) * dt, rel=1e-9)
+    assert af.inertia[1] * plant.body_rates[1] == pytest.approx(0.02 * dt, rel=1e-9)
+    assert [t for t, _ in plant.event_log] == pytest.approx([0.1, 0.35])
+
+
+# -- sensor -------------------------------------------------------------------------------------
+
+
+def test_fix_dropout_keeps_the_hover(tmp_path):
+    sc = scenario(tmp_path, """
+        [[event]]
+        t = 3.0
+        t_end = 5.0
+        kind = "sensor"
+        fix = "dropout"
+        """)
+    flight = fly(sc, load_airframe("default"), seed=1, control_every=4)
+    d = flight.data
+    error = np.linalg.norm(d["position"] - [0.0, 0.0, -10.0], axis=1)
+    assert np.max(error) < 1.0
+    assert np.max(error[d["time"] < 3.0]) < 0.05
+    assert np.max(error[d["time"] >= 8.0]) < 0.1  # back on the point after the fixes return
+    assert [text for _, text in flight.events] == ["event 1: sensor fix dropout",
+                                                   "event 1 ends: sensor"]
+
+
+def test_no_fix_is_delivered_during_a_dropout():
+    sc = scenario(_tmp(), """
+        [[event]]
+        t = 0.1
+        t_end = 0.3
+        kind = "sensor"
+        fix = "dropout"
+        """, name="dropout")
+    plant = Plant.from_scenario(sc, load_airframe("default"), seed=0)
+    fixes = []
+    for _ in range(400):
+        if plant.position_due:
+            fixes.append((round(plant.time, 3), plant.sample_position() is not None))
+        plant.step()
+    assert all(ok == (not 0.1 <= t < 0.3) for t, ok in fixes)
+    assert len(fixes) == 20  # 50 Hz: the deliveries keep their schedule
+
+
+def test_fix_delay_change():
+    sc = scenario(_tmp(), """
+        [[event]]
+        t = 0.2
+        kind = "sensor"
+        fix_delay = 0.1
+        """, name="delay")
+    plant = Plant.from_scenario(sc, load_airframe("default"), seed=0)
+    assert plant.position_delay == 0.0
+    for _ in range(200):
+        plant.step()
+    assert plant.position_delay == pytest.approx(0.1)
+    late = []
+    for _ in range(300):
+        if plant.position_due:
+            s = plant.sample_position()
+            late.append(plant.time - s.time)
+        plant.step()
+    assert late and np.allclose(late, 0.1)
+
+
+def test_gyro_bias_step_shows_in_the_attitude(tmp_path):
+    """A 0.05 rad/s roll-gyro bias step at 2 s: the estimator believes the body rolls, so the
+    controller rolls it the other way until the estimator has learnt the bias; the true roll
+    swings by more than 0.5 deg and settles back within 0.2 deg of level, the hover within 0.3 m."""
+    sc = scenario(tmp_path, """
+        [[event]]
+        t = 2.0
+        kind = "sensor"
+        gyro_bias = [0.05, 0.0, 0.0]
+        """)
+    flight = fly(sc, load_airframe("default"), seed=1, control_every=4, noise=False)
+    d = flight.data
+    t = d["time"]
+    roll = np.degrees([quaternion.as_euler(tuple(q))[0] for q in d["attitude"]])
+    assert np.max(np.abs(roll[t < 2.0])) < 0.01
+    assert np.max(np.abs(roll[(t >= 2.0) & (t < 3.0)])) > 0.5
+    assert np.max(np.abs(roll[t >= 7.0])) < 0.2
+    assert np.max(np.linalg.norm(d["position"] - [0, 0, -10.0], axis=1)) < 0.3
+
+
+def test_gyro_saturates_and_accel_bias_steps():
+    sc = scenario(_tmp(), """
+        [[event]]
+        t = 0.0
+        kind = "sensor"
+        gyro_limit = 1.0
+        [[event]]
+        t = 0.0
+        kind = "sensor"
+        accel_bias = [0.0, 0.0, 0.3]
+        """, name="imu")
+    plant = Plant.from_scenario(sc, load_airframe("default"), seed=0, noise=False)
+    plant.reset((0, 0, -10), (0, 0, 0), quaternion.IDENTITY, (3.0, -2.0, 0.5))
+    s = plant.sample_imu()
+    assert s.gyro == (1.0, -1.0, 0.5)
+    plant.reset((0, 0, -10), (0, 0, 0), quaternion.IDENTITY, (0.0, 0.0, 0.0))
+    # at hover the accelerometer reads (0, 0, -g), plus the bias
+    assert plant.sample_imu().accel[2] == pytest.approx(-plant.dynamics.gravity + 0.3)
+
+
+# -- files --------------------------------------------------------------------------------------
+
+
+def test_shipped_scenario_with_events_flies():
+    sc = load_scenario("gusty-hover")
+    assert {e.kind for e in sc.events} >= {"wind", "motor", "sensor", "impulse"}
+    flight = fly(sc, load_airframe("default"), seed=2, control_every=4)
+    assert not flight.crashed
+    assert len(flight.events) >= len(sc.events)
+
+
+def test_events_written_back_read_the_same(tmp_path):
+    sc = load_scenario("gusty-hover")
+    import tomli_w
+
+    path = tmp_path / "back.toml"
+    path.write_text(textwrap.dedent(HOVER.format(duration=sc.duration)) + tomli_w.dumps(
+        {"event": [event_table(e) for e in sc.events]}))
+    assert load_scenario(str(path)).events == sc.events
+
+
+BAD = [
+    ('kind = "gremlin"\nt = 1.0', "event[0].kind", "must be one of"),
+    ('kind = "motor"\nt = 1.0\nmotor = 5\nefficiency = 0.5', "event[0].motor", "out of range"),
+    ('kind = "motor"\nt = 1.0\nmotor = 1\nefficiency = 1.5', "event[0].efficiency",
+     "outside 0..1"),
+    ('kind = "motor"\nt = 1.0\nmotor = 1', "event[0].efficiency", "missing"),
+    ('kind = "motor"\nt = 1.0\nefficiency = 0.5', "event[0].motor", "missing"),
+    ('kind = "sensor"\nt = 3.0\nt_end = 2.0\nfix = "dropout"', "event[0].t_end", "not after"),
+    ('kind = "sensor"\nt = 3.0\nfix = "dropout"', "event[0].t_end", "missing"),
+    ('kind = "impulse"\nt = 1.0\nforce = [1.0, 0.0]\nt_end = 2.0', "event[0].force",
+     "list of 3"),
+    ('kind = "wind"\nt = 1.0\nvelocity = [0.0, 5.0, 0.0]\nforce = [1.0, 0.0, 0.0]',
+     "event[0].force", "not a key of a wind event"),
+    ('t = 1.0\nmotor = 1\nefficiency = 0.5', "event[0].kind", "missing"),
+    ('kind = "wind"\nvelocity = [0.0, 5.0, 0.0]', "event[0].t", "missing"),
+    ('kind = "link"\nt = 1.0\nloss = 150.0', "event[0].loss", "outside 0..100"),
+]
+
+
+@pytest.mark.parametrize("body, key, problem", BAD)
+def test_bad_event_exits_2_with_one_line(tmp_path, body, key, problem):
+    path = tmp_path / "bad.toml"
+    path.write_text(textwrap.dedent(HOVER.format(duration=10.0)) + "[[event]]\n" + body + "\n")
+    proc = subprocess.run([sys.executable, "-m", "eigenquad.cli", "sim", "--scenario", str(path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith(f"eigenquad: {path}: {key}: ") or \
+        f"{path}: {key}: " in lines[0], lines[0]
+    assert problem in lines[0]
+
+
+def test_sim_refuses_link_events(tmp_path):
+    path = tmp_path / "link.toml"
+    path.write_text(textwrap.dedent(HOVER.format(duration=10.0))
+                    + '[[event]]\nkind = "link"\nt = 1.0\ncut = true\nt_end = 2.0\n')
+    proc = subprocess.run([sys.executable, "-m", "eigenquad.cli", "sim", "--scenario", str(path)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert len(proc.stderr.strip().splitlines()) == 1
+    assert "event[0].kind" in proc.stderr and "networked" in proc.stderr
+
+
+def test_read_events_none():
+    from eigenquad.config import Table
+
+    assert read_events(Table({}, "x.toml"), 1.0) == ()
+    with pytest.raises(ConfigError, match="x.toml: event: must be a non-empty array"):
+        read_events(Table({"event": []}, "x.toml"), 1.0)
