@@ -22,6 +22,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import re
 import zlib
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -30,6 +31,7 @@ import numpy as np
 
 from eigenquad import quaternion
 from eigenquad.config import ConfigError, Table, read_toml, resolve
+from eigenquad.events import check_events, refuse_link
 from eigenquad.scenario import Scenario, load_scenario
 from mixer.airframe import Airframe, load_airframe
 from sitl_plant.plant import CRASH_SPEED
@@ -41,6 +43,12 @@ SCALES = ("mass_scale", "inertia_scale", "thrust_coefficient_scale", "drag_coeff
 SCALARS = (*SCALES, "fix_delay")
 VECTORS = {"body_rates": ("p0", "q0", "r0"), "velocity": ("vn0", "ve0", "vd0")}
 ATTITUDE_COLUMNS = ("qw0", "qx0", "qy0", "qz0", "tilt0_deg")
+# Event values a campaign may sample: ``event<N>_<key>`` (N: 1-based index of the base
+# scenario's [[event]]), in the key's own unit, with the range the scenario file allows.
+EVENT_KEY = re.compile(r"event([0-9]+)_([a-z_]+)")
+EVENT_RANGES = {"t": (0.0, math.inf), "t_end": (0.0, math.inf), "efficiency": (0.0, 1.0),
+                "stuck": (0.0, 1.0), "turbulence": (1e-12, math.inf),
+                "gyro_limit": (1e-12, math.inf), "fix_delay": (0.0, math.inf)}
 CRITERIA = ("ground", "attitude", "position")  # the order of severity: a crash is the worst
 _IMU_NOISE = ("gyro_noise_density", "gyro_bias_random_walk", "accel_noise_density",
               "accel_bias_random_walk", "mag_noise", "baro_noise")
@@ -164,6 +172,12 @@ def load_campaign(name_or_path: str, *, flights: int | None = None, airframe: st
     if airframe is not None:
         top.raw("airframe", None)
     base_airframe = _load_named(top, "airframe", airframe_name, load_airframe, path)
+    try:
+        refuse_link(scenario.events, scenario.source, "a campaign")
+        check_events(scenario.events, len(base_airframe.rotors), scenario.source,
+                     base_airframe.name)
+    except ConfigError as exc:
+        raise top.error("scenario", str(exc)) from None
     if top.has("duration"):
         scenario = replace(scenario, duration=top.number("duration", positive=True))
         late = [sp.t for sp in scenario.setpoints if sp.t > scenario.duration]
@@ -190,7 +204,7 @@ def load_campaign(name_or_path: str, *, flights: int | None = None, airframe: st
     if not isinstance(noise, bool):
         raise top.error("noise", "must be true or false")
     vary_table = top.table("vary", {})
-    vary, attitude_uniform = _vary(vary_table)
+    vary, attitude_uniform = _vary(vary_table, scenario)
     vary_table.done()
     criteria_table = top.table("pass")
     criteria = _criteria(criteria_table, scenario.duration)
@@ -243,8 +257,13 @@ def _distribution(table: Table, key: str) -> Distribution:
     return dist
 
 
-def _vary(table: Table) -> tuple[tuple[tuple[str, Distribution], ...], bool]:
+def _vary(table: Table, scenario: Scenario) -> tuple[tuple[tuple[str, Distribution], ...], bool]:
     vary = []
+    for key in sorted(table.data):
+        match = EVENT_KEY.fullmatch(key)
+        if match:
+            vary.append((key, _event_distribution(table, key, match, scenario)))
+    _check_event_times(table, dict(vary), scenario)
     for key in (*SCALARS, *VECTORS):
         if table.has(key):
             dist = _distribution(table, key)
@@ -256,6 +275,42 @@ def _vary(table: Table) -> tuple[tuple[tuple[str, Distribution], ...], bool]:
             vary.append((key, dist))
     attitude = table.string("attitude", "scenario", choices=("scenario", "uniform"))
     return tuple(vary), attitude == "uniform"
+
+
+def _event_distribution(table: Table, key: str, match, scenario: Scenario) -> Distribution:
+    """The distribution of one event value, checked against what the scenario file allows."""
+    n, name = int(match.group(1)), match.group(2)
+    if not 1 <= n <= len(scenario.events):
+        raise table.error(key, f"the scenario has {len(scenario.events)} events; no event {n}")
+    event = scenario.events[n - 1]
+    if name not in EVENT_RANGES or getattr(event, name) is None and name != "t_end":
+        usable = [k for k in EVENT_RANGES if getattr(event, k) is not None]
+        raise table.error(key, f"event {n} ({event.kind}) has no value {name!r} to vary "
+                               f"(it has {', '.join(usable)})")
+    dist = _distribution(table, key)
+    lo, hi = dist.extremes
+    low, high = EVENT_RANGES[name]
+    if name in ("t", "t_end"):
+        high = scenario.duration
+    if lo < low or hi > high:
+        raise table.error(key, f"can draw {lo:g}..{hi:g}, outside {low:g}..{high:g}")
+    return dist
+
+
+def _check_event_times(table: Table, dists: dict, scenario: Scenario) -> None:
+    """Every draw of an event's end must come after every draw of its start."""
+    for n, event in enumerate(scenario.events, 1):
+        start = dists[f"event{n}_t"].extremes[1] if f"event{n}_t" in dists else event.t
+        if f"event{n}_t_end" in dists:
+            end = dists[f"event{n}_t_end"].extremes[0]
+        elif event.t_end is not None:
+            end = event.t_end
+        else:
+            continue
+        if end <= start:
+            key = f"event{n}_t_end" if f"event{n}_t_end" in dists else f"event{n}_t"
+            raise table.error(key, f"event {n} can end ({end:g} s) before it starts "
+                                   f"({start:g} s)")
 
 
 def _criteria(table: Table, duration: float) -> Criteria:
@@ -359,11 +414,24 @@ def sample_flight(spec: CampaignSpec, index: int) -> Sample:
         norm = float(np.linalg.norm(v))
         rates = tuple(init.rate_magnitude * float(c) / norm for c in v)
     velocity = values.get("velocity", init.velocity)
+    events = _realize_events(scenario.events, values)
     params.update(zip(ATTITUDE_COLUMNS, (*attitude, math.degrees(_tilt(attitude)))))
     initial = replace(init, attitude=attitude, body_rates=tuple(rates), velocity=tuple(velocity),
                       rate_magnitude=math.sqrt(sum(c * c for c in rates)))
-    return Sample(index, spec.seed + index, params, replace(scenario, initial=initial),
+    return Sample(index, spec.seed + index, params,
+                  replace(scenario, initial=initial, events=events),
                   realize_airframe(spec.airframe, values))
+
+
+def _realize_events(events, values: dict) -> tuple:
+    """The base scenario's events with the sampled ``event<N>_<key>`` values put in."""
+    out = list(events)
+    for key, value in values.items():
+        match = EVENT_KEY.fullmatch(key)
+        if match:
+            i = int(match.group(1)) - 1
+            out[i] = replace(out[i], **{match.group(2): value})
+    return tuple(out)
 
 
 def uniform_rotation(rng: np.random.Generator) -> quaternion.Quat:

@@ -15,6 +15,7 @@ from pathlib import Path
 import tomli_w
 
 from eigenquad.config import read_toml
+from eigenquad.events import event_table
 from eigenquad.scenario import Scenario
 from mixer.airframe import Airframe, MotorParams
 
@@ -28,7 +29,8 @@ def scenario_table(scenario: Scenario) -> dict:
     ----------
     scenario : Scenario
         Read from a file (``scenario.source``) and then changed only in ``duration`` and
-        ``initial`` (position, velocity, attitude, body rates), as a campaign realizes it.
+        ``initial`` (position, velocity, attitude, body rates) and event values, as a campaign
+        realizes it.
     """
     init = scenario.initial
     if init.attitude is None or init.body_rates is None:
@@ -40,6 +42,8 @@ def scenario_table(scenario: Scenario) -> dict:
     initial.update(position=list(init.position), velocity=list(init.velocity),
                    quaternion=list(init.attitude), body_rates=list(init.body_rates))
     table["initial"] = initial
+    if scenario.events:  # as realized (a campaign may have sampled their values)
+        table["event"] = [event_table(e) for e in scenario.events]
     return table
 
 
@@ -62,7 +66,19 @@ def airframe_table(airframe: Airframe) -> dict:
         "imu": {k: getattr(airframe.imu, k) for k in airframe.imu.__dataclass_fields__},
         "position_sensor": {k: getattr(airframe.position_sensor, k)
                             for k in airframe.position_sensor.__dataclass_fields__},
-    }
+    } | _drag_table(airframe)
+
+
+def _drag_table(airframe: Airframe) -> dict:
+    """``[drag]`` as the file had it: the keys it gave (the others default from the airframe
+    that reads it, as they did in the one that flew)."""
+    drag = airframe.drag
+    if drag is None:
+        return {}
+    table = {"linear": list(drag.linear)} if drag.linear is not None else {}
+    if drag.rotor is not None:
+        table["rotor"] = drag.rotor
+    return {"drag": table}
 
 
 def write_toml(path: Path, table: dict, comment: str = "") -> None:

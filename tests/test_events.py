@@ -420,3 +420,121 @@ def test_read_events_none():
     assert read_events(Table({}, "x.toml"), 1.0) == ()
     with pytest.raises(ConfigError, match="x.toml: event: must be a non-empty array"):
         read_events(Table({"event": []}, "x.toml"), 1.0)
+
+
+# -- campaigns ----------------------------------------------------------------------------------
+
+
+def test_campaign_samples_event_values_and_writes_them_back(tmp_path):
+    from eigenquad import campaign
+    from eigenquad.describe import airframe_table, scenario_table, write_toml
+
+    spec = campaign.load_campaign("motor-loss")
+    values = []
+    for i in range(6):
+        s = campaign.sample_flight(spec, i)
+        eta = s.params["event1_efficiency"]
+        assert s.scenario.events[0].efficiency == eta and 0.0 <= eta <= 1.0
+        values.append(eta)
+        write_toml(tmp_path / "s.toml", scenario_table(s.scenario))
+        write_toml(tmp_path / "a.toml", airframe_table(s.airframe))
+        assert load_scenario(str(tmp_path / "s.toml")).events == s.scenario.events
+        assert load_airframe(str(tmp_path / "a.toml")).drag == s.airframe.drag
+    assert len(set(values)) == 6
+    assert "event1_efficiency" in campaign.param_columns(spec)
+
+
+BAD_SPECS = [
+    ("event1_efficiency = {uniform = [0.0, 1.0]}", "event1_efficiency = {uniform = [0.0, 1.5]}",
+     "vary.event1_efficiency", "outside 0..1"),
+    ("event1_efficiency = {uniform = [0.0, 1.0]}", "event2_efficiency = {uniform = [0.0, 1.0]}",
+     "vary.event2_efficiency", "no event 2"),
+    ("event1_efficiency = {uniform = [0.0, 1.0]}", "event1_stuck = {uniform = [0.0, 1.0]}",
+     "vary.event1_stuck", "no value 'stuck'"),
+]
+
+
+@pytest.mark.parametrize("old, new, key, problem", BAD_SPECS)
+def test_bad_event_distribution_in_a_spec_is_one_line(tmp_path, old, new, key, problem):
+    from eigenquad.campaign import load_campaign
+    from eigenquad.config import resolve
+
+    text = resolve("motor-loss", "eigenquad", "campaigns", "campaign").read_text()
+    path = tmp_path / "spec.toml"
+    path.write_text(text.replace(old, new))
+    with pytest.raises(ConfigError) as exc:
+        load_campaign(str(path))
+    assert f"{path}: {key}: " in str(exc.value) and problem in str(exc.value)
+
+
+def test_campaign_refuses_link_events(tmp_path):
+    from eigenquad.campaign import load_campaign
+
+    sc = tmp_path / "link.toml"
+    sc.write_text(textwrap.dedent(HOVER.format(duration=2.0))
+                  + '[[event]]\nkind = "link"\nt = 1.0\nloss = 10.0\n')
+    spec = tmp_path / "spec.toml"
+    spec.write_text(f'name = "x"\nscenario = "{sc}"\nflights = 1\n[pass]\n')
+    with pytest.raises(ConfigError, match=r"spec.toml: scenario: .*event\[0\].kind.*networked"):
+        load_campaign(str(spec))
+
+
+def test_motor_loss_campaign_fails_below_the_thrust_margin(tmp_path):
+    """Default frame, T/W 1.92: below efficiency 1/1.92 = 0.52 the yaw is given up and the
+    frame spins and tilts; flights well below fail, flights well above pass."""
+    from eigenquad import campaign
+
+    af = load_airframe("default")
+    threshold = 1.0 / thrust_to_weight(af)
+    assert threshold == pytest.approx(0.52, abs=0.01)
+    out = tmp_path / "out"
+    env = dict(__import__("os").environ, PYTHONPATH=str(_root()))
+    run = subprocess.run([sys.executable, "-m", "eigenquad.cli", "campaign", "motor-loss",
+                          "--flights", "12", "--out", str(out), "--workers", "1", "--json"],
+                         capture_output=True, text=True, timeout=900, env=env)
+    assert run.returncode == 0, run.stderr
+    from eigenquad.campaign_run import read_flights
+
+    rows = read_flights(out).to_pylist()
+    assert sorted(r["index"] for r in rows) == list(range(12))
+    low = [r for r in rows if r["event1_efficiency"] < threshold - 0.07]
+    high = [r for r in rows if r["event1_efficiency"] > threshold + 0.08]
+    assert low and high
+    assert not any(r["passed"] for r in low)
+    assert all(r["passed"] for r in high)
+    assert (out / "failures.png").is_file()
+    assert campaign.load_campaign("motor-loss").flights == 200
+
+
+def _root():
+    from pathlib import Path
+
+    return Path(__file__).resolve().parent.parent
+
+
+# -- drag ---------------------------------------------------------------------------------------
+
+
+def test_drag_table_and_its_defaults(tmp_path):
+    """Defaults: 0.1 N/(m/s) per kg on each body axis, and rotor drag such that the rotors at
+    hover speed give 0.25 N/(m/s) per kg; a [drag] table's keys replace them; an airframe with
+    [drag] feels drag in still air (a body moving at 2 m/s north decelerates by c_x/m·2)."""
+    af = load_airframe("default")
+    cx, cy, cz, kr = drag_coefficients(af)
+    assert (cx, cy, cz) == pytest.approx((0.15, 0.15, 0.15))
+    omega_h = math.sqrt(af.hover_thrust / (4 * af.rotors[0].motor.thrust_coefficient))
+    assert kr * 4 * omega_h == pytest.approx(0.25 * af.mass)
+    text = open(af.source).read() + "\n[drag]\nlinear = [0.3, 0.4, 0.5]\n"
+    path = tmp_path / "dragged.toml"
+    path.write_text(text)
+    dragged = load_airframe(str(path))
+    assert drag_coefficients(dragged) == pytest.approx((0.3, 0.4, 0.5, kr))
+    plant = Plant(dragged, noise=False, options=DynamicsOptions(thrust=False, gravity=False))
+    plant.reset((0, 0, -10), (2.0, 0, 0), quaternion.IDENTITY, (0, 0, 0), motors="stopped")
+    assert plant.acceleration() == pytest.approx((-0.3 * 2.0 / af.mass, 0.0, 0.0))
+    path.write_text(text.replace("linear = [0.3, 0.4, 0.5]", "linear = [0.3, -0.4, 0.5]"))
+    with pytest.raises(ConfigError, match=r"dragged.toml: drag.linear: must be at least 0"):
+        load_airframe(str(path))
+    path.write_text(text + "quadratic = 0.1\n")
+    with pytest.raises(ConfigError, match=r"dragged.toml: drag.quadratic: unknown key"):
+        load_airframe(str(path))
