@@ -24,6 +24,8 @@ class ClockMixin:
     def _wait_io(self, timeout: float) -> None:
         """Block until input, a signal or ``timeout`` s; handle whatever arrived."""
         fd = self.link.fileno()  # None: a TCP client link that lost its connection
+        if self.shaper is not None:  # wake up for the next held-back packet
+            timeout = min(timeout, self.shaper.next_release() - time.perf_counter())
         try:
             if fd is None:
                 raise ValueError("not connected")

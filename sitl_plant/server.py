@@ -34,6 +34,10 @@ carry), and before ``first_fix`` s of simulated time fix_type 1 (no fix) with ze
 eph/epv unknown (65535), as a receiver without a fix reports.  The parameters SIM_GPS_RATE (Hz),
 SIM_GPS_DELAY (s) and SIM_GPS_FIRSTFIX (s) override them at run time.
 
+Scenario events (``[[event]]`` of ``--scenario``) act from the plant's t = 0 (the first
+heartbeat); each is said at its time (stderr and STATUSTEXT).  Link events shape this server's
+own packets: :mod:`sitl_plant.link_faults`.
+
 Real time (``--realtime``): physics follows ``time.perf_counter`` (catching up when late), the
 latest command applies, and with no motor command for ``--actuator-timeout`` s while armed the
 failsafe applies until commands return.
@@ -72,6 +76,7 @@ from sitl_plant.actuators import _ARMED_BIT, ActuatorsMixin
 from sitl_plant.clock import DEFAULT_CONTROL_RATE, ClockMixin
 from sitl_plant.command_line import add_parser, run_plant  # noqa: F401 (the subcommand)
 from sitl_plant.commands import CommandsMixin
+from sitl_plant.link_faults import LinkShaper
 from sitl_plant.settings import SettingsMixin
 from sitl_plant.telemetry import COUNTER_REPORT_US, FIXED, RECORD_RATE, STREAMS, TelemetryMixin
 
@@ -189,12 +194,26 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.wall_start = self.wall_end = self.cpu_start = self.cpu_end = None
         self._queue = None  # lockstep: packets held until the next control tick
         self._wake_r = None
+        # Link events of the scenario (loss, latency, jitter, cuts): None without any.
+        self.shaper = None
+        if plant.events is not None and any(e.kind == "link" for e in plant.events.events):
+            self.shaper = LinkShaper(plant.events.link, seed, self._put)
+
+    def _put(self, buf, addr) -> None:
+        """Put a packet on the link now (the shaper's way out)."""
+        if addr is None:
+            self.link.send(buf)
+        else:
+            self.link.reply(buf, addr)
 
 
     def _send(self, msg) -> None:
         buf = link.pack(self.mav, msg)
         self.sent += 1
-        if self._queue is not None:
+        if self.shaper is not None and self.shaper.active:
+            self._flush()
+            self.shaper.down(buf)
+        elif self._queue is not None:
             self._queue.append(buf)
         else:
             self.link.send(buf)
@@ -217,8 +236,12 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
 
     def _reply(self, msg, addr) -> None:
         self._flush()
-        self.link.reply(link.pack(self.mav, msg), addr)
+        buf = link.pack(self.mav, msg)
         self.sent += 1
+        if self.shaper is not None and self.shaper.active:
+            self.shaper.down(buf, addr)
+        else:
+            self.link.reply(buf, addr)
 
     def _usec(self) -> int:
         return round(self.plant.time * 1e6)
@@ -233,6 +256,10 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
     def _receive(self) -> None:
         """Read what is there (non-blocking) and handle every message of it, in order."""
         chunks = self.link.read()
+        if self.shaper is not None:
+            if self.shaper.active:
+                chunks = self.shaper.up(chunks)
+            self.shaper.pump()
         mav = self.mav
         for data, addr in chunks:
             try:
@@ -330,6 +357,9 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                 f"unknown {self.unknown}, stale {self.stale}, other targets {self.other_targets}, "
                 f"failsafe events {self.failsafe_events}, send errors {self.link.send_errors}, "
                 f"handler errors {self.handler_errors}; "
-                f"{'crashed' if self.plant.crashed else 'no crash'}, "
+                + (f"link events: dropped {self.shaper.dropped['down']} down, "
+                   f"{self.shaper.dropped['up']} up, delayed {self.shaper.delayed['down']} down, "
+                   f"{self.shaper.delayed['up']} up; " if self.shaper is not None else "")
+                + f"{'crashed' if self.plant.crashed else 'no crash'}, "
                 f"{'armed' if self.armed else 'disarmed'}, "
                 f"{'on the ground' if self.plant.on_ground else 'in the air'}")

@@ -538,3 +538,87 @@ def test_drag_table_and_its_defaults(tmp_path):
     path.write_text(text + "quadratic = 0.1\n")
     with pytest.raises(ConfigError, match=r"dragged.toml: drag.quadratic: unknown key"):
         load_airframe(str(path))
+
+
+# -- networked: the plant server says events and shapes its link --------------------------------
+
+
+def _plant_with(tmp_path, events: str, *args):
+    from test_plant_server import PlantProcess
+
+    sc = scenario(tmp_path, events, duration=10.0, name="net")
+    plant = PlantProcess(tmp_path, "--scenario", sc.source, "--duration", "2", *args)
+    plant.wait_ready()
+    return plant
+
+
+def _run_to_end(plant, client):
+    import time
+
+    client.start()
+    deadline = time.monotonic() + 120.0
+    while plant.proc.poll() is None and time.monotonic() < deadline:
+        client.batch(0.05)
+    client.collect(0.2)
+    assert plant.stop() == 0, plant.stderr
+
+
+def test_plant_server_says_events_and_loses_downlink_packets(tmp_path):
+    """Real time, so that a lost packet costs no lockstep wait: half the sensor messages between
+    0.5 and 1.0 s never arrive (the flight's own generator), the others do; each event is a
+    STATUSTEXT and a line."""
+    from test_plant_server import Client
+
+    plant = _plant_with(tmp_path, """
+        [[event]]
+        t = 0.3
+        kind = "motor"
+        motor = 2
+        efficiency = 0.9
+        [[event]]
+        t = 0.5
+        t_end = 1.0
+        kind = "link"
+        direction = "down"
+        loss = 50.0
+        """, "--realtime")
+    try:
+        c = Client(plant.port)
+        _run_to_end(plant, c)
+    finally:
+        plant.stop()
+    times = [m.time_usec for m in c.log if m.get_type() == "HIL_SENSOR"]
+    inside = [t for t in times if 500_000 <= t < 1_000_000]
+    before = [t for t in times if 100_000 <= t < 500_000]
+    assert len(before) >= 0.95 * 400  # nothing lost outside the event (1 kHz IMU)
+    assert 0.35 * 500 < len(inside) < 0.65 * 500
+    texts = [m.text for m in c.log if m.get_type() == "STATUSTEXT"]
+    assert "event 1: motor 2 efficiency 0.9" in texts
+    assert "event 2 ends: link" in texts  # the start was said into the lossy link
+    assert "event 2: link down loss 50" in plant.stderr
+    assert "link events: dropped" in plant.stderr
+
+
+def test_plant_server_link_cut_in_lockstep_fails_safe_and_resumes(tmp_path):
+    """A 0.2 s downlink cut in lockstep: the tick's sensor message is lost, the plant waits the
+    actuator timeout, fails safe in real time through the cut, and lockstep resumes after it."""
+    from test_plant_server import Client
+
+    plant = _plant_with(tmp_path, """
+        [[event]]
+        t = 1.0
+        t_end = 1.2
+        kind = "link"
+        direction = "down"
+        cut = true
+        """)
+    try:
+        c = Client(plant.port)
+        _run_to_end(plant, c)
+    finally:
+        plant.stop()
+    times = [m.time_usec for m in c.log if m.get_type() == "HIL_SENSOR"]
+    assert not [t for t in times if 1_000_000 <= t < 1_200_000]
+    assert max(times) == 2_000_000
+    assert [t for t in c.answered if t > 1_300_000]  # lockstep answered again after the cut
+    assert "failsafe on" in plant.stderr and "failsafe off" in plant.stderr
