@@ -77,12 +77,22 @@ class External:
         if self.drag is None:
             return fx, fy, fz
         cx, cy, cz, kr = self.drag
-        w = self.wind
-        q = (s[6], s[7], s[8], s[9])
-        vx, vy, vz = quat.rotate_inverse(q, (s[3] - w[0], s[4] - w[1], s[5] - w[2]))
+        wx, wy, wz = self.wind
+        ux, uy, uz = s[3] - wx, s[4] - wy, s[5] - wz  # air-relative velocity, NED
+        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+        # R(q) written out once (body to NED): v_b = Rᵀ u, then F = R F_b.  Inline because this
+        # runs four times a step (RK4); quaternion.rotate is the same rotation.
+        r00, r11, r22 = 1.0 - 2.0 * (qy * qy + qz * qz), 1.0 - 2.0 * (qx * qx + qz * qz), \
+            1.0 - 2.0 * (qx * qx + qy * qy)
+        r01, r10 = 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qy + qw * qz)
+        r02, r20 = 2.0 * (qx * qz + qw * qy), 2.0 * (qx * qz - qw * qy)
+        r12, r21 = 2.0 * (qy * qz - qw * qx), 2.0 * (qy * qz + qw * qx)
         spin = kr * sum(s[N_BODY:])
-        dx, dy, dz = quat.rotate(q, (-(cx + spin) * vx, -(cy + spin) * vy, -cz * vz))
-        return fx + dx, fy + dy, fz + dz
+        bx = -(cx + spin) * (r00 * ux + r10 * uy + r20 * uz)
+        by = -(cy + spin) * (r01 * ux + r11 * uy + r21 * uz)
+        bz = -cz * (r02 * ux + r12 * uy + r22 * uz)
+        return (fx + r00 * bx + r01 * by + r02 * bz, fy + r10 * bx + r11 * by + r12 * bz,
+                fz + r20 * bx + r21 * by + r22 * bz)
 
 
 class Dynamics:

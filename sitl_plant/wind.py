@@ -18,7 +18,7 @@ Each has variance ``∫₀^∞ |H(jω)|² dω = σ²``.  scipy.signal discretize
 at the physics step); the discrete filters' input gain is then set so that each output's
 stationary variance is exactly σ² (from the discrete Lyapunov equation: the hold changes the
 variance slightly when ``dt`` is not small against ``L/V``), and each starts from its stationary
-distribution (each filter first runs for ten of its slowest time constants).  u lies along the
+distribution (the filter's state drawn from its stationary covariance).  u lies along the
 nominal airspeed's direction (the heading of the mean wind when the event has one, else north),
 v to its right, w down.  Samples come in blocks (one ``scipy.signal.lfilter`` call per block and
 axis) from the event's own generator ([seed, 3, event index]): one seed, one gust history.
@@ -26,6 +26,7 @@ axis) from the event's own generator ([seed, 3, event index]): one seed, one gus
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -104,27 +105,14 @@ class DrydenGust:
 
     def __init__(self, sigma_w: float, altitude: float, airspeed: float, dt: float,
                  rng: np.random.Generator, heading: float = 0.0):
-        from scipy import linalg, signal
-
-        self.sigmas, self.lengths = dryden_scales(sigma_w, altitude)
+        self.sigmas, self.lengths = dryden_scales(sigma_w, altitude)  # m/s, m
         self.rng = rng
         self._c, self._s = math.cos(heading), math.sin(heading)
         self.filters = []  # [b, a, zi] of each axis, discrete, b scaled to the exact variance
-        for (num, den), sigma in zip(shaping_filters(self.sigmas, self.lengths, airspeed),
-                                     self.sigmas):
-            b, a, _ = signal.cont2discrete((num, den), dt, method="zoh")
-            # Stationary variance for unit-variance white input, from the same filter discretized
-            # as a state space: P = A P Aᵀ + B Bᵀ, var = C P Cᵀ + D².
-            A, B, C, D, _ = signal.cont2discrete(signal.tf2ss(num, den), dt, method="zoh")
-            P = linalg.solve_discrete_lyapunov(A, B @ B.T)
-            var = float((C @ P @ C.T + D @ D.T)[0, 0])
-            b = np.atleast_1d(np.squeeze(b)) * (sigma / math.sqrt(var))
-            self.filters.append([b, np.asarray(a, dtype=float), np.zeros(len(a) - 1)])
-        # Start from the stationary distribution: run each filter for ten of its slowest time
-        # constants first (L_u / V is the slowest), in whole blocks.
-        slowest = max(self.lengths[0], 2.0 * self.lengths[1], 2.0 * self.lengths[2]) / airspeed
-        for _ in range(math.ceil(10.0 * slowest / dt / BLOCK)):
-            self._block()
+        for b, a, chol in _discrete_filters(sigma_w, altitude, airspeed, dt):
+            # lfilter's zi is the realization's state: drawn from its stationary distribution,
+            # the output is stationary from the first sample.
+            self.filters.append([b, a, chol @ rng.standard_normal(len(chol))])
         self._buf: list[tuple[float, float, float]] = []
         self._i = 0
 
@@ -157,3 +145,52 @@ class DrydenGust:
             self._block()
         self._i += 1
         return self._buf[self._i - 1]
+
+
+@functools.lru_cache(maxsize=64)
+def _discrete_filters(sigma_w: float, altitude: float, airspeed: float, dt: float) -> tuple:
+    """Each axis' discrete filter (b, a) scaled to its exact stationary variance, and the
+    Cholesky factor of its stationary state covariance (computed once per set of parameters:
+    ``cont2discrete``'s matrix exponential costs more than a flight's second)."""
+    from scipy import linalg, signal
+
+    sigmas, lengths = dryden_scales(sigma_w, altitude)
+    out = []
+    for (num, den), sigma in zip(shaping_filters(sigmas, lengths, airspeed), sigmas):
+        b, a, _ = signal.cont2discrete((num, den), dt, method="zoh")
+        b, a = np.atleast_1d(np.squeeze(b)), np.asarray(a, dtype=float)
+        b, a = b / a[0], a / a[0]
+        A, B, C, D = _lfilter_state_space(b, a)
+        # Stationary state covariance for unit-variance white input: P = A P Aᵀ + B Bᵀ; the
+        # output's variance is C P Cᵀ + D².  The gain makes it σ² exactly.
+        P = linalg.solve_discrete_lyapunov(A, np.outer(B, B))
+        gain = sigma / math.sqrt(float(C @ P @ C + D * D))
+        chol = np.linalg.cholesky(P + 1e-18 * np.trace(P) * np.eye(len(P)))
+        out.append((b * gain, a, gain * chol))
+    return tuple(out)
+
+
+def _lfilter_state_space(b, a):
+    """The state space whose state is ``scipy.signal.lfilter``'s ``zi`` (transposed direct form
+    II, ``a[0] = 1``): ``y_k = b0 x_k + z_k[0]``,
+    ``z_{k+1}[i] = z_k[i+1] + b[i+1] x_k − a[i+1] y_k``.
+
+    Parameters
+    ----------
+    b, a : numpy.ndarray
+        Numerator and denominator, same length n + 1, ``a[0] = 1``.
+
+    Returns
+    -------
+    A : (n, n) array
+    B : (n,) array
+    C : (n,) array
+    D : float
+    """
+    n = len(a) - 1
+    b = np.concatenate([np.zeros(n + 1 - len(b)), b])
+    A = np.eye(n, k=1)
+    A[:, 0] -= a[1:]
+    B = b[1:] - a[1:] * b[0]
+    C = np.eye(n)[0]
+    return A, B, C, float(b[0])

@@ -195,6 +195,15 @@ def test_dryden_intensity_and_correlation():
     assert np.dot(u[:-lag], u[lag:]) / np.dot(u, u) == pytest.approx(math.exp(-1.0), abs=0.06)
 
 
+def test_dryden_starts_stationary():
+    """The first sample of many independent generators already has the stated spread: the
+    filters start from their stationary state distribution, not from rest."""
+    first = np.array([DrydenGust(1.0, 10.0, 5.0, 1e-3, np.random.default_rng(i)).next()
+                      for i in range(1500)])
+    sigmas = DrydenGust(1.0, 10.0, 5.0, 1e-3, np.random.default_rng(0)).sigmas
+    assert first.std(axis=0) == pytest.approx(sigmas, rel=0.08)
+
+
 def test_turbulence_same_seed_same_flight(tmp_path):
     sc = scenario(tmp_path, """
         [[event]]
