@@ -631,3 +631,25 @@ def test_plant_server_link_cut_in_lockstep_fails_safe_and_resumes(tmp_path):
     assert max(times) == 2_000_000
     assert [t for t in c.answered if t > 1_300_000]  # lockstep answered again after the cut
     assert "failsafe on" in plant.stderr and "failsafe off" in plant.stderr
+
+
+def test_networked_flight_log_holds_the_event_at_its_time(tmp_path):
+    """``eigenquad fly`` (plant and companion as processes): the plant says the event, the
+    companion's log holds its STATUSTEXT at the event's simulated time, and the companion,
+    which knows nothing of it, holds the hover on the default frame (efficiency 0.8)."""
+    from harness import run_cli
+
+    sc = scenario(tmp_path, """
+        [[event]]
+        t = 1.5
+        kind = "motor"
+        motor = 3
+        efficiency = 0.8
+        """, duration=4.0, name="netloss")
+    log = tmp_path / "fly.tlog"
+    r = run_cli("fly", "--scenario", sc.source, "--log", str(log), timeout=600)
+    assert r.returncode == 0, r.stderr + r.stdout
+    texts = [(t, text) for t, text in statustexts(log) if text.startswith("event")]
+    assert len(texts) == 1 and texts[0][1] == "event 1: motor 3 efficiency 0.8"
+    assert texts[0][0] == pytest.approx(1.5, abs=0.005)
+    assert "crashed False" in r.stdout
