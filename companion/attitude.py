@@ -72,7 +72,7 @@ import math
 from dataclasses import dataclass
 
 from companion.eigenaxis import EigenaxisError, shortest_error
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 
 
 @dataclass(frozen=True)
@@ -119,9 +119,9 @@ def euler_error(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
     """The fair Euler baseline's error: Euler differences mapped to body axes, rad.
 
     ``W(φ, θ) Δ(φ, θ, ψ)`` at the current roll and pitch
-    (:func:`eigenquad.quaternion.body_rates_from_euler_rates`): the body rotation that moves the
-    Euler angles straight toward the target's.  A rate along it changes the Euler angles along the
-    straight line in angle space, so the baseline converges from every attitude whose line keeps
+    (:func:`eigenquad_core.quaternion.body_rates_from_euler_rates`): the body rotation that moves
+    the Euler angles straight toward the target's.  A rate along it changes the Euler angles along
+    the straight line in angle space, so the baseline converges from every attitude whose line keeps
     clear of θ = ±90°; for small errors it is the body rotation vector itself.
     """
     roll, pitch, _ = quat.as_euler(attitude)

@@ -6,14 +6,14 @@ from __future__ import annotations
 import math
 import signal
 
-from eigenquad.config import UsageError
+from eigenquad_core.config import UsageError
 
 DEFAULT_CONNECT = {"mavlink": "udpout:127.0.0.1:14560", "px4-sim": "tcp:127.0.0.1:4560"}
 
 
 def add_parser(subparsers) -> None:
     """Add the ``companion`` subcommand."""
-    from eigenquad.options import add_flight_options
+    from eigenquad_core.options import add_flight_options
 
     p = subparsers.add_parser(
         "companion", help="run the controller against a MAVLink vehicle (plant or PX4 simulator)",
@@ -48,7 +48,7 @@ def run_companion(args) -> int:
     """Run the companion node from parsed arguments; its exit status."""
     from companion.controller import ControllerConfig
     from companion.node import Node
-    from eigenquad.scenario import load_scenario
+    from eigenquad_core.scenario import load_scenario
     from mixer.airframe import load_airframe
 
     scenario = load_scenario(args.scenario)

@@ -12,9 +12,9 @@ from companion.vehicle_link import (
     VEHICLE_COMPONENT,
     VEHICLE_SYSTEM,
 )
-from eigenquad import commands, link
-from eigenquad.streams import interval_request
-from eigenquad.transport import Link
+from eigenquad_core import commands, link
+from eigenquad_core.streams import interval_request
+from eigenquad_core.transport import Link
 
 mavlink = link.mavlink
 

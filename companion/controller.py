@@ -31,7 +31,7 @@ from companion.heading import HeadingLimits, HeadingReference
 from companion.lqr_axis import AxisWeights, design_attitude
 from companion.position import PositionController, PositionLimits
 from companion.recovery import Recovery, RecoveryLimits
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 from mixer.airframe import Airframe
 from mixer.allocation import Mixer
 

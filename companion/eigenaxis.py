@@ -42,7 +42,7 @@ from __future__ import annotations
 
 import math
 
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 
 COMPOSITIONS = ("tilt_yaw", "yaw_tilt")
 THRUST_LAWS = ("norm", "vertical")

@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ class Estimator:
         ----------
         declination : float
             The field's declination at the vehicle, rad, east positive (magnetic north is this
-            far clockwise from true north): :class:`eigenquad.environment.DeclinationCache`.
+            far clockwise from true north): :class:`eigenquad_core.environment.DeclinationCache`.
         """
         self.field_heading = declination
 

@@ -12,9 +12,9 @@ from typing import TYPE_CHECKING
 
 from companion.commands import LOG_STATE_US
 from companion.vehicle_link import _ARM, VEHICLE_COMPONENT, VEHICLE_SYSTEM
-from eigenquad import link
-from eigenquad import quaternion as quat
-from eigenquad.samples import ImuSample, PositionSample
+from eigenquad_core import link
+from eigenquad_core import quaternion as quat
+from eigenquad_core.samples import ImuSample, PositionSample
 
 if TYPE_CHECKING:
     from companion.node import Node

@@ -40,7 +40,8 @@ motors are "stopped", otherwise from the scenario's initial state realized with
 ``np.random.default_rng([seed, 1])``.  Positions are HIL_GPS (or, for ``--estimator truth``,
 HIL_STATE_QUATERNION) lat/lon/alt relative to the flight's first one, which is placed at the
 scenario's initial position.  Each HIL_GPS fix also gives the estimator the world magnetic model's
-declination there (:class:`eigenquad.environment.DeclinationCache`): heading refers to true north.
+declination there (:class:`eigenquad_core.environment.DeclinationCache`): heading refers to true
+north.
 Truth mode takes attitude, position and velocity from HIL_STATE_QUATERNION but body rates from the
 HIL_SENSOR gyro, and says once (a line, a STATUSTEXT) when the state message's rates disagree
 with it (:mod:`companion.truth`).
@@ -79,8 +80,8 @@ Where each part lives (the :class:`Node` here holds the state and combines them)
 * :mod:`companion.flight` -- one flight: sensors into the estimator, control ticks, the mission's
   end;
 * :mod:`companion.command_line` -- ``eigenquad companion``'s options and start;
-* shared with the plant: :mod:`eigenquad.params`, :mod:`eigenquad.commands`,
-  :mod:`eigenquad.streams` (the MAVLink parameter, command and stream-interval protocols).
+* shared with the plant: :mod:`eigenquad_core.params`, :mod:`eigenquad_core.commands`,
+  :mod:`eigenquad_core.streams` (the MAVLink parameter, command and stream-interval protocols).
 """
 
 from __future__ import annotations
@@ -96,10 +97,10 @@ from companion.flight import Flight, FlightMixin
 from companion.settings import ParamsMixin
 from companion.truth import RateCheck
 from companion.vehicle_link import COMPANION_COMPONENT, COMPANION_SYSTEM, LinkMixin
-from eigenquad import link
-from eigenquad.environment import DeclinationCache
-from eigenquad.samples import PositionSample
-from eigenquad.transport import open_link
+from eigenquad_core import link
+from eigenquad_core.environment import DeclinationCache
+from eigenquad_core.samples import PositionSample
+from eigenquad_core.transport import open_link
 
 
 class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):

@@ -51,7 +51,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 
 _NEAR_FLIP = math.sin(math.radians(10.0))  # |e3 × d| below which (upside down) k is kept
 

@@ -1,5 +1,5 @@
 """The companion's parameters: the controller's gains and limits (``EQ_*``) as a
-:class:`eigenquad.params.ParamTable`, and the gain re-design a PARAM_SET starts.
+:class:`eigenquad_core.params.ParamTable`, and the gain re-design a PARAM_SET starts.
 
 A valid PARAM_SET re-designs the gains (FlightController.configure) before the next tick when the
 design is in the gain cache (:mod:`companion.gain_cache`), else in a background thread while the
@@ -18,9 +18,9 @@ from companion.vehicle_link import (
     _ID_PARAM_REQUEST_READ,
     COMPANION_COMPONENT,
 )
-from eigenquad import link, params
-from eigenquad.params import Param, ParamTable
-from eigenquad.transport import Link, param_name
+from eigenquad_core import link, params
+from eigenquad_core.params import Param, ParamTable
+from eigenquad_core.transport import Link, param_name
 
 mavlink = link.mavlink
 

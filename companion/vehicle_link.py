@@ -12,8 +12,8 @@ import select
 import time
 import traceback
 
-from eigenquad import link
-from eigenquad.transport import Link, reset_parser
+from eigenquad_core import link
+from eigenquad_core.transport import Link, reset_parser
 
 mavlink = link.mavlink
 

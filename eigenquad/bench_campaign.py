@@ -22,7 +22,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from eigenquad.cli import OneLineParser
-from eigenquad.config import ConfigError
+from eigenquad_core.config import ConfigError
 
 
 def per_flight(spec, count: int) -> tuple[float, int, float]:

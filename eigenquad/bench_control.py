@@ -20,12 +20,12 @@ from dataclasses import replace
 
 import numpy as np
 
-from eigenquad import quaternion as quat
 from eigenquad.cli import OneLineParser
-from eigenquad.config import ConfigError
 from eigenquad.metrics import evaluate, format_table
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core import quaternion as quat
+from eigenquad_core.config import ConfigError
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 from sitl_plant.plant import Plant
 

@@ -27,10 +27,10 @@ import time
 import numpy as np
 
 from eigenquad.cli import OneLineParser, positive_float
-from eigenquad.config import UsageError
 from eigenquad.metrics import evaluate, format_table
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core.config import UsageError
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 
 SETTLE = 5.0  # s after the flight starts: the climb to the hover height is over
@@ -96,8 +96,8 @@ def estimator_cost(airframe, delay: float, rate: float, seconds: float = 5.0) ->
     fed noise-free samples of a level hover with fixes at ``rate`` Hz arriving ``delay`` s late.
     """
     from companion.estimator import Estimator
-    from eigenquad.environment import DEFAULT_HOME, field_ned
-    from eigenquad.samples import ImuSample, PositionSample
+    from eigenquad_core.environment import DEFAULT_HOME, field_ned
+    from eigenquad_core.samples import ImuSample, PositionSample
 
     g, imu_rate = airframe.gravity, airframe.imu.rate
     est = Estimator(g, position_delay=delay)

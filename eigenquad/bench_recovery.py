@@ -27,8 +27,8 @@ import numpy as np
 from companion.controller import ControllerConfig
 from eigenquad.cli import OneLineParser
 from eigenquad.metrics import back_time, tilt_angles, upright_time
-from eigenquad.scenario import InitialState, Scenario, Setpoint
 from eigenquad.sim import fly
+from eigenquad_core.scenario import InitialState, Scenario, Setpoint
 from mixer.airframe import load_airframe
 
 AIRFRAMES = ("default", "quad-x", "heavy-x")

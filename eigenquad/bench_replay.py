@@ -74,7 +74,7 @@ def bogus_stamp_copy(path: str, out: str) -> int:
 
     import numpy as np
 
-    from eigenquad.tlog_frames import frame_file
+    from eigenquad_core.tlog_frames import frame_file
 
     data = bytearray(Path(path).read_bytes())
     f = frame_file(bytes(data))

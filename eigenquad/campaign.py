@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from eigenquad import quaternion
-from eigenquad.config import ConfigError, Table, read_toml, resolve
-from eigenquad.scenario import Scenario, load_scenario
+from eigenquad_core import quaternion
+from eigenquad_core.config import ConfigError, Table, read_toml, resolve
+from eigenquad_core.scenario import Scenario, load_scenario
 from mixer.airframe import Airframe, load_airframe
 from sitl_plant.plant import CRASH_SPEED
 
@@ -368,7 +368,7 @@ def sample_flight(spec: CampaignSpec, index: int) -> Sample:
 
 def uniform_rotation(rng: np.random.Generator) -> quaternion.Quat:
     """A rotation uniform on SO(3): a normalized 4-D gaussian, normalized until it is a fixed
-    point of :func:`eigenquad.quaternion.normalize` (so a file holding it loads back exactly).
+    point of :func:`eigenquad_core.quaternion.normalize` (so a file holding it loads back exactly).
 
     Parameters
     ----------

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from eigenquad.campaign import CampaignSpec, fly_batch
-from eigenquad.config import UsageError
+from eigenquad_core.config import UsageError
 
 STATE_FILE = "campaign.json"
 FLIGHTS = "flights"

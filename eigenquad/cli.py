@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from eigenquad.config import ConfigError, UsageError
-from eigenquad.options import add_flight_options, positive_float  # noqa: F401 (re-exported)
+from eigenquad_core.config import ConfigError, UsageError
+from eigenquad_core.options import add_flight_options, positive_float  # noqa: F401 (re-exported)
 
 EXIT_USAGE = 2
 
@@ -45,8 +45,8 @@ def _sim_parser(sub) -> None:
 def _run_sim(args) -> int:
     from companion.controller import ControllerConfig
     from eigenquad.metrics import evaluate, format_table
-    from eigenquad.scenario import load_scenario
     from eigenquad.sim import NoFix, fly
+    from eigenquad_core.scenario import load_scenario
     from mixer.airframe import load_airframe
 
     scenario = load_scenario(args.scenario)

@@ -14,8 +14,8 @@ from pathlib import Path
 
 import tomli_w
 
-from eigenquad.config import read_toml
-from eigenquad.scenario import Scenario
+from eigenquad_core.config import read_toml
+from eigenquad_core.scenario import Scenario
 from mixer.airframe import Airframe, MotorParams
 
 _MOTOR_FIELDS = tuple(MotorParams.__dataclass_fields__)

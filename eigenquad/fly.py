@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from eigenquad import quaternion as quat
-from eigenquad.config import UsageError
+from eigenquad_core import quaternion as quat
+from eigenquad_core.config import UsageError
 
 ROOT = Path(__file__).resolve().parent.parent
 PLANT_STOP_TIMEOUT = 10.0  # s for the plant to write its result after SIGTERM
@@ -38,7 +38,7 @@ PLANT_STOP_TIMEOUT = 10.0  # s for the plant to write its result after SIGTERM
 
 def add_parser(subparsers) -> None:
     """Add the ``fly`` subcommand."""
-    from eigenquad.options import add_flight_options
+    from eigenquad_core.options import add_flight_options
 
     p = subparsers.add_parser(
         "fly", help="fly a scenario with plant and companion as two MAVLink processes",
@@ -153,7 +153,7 @@ class Child:
 
 def run_fly(args) -> int:
     """Fly plant and companion as two processes from parsed arguments; the exit status."""
-    from eigenquad.scenario import load_scenario
+    from eigenquad_core.scenario import load_scenario
     from mixer.airframe import load_airframe
 
     scenario = load_scenario(args.scenario)

@@ -20,7 +20,7 @@ import math
 
 import numpy as np
 
-from eigenquad import quaternion
+from eigenquad_core import quaternion
 
 POSITION_BAND = 0.05  # m
 ATTITUDE_BAND = math.radians(2.0)
@@ -148,9 +148,9 @@ def evaluate_log(log, scenario, airframe, controller: str = "eigenaxis") -> dict
 
     Parameters
     ----------
-    log : eigenquad.flightlog.FlightLog
+    log : eigenquad_core.flightlog.FlightLog
         The log (``attitude``, ``rates`` and ``position`` series needed).
-    scenario : eigenquad.scenario.Scenario
+    scenario : eigenquad_core.scenario.Scenario
         The scenario flown (its set-points and times: the log's time axis starts with it).
     airframe : mixer.airframe.Airframe
         The airframe flown (its name goes into the row).

@@ -1,6 +1,6 @@
 """``eigenquad replay LOG``: inspect, plot, export and re-broadcast flight logs of any format.
 
-The modes work on :class:`eigenquad.flightlog.FlightLog` alone (the unified series), so a mode
+The modes work on :class:`eigenquad_core.flightlog.FlightLog` alone (the unified series), so a mode
 added later (``controller``, ``plant``) reads the same series whatever the file was.
 
 * ``inspect`` (default): vehicle, autopilot, duration, armed / in-air periods, flight modes,
@@ -21,8 +21,8 @@ import time
 
 import numpy as np
 
-from eigenquad.config import UsageError
-from eigenquad.flightlog import FlightLog, LogError, read_log
+from eigenquad_core.config import UsageError
+from eigenquad_core.flightlog import FlightLog, LogError, read_log
 
 EXIT_NOTHING = 2
 PLOT_SERIES = ("attitude", "rates", "position", "motors")
@@ -350,7 +350,7 @@ def plot(log: FlightLog, path: str, start=None, end=None) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from eigenquad.quaternion import as_euler_array
+    from eigenquad_core.quaternion import as_euler_array
 
     fig, axes = plt.subplots(len(have), 1, sharex=True, figsize=(10, 2.4 * len(have)))
     axes = np.atleast_1d(axes)
@@ -417,7 +417,7 @@ def stream(log: FlightLog, args) -> int:
         print(f"eigenquad replay: {log.path}: no packet between --from and --to",
               file=sys.stderr)
         return EXIT_NOTHING
-    from eigenquad.transport import open_link
+    from eigenquad_core.transport import open_link
 
     link = open_link(args.connect, peers="heartbeat", blocking_send=True, connect_tries=10,
                      report=lambda text: print(f"eigenquad replay: {text}", file=sys.stderr))
@@ -483,7 +483,7 @@ def synthesize(log: FlightLog):
 
     HEARTBEAT at 1 Hz (armed flag, ArduPilot mode number where known), ATTITUDE_QUATERNION (rates
     at the attitude's times), LOCAL_POSITION_NED, HIGHRES_IMU and SERVO_OUTPUT_RAW, encoded by
-    :mod:`eigenquad.link`, the one place SI meets MAVLink's units, from system 1 component 1.
+    :mod:`eigenquad_core.link`, the one place SI meets MAVLink's units, from system 1 component 1.
 
     Parameters
     ----------
@@ -497,7 +497,7 @@ def synthesize(log: FlightLog):
     packets : list of bytes
         The packets, in time order.
     """
-    from eigenquad import link
+    from eigenquad_core import link
 
     mav = link.make_mav(1, 1)
     items = []  # (t, message)
@@ -540,9 +540,9 @@ def _state_at(series, key, t, default):
 
 
 def _heartbeat(log: FlightLog, t: float):
-    from eigenquad import link
-    from eigenquad.flightlog_tlog import ARDUPILOT_MODE_ENUM, ARMED, CUSTOM_MODE_ENABLED
-    from eigenquad.tlog_frames import dialect
+    from eigenquad_core import link
+    from eigenquad_core.flightlog_tlog import ARDUPILOT_MODE_ENUM, ARMED, CUSTOM_MODE_ENABLED
+    from eigenquad_core.tlog_frames import dialect
 
     armed = bool(_state_at(log.series.get("armed"), "armed", t, False))
     custom = 0

@@ -67,7 +67,7 @@ def running_span(log) -> tuple[float, float]:
 
     Parameters
     ----------
-    log : eigenquad.flightlog.FlightLog
+    log : eigenquad_core.flightlog.FlightLog
         The log (a ``motors`` series needed).
 
     Returns
@@ -88,7 +88,7 @@ def replay_controller(log, airframe, start=None, end=None, rate: float = CONTROL
 
     Parameters
     ----------
-    log : eigenquad.flightlog.FlightLog
+    log : eigenquad_core.flightlog.FlightLog
         The log: ``attitude``/``rates`` (or the estimate's) and ``motors`` needed.
     airframe : mixer.airframe.Airframe
         The airframe the controller is designed for.
@@ -164,7 +164,7 @@ def replay_controller(log, airframe, start=None, end=None, rate: float = CONTROL
 
 def _targets(log, grid, q, position, airframe, target_cls):
     """One controller Target per grid time, and how many of each kind."""
-    from eigenquad.quaternion import as_euler_array
+    from eigenquad_core.quaternion import as_euler_array
 
     s = log.series
     full = sum(r.motor.max_thrust for r in airframe.rotors)

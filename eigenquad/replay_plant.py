@@ -27,7 +27,7 @@ def replay_plant(log, airframe, start=None, end=None, window: float = WINDOW) ->
 
     Parameters
     ----------
-    log : eigenquad.flightlog.FlightLog
+    log : eigenquad_core.flightlog.FlightLog
         The log: ``attitude``, ``rates`` and ``motors`` needed (``position``/``velocity`` used
         where present).
     airframe : mixer.airframe.Airframe
@@ -144,7 +144,7 @@ def _held_row(rec, t: float, n: int) -> list:
 
 def _angle(a, b) -> float:
     """Angle between two attitudes, deg."""
-    from eigenquad.quaternion import angle_between
+    from eigenquad_core.quaternion import angle_between
 
     return math.degrees(angle_between(tuple(a), tuple(float(x) for x in b)))
 

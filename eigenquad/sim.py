@@ -22,9 +22,9 @@ import numpy as np
 from companion.controller import ControllerConfig, FlightController
 from companion.estimator import Estimator
 from companion.mission import Mission
-from eigenquad import link
-from eigenquad.environment import DeclinationCache
-from eigenquad.scenario import Scenario
+from eigenquad_core import link
+from eigenquad_core.environment import DeclinationCache
+from eigenquad_core.scenario import Scenario
 from mixer.airframe import Airframe
 from sitl_plant.plant import Plant
 

@@ -19,7 +19,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from eigenquad import link
+from eigenquad_core import link
 
 ROOT = Path(__file__).resolve().parent.parent
 BARE = [sys.executable, "-c", "import numpy, pymavlink.dialects.v20.common"]

@@ -12,7 +12,7 @@ import socket
 import statistics
 import time
 
-from eigenquad import link
+from eigenquad_core import link
 
 
 def _echo(port_queue, count: int) -> None:

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from eigenquad.config import ConfigError, Table, read_toml, resolve
+from eigenquad_core.config import ConfigError, Table, read_toml, resolve
 
 STANDARD_GRAVITY = 9.80665  # m/s^2
 COMMAND_KINDS = ("duty", "speed", "thrust")

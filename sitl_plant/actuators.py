@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import time
 
-from eigenquad import link
+from eigenquad_core import link
 
 M = link.mavlink
 

@@ -9,7 +9,7 @@ import os
 import select
 import time
 
-from eigenquad import link
+from eigenquad_core import link
 
 M = link.mavlink
 

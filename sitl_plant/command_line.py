@@ -10,9 +10,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from eigenquad.config import UsageError
-from eigenquad.environment import DEFAULT_HOME
-from eigenquad.transport import open_link
+from eigenquad_core.config import UsageError
+from eigenquad_core.environment import DEFAULT_HOME
+from eigenquad_core.transport import open_link
 from sitl_plant.clock import DEFAULT_CONTROL_RATE
 
 if TYPE_CHECKING:
@@ -99,7 +99,7 @@ def _parse_home(text: str | None, default):
 
 def run_plant(args) -> int:
     """Run the plant from parsed arguments; its exit status."""
-    from eigenquad.scenario import load_scenario
+    from eigenquad_core.scenario import load_scenario
     from mixer.airframe import load_airframe
     from sitl_plant.plant import Plant
     from sitl_plant.server import PlantServer

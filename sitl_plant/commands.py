@@ -1,10 +1,11 @@
 """The plant's command protocol: COMMAND_LONG / COMMAND_INT through the shared
-:class:`eigenquad.commands.CommandDispatcher` (arm/disarm, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE).
+:class:`eigenquad_core.commands.CommandDispatcher` (arm/disarm, SET_MESSAGE_INTERVAL,
+REQUEST_MESSAGE).
 """
 
 from __future__ import annotations
 
-from eigenquad import commands, link
+from eigenquad_core import commands, link
 
 M = link.mavlink
 

@@ -13,9 +13,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eigenquad import environment
-from eigenquad import quaternion as quat
-from eigenquad.samples import ImuSample, PositionSample
+from eigenquad_core import environment
+from eigenquad_core import quaternion as quat
+from eigenquad_core.samples import ImuSample, PositionSample
 from mixer.airframe import Airframe
 from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, initial_state
 from sitl_plant.sensors import GaussianStream, Imu, PositionSensor

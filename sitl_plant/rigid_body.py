@@ -37,7 +37,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 from mixer.airframe import Airframe
 from mixer.motor import DUTY, SPEED, MotorModel
 

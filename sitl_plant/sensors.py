@@ -2,8 +2,8 @@
 
 The IMU measures, in body FRD axes: body rates (gyro, rad/s), specific force (accelerometer,
 m/s², ``R^T (a − g e3)``: level at rest it reads ``(0, 0, −g)``), the Earth's magnetic field (gauss,
-the world magnetic model's at the plant's home: :mod:`eigenquad.environment`) and pressure altitude
-(m, barometer).  Gyro and accelerometer carry white noise (density ·
+the world magnetic model's at the plant's home: :mod:`eigenquad_core.environment`) and pressure
+altitude (m, barometer).  Gyro and accelerometer carry white noise (density ·
 √rate per sample), a bias random walk (density · √dt per sample) and a turn-on bias drawn once.
 The position sensor (mocap- or GPS-like) measures NED position and velocity with white noise and,
 GNSS-like, a slowly wandering position error.
@@ -18,9 +18,9 @@ import math
 
 import numpy as np
 
-from eigenquad import environment
-from eigenquad import quaternion as quat
-from eigenquad.samples import ImuSample, PositionSample
+from eigenquad_core import environment
+from eigenquad_core import quaternion as quat
+from eigenquad_core.samples import ImuSample, PositionSample
 from mixer.airframe import ImuParams, PositionSensorParams
 
 
@@ -52,7 +52,7 @@ class Imu:
     """Gyro, accelerometer, magnetometer and barometer with noise and drifting biases.
 
     ``field_ned`` is the Earth's field (gauss, NED) the magnetometer measures; by default the
-    world magnetic model's at :data:`eigenquad.environment.DEFAULT_HOME`.
+    world magnetic model's at :data:`eigenquad_core.environment.DEFAULT_HOME`.
     """
 
     def __init__(self, params: ImuParams, noise: GaussianStream | None, field_ned=None):

@@ -53,8 +53,8 @@ Where each part lives (the :class:`PlantServer` here holds the state, sends and 
 * :mod:`sitl_plant.settings` -- the ``SIM_*`` parameters;
 * :mod:`sitl_plant.commands` -- COMMAND_LONG / COMMAND_INT handlers;
 * :mod:`sitl_plant.command_line` -- ``eigenquad plant``'s options, checks and run;
-* shared with the companion: :mod:`eigenquad.params`, :mod:`eigenquad.commands`,
-  :mod:`eigenquad.streams`.
+* shared with the companion: :mod:`eigenquad_core.params`, :mod:`eigenquad_core.commands`,
+  :mod:`eigenquad_core.streams`.
 """
 
 from __future__ import annotations
@@ -64,10 +64,10 @@ import time
 
 import numpy as np
 
-from eigenquad import link
-from eigenquad.config import UsageError
-from eigenquad.streams import Streams
-from eigenquad.transport import reset_parser
+from eigenquad_core import link
+from eigenquad_core.config import UsageError
+from eigenquad_core.streams import Streams
+from eigenquad_core.transport import reset_parser
 from sitl_plant.actuators import _ARMED_BIT, ActuatorsMixin
 from sitl_plant.clock import DEFAULT_CONTROL_RATE, ClockMixin
 from sitl_plant.command_line import add_parser, run_plant  # noqa: F401 (the subcommand)

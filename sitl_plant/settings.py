@@ -1,4 +1,4 @@
-"""The plant's parameters (``SIM_*``), declared as an :class:`eigenquad.params.ParamTable`,
+"""The plant's parameters (``SIM_*``), declared as an :class:`eigenquad_core.params.ParamTable`,
 and what setting them changes (failsafe, sensor noise, position-fix timing).
 """
 
@@ -8,8 +8,8 @@ import dataclasses
 
 import numpy as np
 
-from eigenquad import link, params
-from eigenquad.params import Param, ParamTable
+from eigenquad_core import link, params
+from eigenquad_core.params import Param, ParamTable
 
 M = link.mavlink
 

@@ -1,6 +1,6 @@
 """The plant's output: the telemetry it streams (one encoder per message, scheduled by
-:class:`eigenquad.streams.Streams`), its sensors (HIL_GPS, then HIL_SENSOR, the last message of a
-step) and the record of the true state kept for the result file.
+:class:`eigenquad_core.streams.Streams`), its sensors (HIL_GPS, then HIL_SENSOR, the last message
+of a step) and the record of the true state kept for the result file.
 """
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ from __future__ import annotations
 import math
 import time
 
-from eigenquad import link
-from eigenquad import quaternion as quat
+from eigenquad_core import link
+from eigenquad_core import quaternion as quat
 
 M = link.mavlink
 

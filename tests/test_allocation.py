@@ -13,7 +13,7 @@ import re
 import numpy as np
 import pytest
 
-from eigenquad.config import ConfigError
+from eigenquad_core.config import ConfigError
 from mixer.airframe import Airframe, Rotor, load_airframe
 from mixer.allocation import Allocation, AllocationError, Mixer
 from sitl_plant.rigid_body import Dynamics, DynamicsOptions, initial_state

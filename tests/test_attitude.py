@@ -16,7 +16,6 @@ import pytest
 from companion.attitude import euler_error, lag_mismatch, slew_lag_margin
 from companion.controller import FlightController
 from companion.eigenaxis import shortest_error
-from eigenquad import quaternion as quat
 from eigenquad.bench_control import (
     TARGET_DURATION,
     attitude_scenario,
@@ -24,8 +23,9 @@ from eigenquad.bench_control import (
     fly_attitude_pair,
 )
 from eigenquad.metrics import evaluate
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core import quaternion as quat
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 
 AIRFRAMES = ("default", "quad-x", "heavy-x")

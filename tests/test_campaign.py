@@ -25,7 +25,7 @@ import pytest
 from eigenquad import campaign
 from eigenquad.campaign_report import Z95, wilson_interval
 from eigenquad.describe import airframe_table, scenario_table, write_toml
-from eigenquad.scenario import load_scenario
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 
 ROOT = Path(__file__).resolve().parent.parent

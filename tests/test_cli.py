@@ -12,7 +12,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_AIRFRAME = (ROOT / "mixer" / "airframes" / "default.toml").read_text()
-HOVER = (ROOT / "eigenquad" / "scenarios" / "hover.toml").read_text()
+HOVER = (ROOT / "eigenquad_core" / "scenarios" / "hover.toml").read_text()
 
 
 def eigenquad(*args, cwd=None):

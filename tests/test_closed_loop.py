@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from eigenquad.metrics import evaluate
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 
 AIRFRAMES = ("default", "quad-x", "heavy-x")

@@ -25,7 +25,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil  # noqa: E402
 
-from eigenquad import link  # noqa: E402
+from eigenquad_core import link  # noqa: E402
 
 mavlink = link.mavlink
 ROOT = Path(__file__).resolve().parent.parent
@@ -119,7 +119,7 @@ def procs():
 
 def scenario_file(tmp_path, name="hover", duration=4.0) -> str:
     """A shipped scenario with a shorter duration."""
-    src = (ROOT / "eigenquad" / "scenarios" / f"{name}.toml").read_text()
+    src = (ROOT / "eigenquad_core" / "scenarios" / f"{name}.toml").read_text()
     text = re.sub(r"(?m)^duration = [0-9.]+", f"duration = {duration}", src)
     path = tmp_path / f"{name}-{duration:g}.toml"
     path.write_text(text)
@@ -339,8 +339,8 @@ def _max_tilt_deg(attitude) -> float:
 def test_a_parameter_set_in_flight_changes_the_flight(tmp_path, procs):
     """EQ_TILT_MAX set to 5° from a ground station while hovering, before a 3 m step: the step
     is flown within 5° of tilt (the same step in-process, default limit: well over 15°)."""
-    from eigenquad.scenario import load_scenario
     from eigenquad.sim import fly
+    from eigenquad_core.scenario import load_scenario
     from mixer.airframe import load_airframe
 
     sc = tmp_path / "slow-step.toml"
@@ -500,7 +500,7 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     """Real time: kill the companion mid-flight and the plant's failsafe engages after its 0.5 s
     actuator timeout; start a new companion and control resumes (failsafe off, the fall
     arrested, the hover set-point held again)."""
-    src = (ROOT / "eigenquad" / "scenarios" / "hover.toml").read_text()
+    src = (ROOT / "eigenquad_core" / "scenarios" / "hover.toml").read_text()
     high = tmp_path / "high.toml"  # high enough to fall through a failsafe and a restart
     high.write_text(src.replace("-10.0", "-300.0").replace("duration = 10.0", "duration = 20.0"))
     port = free_port()

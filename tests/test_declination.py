@@ -20,10 +20,10 @@ import numpy as np
 import pytest
 from harness import fly_pair
 
-from eigenquad import environment
-from eigenquad import quaternion as quat
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core import environment
+from eigenquad_core import quaternion as quat
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 from sitl_plant.plant import Plant
 
@@ -114,7 +114,7 @@ def test_a_scenario_declination_turns_the_field_for_both_processes():
 def test_networked_heading_is_true_north_where_the_declination_is_15_degrees(tmp_path):
     """The real plant and companion processes read one scenario with ``home`` in Seattle: the
     plant measures the field there, the companion takes the declination at its HIL_GPS fixes."""
-    text = (ROOT / "eigenquad" / "scenarios" / "takeoff.toml").read_text()
+    text = (ROOT / "eigenquad_core" / "scenarios" / "takeoff.toml").read_text()
     text = re.sub(r"(?m)^duration = [0-9.]+", f"duration = {HOLD_FROM + 2.0}", text)
     text = text.replace("ground = 0.0", "home = [{}, {}, {}]\nground = 0.0".format(*SEATTLE), 1)
     scenario, result = tmp_path / "seattle.toml", tmp_path / "seattle.npz"
@@ -131,7 +131,7 @@ def test_networked_heading_is_true_north_where_the_declination_is_15_degrees(tmp
 # --- bad input ------------------------------------------------------------------------------------
 
 
-HOVER = (ROOT / "eigenquad" / "scenarios" / "hover.toml").read_text()
+HOVER = (ROOT / "eigenquad_core" / "scenarios" / "hover.toml").read_text()
 BAD_HOMES = {
     "latitude": ("[91.0, 0.0, 0.0]", "latitude"),
     "longitude": ("[45.0, -181.0, 0.0]", "longitude"),

@@ -10,7 +10,7 @@ import re
 
 import pytest
 
-PACKAGES = ("companion", "eigenquad", "mixer", "sitl_plant")
+PACKAGES = ("companion", "eigenquad", "eigenquad_core", "mixer", "sitl_plant")
 
 
 def _modules():

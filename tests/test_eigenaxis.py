@@ -14,7 +14,7 @@ from companion.eigenaxis import (
     heading_frame,
     shortest_error,
 )
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 
 G = 9.80665
 

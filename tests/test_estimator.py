@@ -9,9 +9,9 @@ import math
 import pytest
 
 from companion.estimator import Estimator
-from eigenquad import quaternion as quat
-from eigenquad.environment import DEFAULT_HOME, field_ned
-from eigenquad.samples import ImuSample, PositionSample
+from eigenquad_core import quaternion as quat
+from eigenquad_core.environment import DEFAULT_HOME, field_ned
+from eigenquad_core.samples import ImuSample, PositionSample
 
 G = 9.80665
 RATE = 1000.0  # Hz, IMU

@@ -12,12 +12,12 @@ import pytest
 import test_companion_node as node_tests
 
 from companion.estimator import Estimator
-from eigenquad import link
 from eigenquad.bench_fixes import hover_figures, hover_scenario, take_off_time, with_fixes
-from eigenquad.environment import DEFAULT_HOME, field_ned
-from eigenquad.samples import ImuSample, PositionSample
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core import link
+from eigenquad_core.environment import DEFAULT_HOME, field_ned
+from eigenquad_core.samples import ImuSample, PositionSample
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 from sitl_plant.plant import Plant
 

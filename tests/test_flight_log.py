@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eigenquad import quaternion
-from eigenquad.flightlog import read_log
 from eigenquad.metrics import evaluate_log
-from eigenquad.scenario import load_scenario
+from eigenquad_core import quaternion
+from eigenquad_core.flightlog import read_log
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 
 ROOT = Path(__file__).resolve().parent.parent

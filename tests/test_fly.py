@@ -16,8 +16,8 @@ os.environ.setdefault("MAVLINK20", "1")
 import numpy as np  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from eigenquad import quaternion  # noqa: E402
-from eigenquad.scenario import load_scenario  # noqa: E402
+from eigenquad_core import quaternion  # noqa: E402
+from eigenquad_core.scenario import load_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 NOISY = {"HEARTBEAT", "TIMESYNC", "SYSTEM_TIME"}  # wall-clock paced: not part of the comparison
@@ -44,7 +44,7 @@ def payloads(path) -> list[tuple[str, bytes]]:
 
 
 def short_scenario(tmp_path, name, duration) -> str:
-    src = (ROOT / "eigenquad" / "scenarios" / f"{name}.toml").read_text()
+    src = (ROOT / "eigenquad_core" / "scenarios" / f"{name}.toml").read_text()
     path = tmp_path / f"{name}.toml"
     path.write_text(re.sub(r"(?m)^duration = [0-9.]+", f"duration = {duration}", src))
     return str(path)

@@ -16,8 +16,8 @@ from companion import gain_cache
 from companion.controller import FlightController
 from companion.lqr_axis import AxisWeights, _dlqr, design_attitude
 from companion.position import PositionLimits, _lqr, design_position
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 
 ROOT = Path(__file__).resolve().parent.parent

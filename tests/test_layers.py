@@ -10,8 +10,8 @@ Layers, bottom to top:
 2. the two processes, ``companion`` and ``sitl_plant``, which never import each other;
 3. the command line and orchestration: anything that imports both processes.
 
-Every module of ours has an entry in LAYERS below (a package move renames entries); a module
-that is not classified fails the test, which asks for its layer.
+Each package is one layer (LAYERS below); a package that is not classified fails the test, which
+asks for its layer.
 """
 
 from __future__ import annotations
@@ -22,49 +22,17 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
-PACKAGES = ("eigenquad", "mixer", "companion", "sitl_plant")
+PACKAGES = ("eigenquad_core", "mixer", "companion", "sitl_plant", "eigenquad")
 
-# module -> layer; "pkg.*" classifies every module of a package not named explicitly.
+# A package is one layer: the layering of modules is then also a layering of packages, so no
+# package imports one that imports it back (mixer once imported eigenquad.config while eigenquad
+# imported mixer).  "pkg.*" classifies every module of a package.
 LAYERS = {
-    "eigenquad": 0,  # the package itself (its __init__)
-    "eigenquad.quaternion": 0,
-    "eigenquad.config": 0,
-    "eigenquad.environment": 0,
-    "eigenquad.samples": 0,
-    "eigenquad.link": 0,
-    "eigenquad.transport": 0,
-    "eigenquad.scenario": 0,
-    "eigenquad.options": 0,
-    "eigenquad.params": 0,
-    "eigenquad.commands": 0,
-    "eigenquad.streams": 0,
-    "eigenquad.tlog_frames": 0,
-    "eigenquad.flightlog": 0,
-    "eigenquad.flightlog_tlog": 0,
-    "eigenquad.flightlog_ulog": 0,
-    "eigenquad.flightlog_dataflash": 0,
+    "eigenquad_core.*": 0,
     "mixer.*": 1,
     "companion.*": 2,
     "sitl_plant.*": 2,
-    "eigenquad.cli": 3,
-    "eigenquad.sim": 3,
-    "eigenquad.fly": 3,
-    "eigenquad.metrics": 3,
-    "eigenquad.bench_control": 3,
-    "eigenquad.bench_fixes": 3,
-    "eigenquad.bench_sitl": 3,
-    "eigenquad.startup_bound": 3,
-    "eigenquad.transport_bound": 3,
-    "eigenquad.bench_recovery": 3,
-    "eigenquad.bench_campaign": 3,
-    "eigenquad.campaign": 3,
-    "eigenquad.campaign_run": 3,
-    "eigenquad.campaign_report": 3,
-    "eigenquad.describe": 3,
-    "eigenquad.replay": 3,
-    "eigenquad.replay_controller": 3,
-    "eigenquad.replay_plant": 3,
-    "eigenquad.bench_replay": 3,
+    "eigenquad.*": 3,
 }
 # Packages of layer 2 that must not reach each other, directly or through anything.
 PROCESSES = ("companion", "sitl_plant")
@@ -72,8 +40,6 @@ PROCESSES = ("companion", "sitl_plant")
 
 def layer_of(module: str) -> int | None:
     """The layer of a module of ours from LAYERS (None: not classified)."""
-    if module in LAYERS:
-        return LAYERS[module]
     return LAYERS.get(module.split(".")[0] + ".*")
 
 
@@ -144,9 +110,9 @@ def _chains(start: str) -> dict[str, list[str]]:
 
 def test_every_module_has_a_layer():
     unknown = sorted(m for m in GRAPH if layer_of(m) is None)
-    assert not unknown, (f"modules without a layer: {', '.join(unknown)}; add each to LAYERS in "
-                         "tests/test_layers.py (0 shared ground, 1 mixer, 2 a process, 3 the "
-                         "command line and anything that imports both processes)")
+    assert not unknown, (f"modules without a layer: {', '.join(unknown)}; add the package to "
+                         "LAYERS in tests/test_layers.py (0 shared ground, 1 mixer, 2 a process, "
+                         "3 the command line and anything that imports both processes)")
 
 
 def test_the_graph_sees_imports_inside_functions():

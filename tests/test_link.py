@@ -1,4 +1,4 @@
-"""eigenquad.link: SI <-> MAVLink conversion, geodesy, and the tlog writer, checked against
+"""eigenquad_core.link: SI <-> MAVLink conversion, geodesy, and the tlog writer, checked against
 pymavlink's own reader (mavutil) and mavlogdump on real files."""
 
 from __future__ import annotations
@@ -15,9 +15,9 @@ os.environ.setdefault("MAVLINK20", "1")
 import pytest  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
-from eigenquad import link  # noqa: E402
-from eigenquad.link import LinkError, mavlink  # noqa: E402
-from eigenquad.quaternion import as_euler, from_euler  # noqa: E402
+from eigenquad_core import link  # noqa: E402
+from eigenquad_core.link import LinkError, mavlink  # noqa: E402
+from eigenquad_core.quaternion import as_euler, from_euler  # noqa: E402
 
 HOME = (47.397742, 8.545594, 488.0)  # lat deg, lon deg, alt m MSL
 US = 1e-6  # 1 µs, the timestamp resolution

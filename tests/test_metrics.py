@@ -12,10 +12,10 @@ import math
 import numpy as np
 import pytest
 
-from eigenquad import quaternion as quat
 from eigenquad.metrics import evaluate, format_table
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import Flight
+from eigenquad_core import quaternion as quat
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 
 DT = 0.001  # s between samples

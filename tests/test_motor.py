@@ -138,7 +138,7 @@ def test_duty_time_constant_too_long_is_rejected(tmp_path):
     assert count == 1
     path = tmp_path / "slow.toml"
     path.write_text(text, encoding="utf-8")
-    from eigenquad.config import ConfigError
+    from eigenquad_core.config import ConfigError
 
     with pytest.raises(ConfigError, match="time_constant_up"):
         load_airframe(str(path))

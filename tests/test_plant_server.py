@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from eigenquad import link
+from eigenquad_core import link
 
 M = link.mavlink
 ROOT = Path(__file__).resolve().parents[1]

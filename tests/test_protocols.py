@@ -1,4 +1,4 @@
-"""The shared MAVLink protocol pieces both processes use (eigenquad.params, commands, streams),
+"""The shared MAVLink protocol pieces both processes use (eigenquad_core.params, commands, streams),
 on real pymavlink messages packed and parsed as they travel."""
 
 from __future__ import annotations
@@ -7,9 +7,9 @@ import math
 
 import pytest
 
-from eigenquad import commands, link, params
-from eigenquad.params import Param, ParamTable
-from eigenquad.streams import Streams, interval_request
+from eigenquad_core import commands, link, params
+from eigenquad_core.params import Param, ParamTable
+from eigenquad_core.streams import Streams, interval_request
 
 M = link.mavlink
 

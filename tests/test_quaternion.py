@@ -13,7 +13,7 @@ import pytest
 from scipy.integrate import solve_ivp
 from scipy.spatial.transform import Rotation
 
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 
 RNG_SEED = 20240611
 

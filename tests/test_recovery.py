@@ -15,11 +15,11 @@ import pytest
 from companion.eigenaxis import desired_thrust, thrust_gate
 from companion.heading import HeadingReference
 from companion.recovery import thrust_axis_error
-from eigenquad import quaternion as quat
 from eigenquad.bench_recovery import fly_start, random_start
 from eigenquad.metrics import back_time, evaluate, tilt_angles, upright_time
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core import quaternion as quat
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import load_airframe
 
 AIRFRAMES = ("default", "quad-x", "heavy-x")

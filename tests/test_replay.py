@@ -12,8 +12,8 @@ from collections import Counter
 import numpy as np
 import pytest
 
-from eigenquad.flightlog import read_log
-from eigenquad.quaternion import as_euler_array
+from eigenquad_core.flightlog import read_log
+from eigenquad_core.quaternion import as_euler_array
 
 os.environ.setdefault("MAVLINK20", "1")
 from harness import LOGS  # noqa: E402
@@ -255,7 +255,7 @@ def test_bench_replay_runs_and_reads_as_many_messages_as_pymavlink():
 def test_attitude_setpoints_are_what_the_vehicle_tracked(path):
     """The logged attitude target and the attitude agree to a few degrees in flight (the
     autopilots track it): the setpoint series is in the same convention as the attitude."""
-    from eigenquad import quaternion as quat
+    from eigenquad_core import quaternion as quat
 
     log = read_log(str(path))
     sp, att = log.series["att_setpoint"], log.series["attitude"]

@@ -14,8 +14,8 @@ import sys
 import numpy as np
 import pytest
 
-from eigenquad import tlog_frames as tf
-from eigenquad.flightlog import read_log
+from eigenquad_core import tlog_frames as tf
+from eigenquad_core.flightlog import read_log
 
 os.environ.setdefault("MAVLINK20", "1")
 from harness import LOGS  # noqa: E402

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from eigenquad import link
+from eigenquad_core import link
 
 ROOT = Path(__file__).resolve().parent.parent
 from harness import LOGS as SHARED  # noqa: E402

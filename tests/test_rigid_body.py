@@ -14,7 +14,7 @@ import re
 import numpy as np
 import pytest
 
-from eigenquad import quaternion as quat
+from eigenquad_core import quaternion as quat
 from mixer.airframe import load_airframe
 from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, initial_state
 

@@ -9,15 +9,15 @@ import textwrap
 import numpy
 import pytest
 
-from eigenquad import quaternion
-from eigenquad.config import ConfigError, shipped_names
-from eigenquad.scenario import load_scenario
+from eigenquad_core import quaternion
+from eigenquad_core.config import ConfigError, shipped_names
+from eigenquad_core.scenario import load_scenario
 
 SHIPPED = ("hover", "step", "takeoff", "flip", "yaw", "tumble", "attitude", "mission")
 
 
 def test_every_scenario_is_shipped():
-    assert set(SHIPPED) <= set(shipped_names("eigenquad", "scenarios"))
+    assert set(SHIPPED) <= set(shipped_names("eigenquad_core", "scenarios"))
 
 
 @pytest.mark.parametrize("name", SHIPPED)

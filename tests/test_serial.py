@@ -59,7 +59,7 @@ def test_companion_flies_the_plant_over_a_serial_cable(tmp_path):
     cable = NullModemCable()
     plant_tty, companion_tty = cable.devices
     scenario = tmp_path / "hover.toml"
-    scenario.write_text((ROOT / "eigenquad" / "scenarios" / "hover.toml").read_text()
+    scenario.write_text((ROOT / "eigenquad_core" / "scenarios" / "hover.toml").read_text()
                         .replace("duration = 10.0", "duration = 3.0"))
     result = tmp_path / "result.npz"
     env = dict(os.environ, PYTHONPATH=str(ROOT))

@@ -1,4 +1,4 @@
-"""eigenquad.transport over real loopback sockets (and a pty): UDP peer learning, TCP client
+"""eigenquad_core.transport over real loopback sockets (and a pty): UDP peer learning, TCP client
 reconnection, lost streams, bad URLs."""
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from eigenquad import link  # noqa: E402
-from eigenquad.config import UsageError  # noqa: E402
-from eigenquad.transport import (  # noqa: E402
+from eigenquad_core import link  # noqa: E402
+from eigenquad_core.config import UsageError  # noqa: E402
+from eigenquad_core.transport import (  # noqa: E402
     PEER_EXPIRY,
     open_link,
     param_name,

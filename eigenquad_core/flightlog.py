@@ -46,7 +46,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from eigenquad.quaternion import from_euler_array, normalize_array
+from eigenquad_core.quaternion import from_euler_array, normalize_array
 
 RESET_STEP = 1.0  # s: a boot clock stepping back further than this restarted (small steps back
 # are messages of different types stamped at slightly different times)
@@ -113,7 +113,7 @@ class FlightLog:
     sysid: int | None = None
     compid: int = 1
     pwm_range: tuple | None = None  # µs of motor output 0 and 1, where PWM was mapped
-    frames: object = None  # tlog: eigenquad.tlog_frames.Frames, for stream
+    frames: object = None  # tlog: eigenquad_core.tlog_frames.Frames, for stream
     frame_t: np.ndarray | None = None  # tlog: each frame's receive time, s from the start
     pace_t: np.ndarray | None = None  # tlog: each frame's time on the pacing clock, s
     pace_clock: str = ""
@@ -316,14 +316,14 @@ def read_log(path: str) -> FlightLog:
     """
     kind = sniff(path)
     if kind == "ulog":
-        from eigenquad.flightlog_ulog import read_ulog
+        from eigenquad_core.flightlog_ulog import read_ulog
 
         return read_ulog(path)
     if kind == "dataflash":
-        from eigenquad.flightlog_dataflash import read_dataflash
+        from eigenquad_core.flightlog_dataflash import read_dataflash
 
         return read_dataflash(path)
-    from eigenquad.flightlog_tlog import read_tlog
+    from eigenquad_core.flightlog_tlog import read_tlog
 
     return read_tlog(path)
 

@@ -3,10 +3,11 @@
 A scenario TOML file holds the initial state of the vehicle and a list of set-points, each held from
 its time ``t`` until the next one.  :func:`load_scenario` reads and checks it; everything else takes
 the frozen :class:`Scenario` it returns.  Angles are degrees in the file and radians (or unit
-quaternions, scalar first) inside.  See ``eigenquad/scenarios/*.toml`` for every key with its unit.
-The optional ``home = [lat, lon, alt]`` (degrees, degrees, metres MSL) places the NED origin on the
-Earth: the magnetic field (and so the declination) both processes assume is the world magnetic
-model's there (:mod:`eigenquad.environment`); without it, PX4 SITL's default home.  The optional
+quaternions, scalar first) inside.  See ``eigenquad_core/scenarios/*.toml`` for every key with its
+unit.  The optional ``home = [lat, lon, alt]`` (degrees, degrees, metres MSL) places the NED origin
+on the Earth: the magnetic field (and so the declination) both processes assume is the world
+magnetic model's there (:mod:`eigenquad_core.environment`); without it, PX4 SITL's default home.
+The optional
 ``declination`` (degrees, east positive, -180..180) turns that field to another declination, for
 both processes (the companion then takes it instead of the model's, as PX4 takes EKF2_MAG_DECL).
 """
@@ -19,9 +20,9 @@ from dataclasses import dataclass
 
 import numpy
 
-from eigenquad import quaternion
-from eigenquad.config import ConfigError, Table, read_toml, resolve
-from eigenquad.environment import DEFAULT_HOME
+from eigenquad_core import quaternion
+from eigenquad_core.config import ConfigError, Table, read_toml, resolve
+from eigenquad_core.environment import DEFAULT_HOME
 
 Quat = quaternion.Quat
 Vec3 = quaternion.Vec3
@@ -115,7 +116,7 @@ def load_scenario(name_or_path: str) -> Scenario:
         Naming the file, the key and the problem, for a missing, mistyped, out-of-range,
         contradictory or unknown key, and for a file that is not valid TOML.
     """
-    path = resolve(name_or_path, "eigenquad", "scenarios", "scenario")
+    path = resolve(name_or_path, "eigenquad_core", "scenarios", "scenario")
     top = Table(read_toml(path), str(path))
     name = top.string("name")
     if not name.strip():

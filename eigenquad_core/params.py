@@ -13,8 +13,8 @@ import dataclasses
 import math
 from collections.abc import Callable
 
-from eigenquad.link import mavlink
-from eigenquad.transport import param_name
+from eigenquad_core.link import mavlink
+from eigenquad_core.transport import param_name
 
 NAME_LENGTH = 16  # characters of MAVLink's param_id
 

@@ -1,4 +1,4 @@
-"""PX4 ULog (.ulg) into a :class:`~eigenquad.flightlog.FlightLog`, through pyulog.
+"""PX4 ULog (.ulg) into a :class:`~eigenquad_core.flightlog.FlightLog`, through pyulog.
 
 pyulog already gives dicts of numpy arrays per topic; here the topics are mapped once to the
 unified series: vehicle_attitude q (scalar first, body FRD to NED: PX4's convention is ours) ->
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from eigenquad.flightlog import (
+from eigenquad_core.flightlog import (
     MOTORS_BY_TYPE,
     PWM_DEFAULT,
     FlightLog,
@@ -23,7 +23,7 @@ from eigenquad.flightlog import (
     normalize_pwm,
     stack,
 )
-from eigenquad.quaternion import normalize_array
+from eigenquad_core.quaternion import normalize_array
 
 ARMING_STATE_ARMED = 2  # vehicle_status.arming_state
 # vehicle_status.nav_state (PX4 msg/VehicleStatus.msg NAVIGATION_STATE_*)

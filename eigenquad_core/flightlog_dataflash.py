@@ -1,4 +1,4 @@
-"""ArduPilot DataFlash logs (.bin) into a :class:`~eigenquad.flightlog.FlightLog`.
+"""ArduPilot DataFlash logs (.bin) into a :class:`~eigenquad_core.flightlog.FlightLog`.
 
 pymavlink's DFReader indexes the file (its FMT definitions and the offset of every message per
 type); the messages used here are then decoded in bulk with numpy dtypes built from DFReader's
@@ -19,7 +19,7 @@ import sys
 
 import numpy as np
 
-from eigenquad.flightlog import (
+from eigenquad_core.flightlog import (
     MOTORS_BY_TYPE,
     PWM_DEFAULT,
     FlightLog,
@@ -241,7 +241,7 @@ def _series(log, get, params, t0) -> dict:
                        "u": normalize_pwm(stack(*(rcou[f"C{i + 1}"] for i in range(k))), lo, hi)}
     mode = get("MODE")
     if mode is not None:
-        from eigenquad.flightlog_tlog import ardupilot_mode_name
+        from eigenquad_core.flightlog_tlog import ardupilot_mode_name
 
         s["mode"] = {"t": t(mode), "mode": np.array(
             [ardupilot_mode_name(log.vehicle, n) for n in mode["ModeNum"].tolist()])}

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import math
 
-from eigenquad.commands import command_long
-from eigenquad.link import mavlink
+from eigenquad_core.commands import command_long
+from eigenquad_core.link import mavlink
 
 
 class Streams:

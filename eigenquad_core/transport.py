@@ -35,8 +35,8 @@ import socket
 import stat
 import time
 
-from eigenquad.config import UsageError
-from eigenquad.link import mavlink
+from eigenquad_core.config import UsageError
+from eigenquad_core.link import mavlink
 
 PEER_EXPIRY = 5.0  # s (wall): a UDP peer silent this long stops receiving (one always stays)
 RECONNECT = 0.5  # s (wall) between TCP client connection attempts

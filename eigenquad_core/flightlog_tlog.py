@@ -1,10 +1,10 @@
-"""MAVLink telemetry logs (.tlog) into a :class:`~eigenquad.flightlog.FlightLog`.
+"""MAVLink telemetry logs (.tlog) into a :class:`~eigenquad_core.flightlog.FlightLog`.
 
-Framing is :mod:`eigenquad.tlog_frames` (bulk, numpy); here the vehicle's messages are picked,
+Framing is :mod:`eigenquad_core.tlog_frames` (bulk, numpy); here the vehicle's messages are picked,
 decoded per type and converted once to SI (MAVLink's cm, mm, mG, mrad/s, degE7, µs, ms).
 Which messages feed which series, first found wins:
 
-* attitude: ATTITUDE_QUATERNION, else ATTITUDE (Euler, converted by eigenquad.quaternion);
+* attitude: ATTITUDE_QUATERNION, else ATTITUDE (Euler, converted by eigenquad_core.quaternion);
 * rates: ATTITUDE_QUATERNION, else ATTITUDE (rollspeed, pitchspeed, yawspeed);
 * position and velocity: LOCAL_POSITION_NED, else GLOBAL_POSITION_INT (flat earth around the
   first fix, relative altitude up);
@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from eigenquad import tlog_frames as tf
-from eigenquad.flightlog import (
+from eigenquad_core import tlog_frames as tf
+from eigenquad_core.flightlog import (
     BOGUS,
     G0,
     MOTORS_BY_TYPE,
@@ -255,7 +255,7 @@ def _series(log: FlightLog, r: _Reader) -> dict:
         s["position"] = {"t": lp["t"], "pos": stack(lp["x"], lp["y"], lp["z"])}
         s["velocity"] = {"t": lp["t"], "vel": stack(lp["vx"], lp["vy"], lp["vz"])}
     elif gp is not None:
-        from eigenquad.link import geodetic_to_ned_array
+        from eigenquad_core.link import geodetic_to_ned_array
 
         ok = (gp["lat"] != 0) | (gp["lon"] != 0)
         if ok.any():
@@ -307,7 +307,7 @@ def _setpoints(r: _Reader) -> dict:
     s = {}
     at = r.get("ATTITUDE_TARGET")
     if at is not None:
-        from eigenquad.quaternion import normalize_array
+        from eigenquad_core.quaternion import normalize_array
 
         s["att_setpoint"] = {"t": at["t"], "q": normalize_array(at["q"].astype(float)),
                              "thrust": at["thrust"].astype(float)}

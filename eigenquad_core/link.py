@@ -27,7 +27,7 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 
-from eigenquad.quaternion import as_euler  # noqa: E402
+from eigenquad_core.quaternion import as_euler  # noqa: E402
 
 __all__ = [
     "ACCEL_FIELDS",

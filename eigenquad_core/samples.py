@@ -1,7 +1,8 @@
 """Sensor samples in SI: what the plant's sensors produce and the companion's estimator consumes.
 
 One vocabulary for both sides of the link: the plant builds these from its models, the companion
-from decoded HIL_SENSOR and HIL_GPS messages (:mod:`eigenquad.link`), and the estimator reads them.
+from decoded HIL_SENSOR and HIL_GPS messages (:mod:`eigenquad_core.link`), and the estimator reads
+them.
 """
 
 from __future__ import annotations
