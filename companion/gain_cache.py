@@ -9,6 +9,10 @@ libraries that computed it.  JSON writes a float with ``repr``, which reads back
 cached design flies the identical flight as a fresh one.  Files are written atomically (a
 temporary file renamed over the target), a file that does not match its inputs or cannot be read
 is ignored and designed again, and a cache that cannot be written is only a slower start.
+
+A campaign that varies the airframe designs once per flight, each design its own: inside
+:func:`not_stored` designs are kept neither on disk (10,000 flights would leave 40,000 files) nor
+beyond the last :data:`MEMORY_SIZE` in memory, yet fly exactly as a stored one would.
 """
 
 from __future__ import annotations
@@ -19,12 +23,16 @@ import json
 import os
 import tempfile
 import threading
+from collections import OrderedDict
 from collections.abc import Callable
 from pathlib import Path
 
 FORMAT = 1  # bump when what a design returns changes
-_memory: dict[str, object] = {}  # designs made or read in this process, by key
+MEMORY_SIZE = 256  # designs held in a process: a companion needs 4, a campaign worker recent ones
+_memory: OrderedDict[str, object] = OrderedDict()  # designs made or read here, least recent first
 _local = threading.local()  # .only_cached: refuse to design in this thread
+_store_on_disk = [True]  # False inside not_stored() (a process-wide switch: designs may run in
+                         # a background thread of the flight that asked)
 
 
 class NotCached(LookupError):
@@ -41,6 +49,26 @@ def only_cached():
         yield
     finally:
         _local.only_cached = before
+
+
+@contextlib.contextmanager
+def not_stored():
+    """Within this block designs made are not written to disk (cached ones are still read):
+    a campaign's per-flight airframes would fill the cache with designs never asked for again."""
+    before = _store_on_disk[0]
+    _store_on_disk[0] = False
+    try:
+        yield
+    finally:
+        _store_on_disk[0] = before
+
+
+def _remember(key: str, result) -> None:
+    """Hold a design in memory, dropping the least recently used beyond MEMORY_SIZE."""
+    _memory[key] = result
+    _memory.move_to_end(key)
+    while len(_memory) > MEMORY_SIZE:
+        _memory.popitem(last=False)
 
 
 def cache_dir() -> Path:
@@ -94,6 +122,7 @@ def lookup(kind: str, inputs: dict):
     """
     key, record = key_of(kind, inputs)
     if key in _memory:
+        _memory.move_to_end(key)
         return _memory[key]
     try:
         stored = json.loads(path_of(kind, key).read_text())
@@ -101,7 +130,7 @@ def lookup(kind: str, inputs: dict):
         return None
     if not isinstance(stored, dict) or stored.get("record") != record or "result" not in stored:
         return None  # not the design asked for (a collision, an edit): design it again
-    _memory[key] = stored["result"]
+    _remember(key, stored["result"])
     return stored["result"]
 
 
@@ -126,8 +155,9 @@ def cached(kind: str, inputs: dict, design: Callable[[], object]):
     key, record = key_of(kind, inputs)
     text = json.dumps({"record": record, "result": result}, sort_keys=True, allow_nan=False)
     result = json.loads(text)["result"]  # exactly what a later start will read
-    _memory[key] = result
-    _store(path_of(kind, key), text)
+    _remember(key, result)
+    if _store_on_disk[0]:
+        _store(path_of(kind, key), text)
     return result
 
 

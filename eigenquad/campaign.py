@@ -536,14 +536,17 @@ def fly_batch(spec: CampaignSpec, b: int) -> list[dict]:
     b : int
         Batch id.
     """
+    from companion import gain_cache
+
     rows = []
-    for index in spec.batch_indices(b):
-        sample = sample_flight(spec, index)
-        for controller in spec.controllers:
-            metrics = fly_flight(sample.scenario, sample.airframe, controller, sample.seed,
-                                 spec.settings)
-            rows.append({"batch": b, "index": index, "seed": sample.seed,
-                         "controller": controller, **sample.params, **metrics})
+    with gain_cache.not_stored():  # each sampled airframe has designs of its own
+        for index in spec.batch_indices(b):
+            sample = sample_flight(spec, index)
+            for controller in spec.controllers:
+                metrics = fly_flight(sample.scenario, sample.airframe, controller, sample.seed,
+                                     spec.settings)
+                rows.append({"batch": b, "index": index, "seed": sample.seed,
+                             "controller": controller, **sample.params, **metrics})
     return rows
 
 

@@ -18,7 +18,7 @@ import shutil
 import signal
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from eigenquad.campaign import CampaignSpec, fly_batch
@@ -39,6 +39,7 @@ class RunResult:
     steps_flown: int  # physics steps of those flights
     wall_s: float  # s, from the first task submitted to the last part written
     interrupted: bool = False
+    lost: dict[int, str] = field(default_factory=dict)  # batch id -> why it was not flown
 
 
 def part_path(out: Path, b: int) -> Path:
@@ -189,13 +190,18 @@ def run(spec: CampaignSpec, out: Path, client, *, fresh: bool = False, progress:
         bar = tqdm(total=spec.flights, initial=sum(len(spec.batch_indices(b)) for b in done),
                    unit="flight", desc=spec.name, file=sys.stderr)
     start = time.perf_counter()
-    futures = [client.submit(fly_batch, spec, b, key=f"campaign-{spec.digest[:16]}-{b}",
-                             pure=False, retries=3) for b in todo]
+    futures = {client.submit(fly_batch, spec, b, key=f"campaign-{spec.digest[:16]}-{b}",
+                             pure=False, retries=3): b for b in todo}
     written: set[int] = set()
     try:
         for future in as_completed(futures):
-            rows = future.result()
-            b = rows[0]["batch"]
+            b = futures[future]
+            try:
+                rows = future.result()
+            except Exception as exc:  # noqa: BLE001 - a batch that killed its workers (Dask's
+                # KilledWorker) or raised after its retries: the others fly on, nothing is lost
+                result.lost[b] = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+                continue
             if b in written or part_path(out, b).exists():
                 continue  # a batch run twice is written once
             write_part(out, b, rows)
@@ -209,7 +215,10 @@ def run(spec: CampaignSpec, out: Path, client, *, fresh: bool = False, progress:
                 on_part(b)
     except KeyboardInterrupt:
         result.interrupted = True
-        client.cancel(futures)
+        client.cancel(list(futures))
+    except OSError as exc:  # the scheduler went away (distributed's CommClosedError is an OSError)
+        result.interrupted = True
+        result.lost[-1] = f"lost the scheduler: {type(exc).__name__}: {exc}"
     finally:
         result.wall_s = time.perf_counter() - start
         if bar:
@@ -298,12 +307,19 @@ def command(args) -> int:
         client.close()
         if cluster is not None:
             cluster.close()
-    if result.interrupted:
-        written = result.batches_done_before + result.batches_written
+    written = result.batches_done_before + result.batches_written
+    if result.interrupted and -1 not in result.lost:
         print(f"eigenquad campaign: interrupted: {written} of {result.batches_total} batches "
               f"written in {out}; run again to resume",
               file=sys.stderr)
         return 130
+    if result.lost:
+        lost = sorted(b for b in result.lost if b >= 0)
+        why = result.lost.get(-1) or f"batch {lost[0]}: {result.lost[lost[0]]}"
+        print(f"eigenquad campaign: {len(lost) or 'some'} batches not flown ({why}); {written} of "
+              f"{result.batches_total} batches written in {out}; run again to fly the rest",
+              file=sys.stderr)
+        return 1
     return _report(spec, out, result, args.json)
 
 

@@ -214,6 +214,33 @@ def test_a_killed_worker_loses_no_flight_and_doubles_none(tmp_path):
         [f"part-{b:05d}.parquet" for b in range(6)]
 
 
+def test_a_batch_that_kills_every_worker_it_meets_is_reported_not_a_traceback(tmp_path):
+    """A batch whose flight takes its worker down each time (Dask gives up on it with
+    KilledWorker): the other batches are written, and the run says which batch was lost."""
+    from dataclasses import fields
+
+    from eigenquad.campaign_run import local_cluster, run
+
+    class Deadly(campaign.CampaignSpec):  # local, so it travels to the workers by value
+        def batch_indices(self, b):
+            if b == 1:
+                os._exit(3)  # what a segfault in a flight looks like to Dask
+            return super().batch_indices(b)
+
+    base = campaign.load_campaign(str(spec_file(tmp_path, SHORT)), flights=6)
+    spec = Deadly(**{f.name: getattr(base, f.name) for f in fields(base)})
+    cluster, client = local_cluster(2)
+    try:
+        result = run(spec, tmp_path / "out", client)
+    finally:
+        client.close()
+        cluster.close()
+    assert list(result.lost) == [1] and "KilledWorker" in result.lost[1]
+    assert result.batches_written == spec.batches - 1
+    written = {r["batch"] for r in rows_of(tmp_path / "out")}
+    assert written == set(range(spec.batches)) - {1}
+
+
 def _wait_for(predicate, proc, what):
     deadline = time.monotonic() + WAIT
     while not predicate():

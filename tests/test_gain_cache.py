@@ -118,3 +118,30 @@ def test_only_cached_refuses_to_design(cache):
     design_position(PositionLimits(position_scale=0.7))
     with gain_cache.only_cached():
         design_position(PositionLimits(position_scale=0.7))  # cached now
+
+
+def test_a_campaign_batch_leaves_no_files_and_flies_as_a_stored_design(cache):
+    airframe = load_airframe("quad-x")
+    stored = design_attitude(airframe, DT)
+    assert len(list(cache.glob("*.json"))) == 2
+    for f in cache.glob("*.json"):
+        f.unlink()
+    gain_cache.forget_memory()
+    with gain_cache.not_stored():
+        transient = design_attitude(airframe, DT)
+    assert not list(cache.glob("*.json"))  # nothing written
+    for a, b in zip(stored, transient):
+        assert a.gains == b.gains and a.poles == b.poles  # the same JSON round trip: bit-exact
+    design_attitude(airframe, DT)
+    assert not list(cache.glob("*.json"))  # held in memory, so not designed (nor written) again
+
+
+def test_memory_holds_only_the_most_recent_designs(cache):
+    with gain_cache.not_stored():
+        for i in range(gain_cache.MEMORY_SIZE + 40):
+            design_position(PositionLimits(position_scale=0.5 + i * 1e-3))
+    assert len(gain_cache._memory) == gain_cache.MEMORY_SIZE
+    with gain_cache.only_cached():
+        design_position(PositionLimits(position_scale=0.5 + (gain_cache.MEMORY_SIZE + 39) * 1e-3))
+        with pytest.raises(gain_cache.NotCached):
+            design_position(PositionLimits(position_scale=0.5))  # the oldest was dropped
