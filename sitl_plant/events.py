@@ -1,6 +1,6 @@
 """The plant's side of scenario events: each event applied at its physics step, undone at t_end.
 
-:class:`EventRunner` turns a scenario's :class:`~eigenquad.events.Event` list into actions on
+:class:`EventRunner` turns a scenario's :class:`~eigenquad_core.events.Event` list into actions on
 whole physics steps (``start + round(t · rate)``), fired by the plant after the step that reaches
 them, and keeps what lasts between steps: stuck motor commands and the turbulence sample of each
 step.  Every action is said (``said``: the plant's caller turns it into a line and a STATUSTEXT at
@@ -8,7 +8,7 @@ that time).  Without events the plant holds no runner and pays nothing; with eve
 check a step until the first event and a few float operations a step while wind or a stuck motor
 is active.
 
-What each kind does (see :mod:`eigenquad.events` for the keys and units): ``motor`` scales one
+What each kind does (see :mod:`eigenquad_core.events` for the keys and units): ``motor`` scales one
 rotor's kT and kQ (:meth:`~sitl_plant.rigid_body.Dynamics.set_efficiency`) or holds its command;
 ``wind`` sets the air's velocity (constant plus Dryden gusts, :mod:`sitl_plant.wind`) that the
 drag model acts on; ``impulse`` adds a force (NED) and a torque (body); ``sensor`` steps the IMU
@@ -22,7 +22,7 @@ import math
 
 import numpy as np
 
-from eigenquad.events import Event
+from eigenquad_core.events import Event
 from mixer.airframe import drag_coefficients
 from sitl_plant.rigid_body import External
 from sitl_plant.sensors import ImuFaults

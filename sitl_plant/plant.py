@@ -13,10 +13,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from eigenquad import environment
-from eigenquad import quaternion as quat
-from eigenquad.events import Event, check_events
-from eigenquad.samples import ImuSample, PositionSample
+from eigenquad_core import environment
+from eigenquad_core import quaternion as quat
+from eigenquad_core.events import Event, check_events
+from eigenquad_core.samples import ImuSample, PositionSample
 from mixer.airframe import Airframe, drag_coefficients
 from sitl_plant.events import EventRunner
 from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, External, initial_state
@@ -126,7 +126,7 @@ class Plant:
         Parameters
         ----------
         events : tuple of Event
-            Checked against the airframe (:func:`eigenquad.events.check_events`).
+            Checked against the airframe (:func:`eigenquad_core.events.check_events`).
         seed : int
             The flight's seed (turbulence has its own generators from it).
         """

@@ -12,11 +12,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from eigenquad import quaternion
-from eigenquad.config import ConfigError
-from eigenquad.events import event_table, read_events
-from eigenquad.scenario import load_scenario
 from eigenquad.sim import fly
+from eigenquad_core import quaternion
+from eigenquad_core.config import ConfigError
+from eigenquad_core.events import event_table, read_events
+from eigenquad_core.scenario import load_scenario
 from mixer.airframe import drag_coefficients, load_airframe
 from sitl_plant.plant import Plant
 from sitl_plant.rigid_body import DynamicsOptions
@@ -424,7 +424,7 @@ def test_sim_refuses_link_events(tmp_path):
 
 
 def test_read_events_none():
-    from eigenquad.config import Table
+    from eigenquad_core.config import Table
 
     assert read_events(Table({}, "x.toml"), 1.0) == ()
     with pytest.raises(ConfigError, match="x.toml: event: must be a non-empty array"):
@@ -466,7 +466,7 @@ BAD_SPECS = [
 @pytest.mark.parametrize("old, new, key, problem", BAD_SPECS)
 def test_bad_event_distribution_in_a_spec_is_one_line(tmp_path, old, new, key, problem):
     from eigenquad.campaign import load_campaign
-    from eigenquad.config import resolve
+    from eigenquad_core.config import resolve
 
     text = resolve("motor-loss", "eigenquad", "campaigns", "campaign").read_text()
     path = tmp_path / "spec.toml"

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-from eigenquad.config import ConfigError, Table
+from eigenquad_core.config import ConfigError, Table
 
 KINDS = ("motor", "wind", "impulse", "sensor", "link")
 DIRECTIONS = ("up", "down", "both")
