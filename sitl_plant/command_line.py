@@ -123,7 +123,13 @@ def run_plant(args) -> int:
     home = _parse_home(args.home, scenario.home)
     if airframe.imu.rate > 1000.0 or len(airframe.rotors) > 8:
         raise UsageError(f"airframe {args.airframe}: at most 8 rotors and a 1 kHz IMU")
-    plant = Plant.from_scenario(scenario, airframe, args.seed, home=home)
+    plant = Plant.from_scenario(scenario, airframe, args.seed, home=home, events=False)
+    # A ground start waits for its first fix when fixes come late (the companion's scenario clock
+    # starts with it, as sim's does): the events start with that fix, else at t = 0.
+    waits = scenario.initial.motors == "stopped" and (plant.first_fix_steps
+                                                      or plant.position_delay_steps)
+    if scenario.events and not waits:
+        plant.set_events(scenario.events, args.seed)
     if args.protocol == "px4-sim" and args.control_rate is not None:
         imu_rate = plant.rate / plant.imu_every
         if abs(args.control_rate - imu_rate) > 1e-9:
@@ -136,7 +142,8 @@ def run_plant(args) -> int:
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,
                          armed=scenario.initial.motors == "hover", noise_scale=args.noise,
-                         seed=args.seed, state_rates=args.state_rates)
+                         seed=args.seed, state_rates=args.state_rates,
+                         events_at_fix=scenario.events if waits and scenario.events else None)
     return serve(server, url, args.result)
 
 

@@ -34,8 +34,8 @@ class LinkShaper:
 
     Parameters
     ----------
-    faults : LinkFaults
-        What is in force now (the plant's event runner changes it).
+    faults : LinkFaults or None
+        What is in force now (the plant's event runner changes it); None until the events start.
     seed : int
         The flight's seed.
     send : callable
@@ -55,7 +55,8 @@ class LinkShaper:
     @property
     def active(self) -> bool:
         """Anything in force, or packets still held back."""
-        return self.faults.active or bool(self._down) or bool(self._up)
+        return (self.faults is not None and self.faults.active) or bool(self._down) \
+            or bool(self._up)
 
     def _fate(self, side: dict, direction: str) -> float | None:
         """None: drop the packet; else the wall-clock delay (s) before it goes on."""

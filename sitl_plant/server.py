@@ -35,7 +35,9 @@ eph/epv unknown (65535), as a receiver without a fix reports.  The parameters SI
 SIM_GPS_DELAY (s) and SIM_GPS_FIRSTFIX (s) override them at run time.
 
 Scenario events (``[[event]]`` of ``--scenario``) act from the plant's t = 0 (the first
-heartbeat); each is said at its time (stderr and STATUSTEXT).  Link events shape this server's
+heartbeat), or, for a ground start that waits for a late first fix, from the first fix delivered
+(where the companion's scenario clock starts, as in ``eigenquad sim``); each is said at its time
+(stderr and STATUSTEXT).  Link events shape this server's
 own packets: :mod:`sitl_plant.link_faults`.
 
 Real time (``--realtime``): physics follows ``time.perf_counter`` (catching up when late), the
@@ -90,7 +92,7 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                  lockstep: bool = True, control_rate: float | None = None,
                  actuator_timeout: float = 0.5, home=None, duration: float | None = None,
                  armed: bool = False, noise_scale: float = 1.0, seed: int = 0,
-                 state_rates: str = "frd", out=sys.stderr):
+                 state_rates: str = "frd", out=sys.stderr, events_at_fix=None):
         self.plant, self.link = plant, transport
         self.mav = link.make_mav(sysid, 1)
         self.sysid, self.protocol, self.lockstep = sysid, protocol, lockstep
@@ -195,9 +197,12 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self._queue = None  # lockstep: packets held until the next control tick
         self._wake_r = None
         # Link events of the scenario (loss, latency, jitter, cuts): None without any.
+        # events_at_fix: a ground start's scenario events, started with the first fix delivered.
+        self._events_at_fix = events_at_fix
+        events = plant.events.events if plant.events is not None else (events_at_fix or ())
         self.shaper = None
-        if plant.events is not None and any(e.kind == "link" for e in plant.events.events):
-            self.shaper = LinkShaper(plant.events.link, seed, self._put)
+        if any(e.kind == "link" for e in events):
+            self.shaper = LinkShaper(plant.events.link if plant.events else None, seed, self._put)
 
     def _put(self, buf, addr) -> None:
         """Put a packet on the link now (the shaper's way out)."""

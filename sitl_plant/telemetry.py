@@ -137,6 +137,8 @@ class TelemetryMixin:
             else:
                 lat, lon, alt = link.ned_to_geodetic(s.position, *self.home)
                 self._send(link.hil_gps(t, lat, lon, alt, s.velocity))
+                if self._events_at_fix is not None:
+                    self._start_events()
         if p.imu_due:
             s = p.sample_imu()
             self.imu = s
@@ -150,6 +152,16 @@ class TelemetryMixin:
                     if len(self._tick_sent) > 1000:  # unanswered ticks (a dead companion)
                         self._tick_sent.clear()
                     self._tick_sent[p.steps] = now
+
+    def _start_events(self) -> None:
+        """A ground start's first fix went out: the scenario's clock, and its events, start."""
+        p = self.plant
+        p.set_events(self._events_at_fix, self.seed)
+        self._events_at_fix = None
+        if self.shaper is not None:
+            self.shaper.faults = p.events.link
+        for text in p.take_event_messages():
+            self._say(M.MAV_SEVERITY_WARNING, text)
 
     def _record(self) -> None:
         p, r = self.plant, self.rec

@@ -653,3 +653,40 @@ def test_networked_flight_log_holds_the_event_at_its_time(tmp_path):
     assert len(texts) == 1 and texts[0][1] == "event 1: motor 3 efficiency 0.8"
     assert texts[0][0] == pytest.approx(1.5, abs=0.005)
     assert "crashed False" in r.stdout
+
+
+GROUND = """
+name = "ground-events"
+duration = 3.0
+[initial]
+position = [0.0, 0.0, 0.0]
+motors = "stopped"
+[[setpoint]]
+t = 0.0
+position = [0.0, 0.0, -2.0]
+[[event]]
+t = 1.0
+kind = "motor"
+motor = 3
+efficiency = 0.9
+"""
+
+
+def test_ground_start_events_start_with_the_first_fix_in_sim_and_fly(tmp_path):
+    """default-gnss: the first fix arrives after 10 s; a ground start waits for it, and the
+    scenario's clock, set-points and events start with it, in sim as in the networked pair."""
+    from harness import run_cli
+
+    path = tmp_path / "ground.toml"
+    path.write_text(GROUND)
+    flight = fly(load_scenario(str(path)), load_airframe("default-gnss"), seed=1,
+                 control_every=4)
+    assert flight.fix_wait > 10.0
+    assert flight.events == [(pytest.approx(1.0), "event 1: motor 3 efficiency 0.9")]
+    log = tmp_path / "ground.tlog"
+    r = run_cli("fly", "--scenario", str(path), "--airframe", "default-gnss", "--log", str(log),
+                timeout=600)
+    assert r.returncode == 0, r.stderr + r.stdout
+    texts = [(t, text) for t, text in statustexts(log) if text.startswith("event")]
+    assert [text for _, text in texts] == ["event 1: motor 3 efficiency 0.9"]
+    assert texts[0][0] == pytest.approx(flight.fix_wait + 1.0, abs=0.01)
