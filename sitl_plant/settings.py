@@ -95,7 +95,8 @@ class SettingsMixin:
         if stream is None:
             stream = GaussianStream(np.random.default_rng([self.seed, 2]))
         old = p.imu
-        p.imu = Imu(imu_params, stream)
+        p.imu = Imu(imu_params, stream, old.field_ned)  # the home's field, not the default's
+        p.imu.faults = old.faults  # scenario events on the IMU stay in force
         if not startup:
             p.imu.gyro_bias, p.imu.accel_bias = old.gyro_bias, old.accel_bias
         old_drift, old_scale = p.position_sensor.drift, self.noise_scale
