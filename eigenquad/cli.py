@@ -104,7 +104,7 @@ def _run_replay(args) -> int:
     return run(args)
 
 
-BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay")  # eigenquad.bench_<name>
+BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay", "events")  # bench_<name>
 
 
 def _bench_parser(sub) -> None:

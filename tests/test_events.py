@@ -690,3 +690,20 @@ def test_ground_start_events_start_with_the_first_fix_in_sim_and_fly(tmp_path):
     texts = [(t, text) for t, text in statustexts(log) if text.startswith("event")]
     assert [text for _, text in texts] == ["event 1: motor 3 efficiency 0.9"]
     assert texts[0][0] == pytest.approx(flight.fix_wait + 1.0, abs=0.01)
+
+
+def test_bench_events_prints_every_case_beside_the_baseline():
+    from harness import run_cli
+
+    from eigenquad.bench_events import CASES
+
+    r = run_cli("bench", "events", "--duration", "0.5", "--rounds", "1", timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    for name in CASES:
+        row = [line for line in lines if line.startswith(name)]
+        assert len(row) == 1, r.stdout
+        assert len(row[0][len(name):].split()) == 5  # plant us, ratio, loop us, steps/s, ratio
+    assert [line for line in lines if line.startswith("no events")][0].split()[-1] == "1.00"
+    bad = run_cli("bench", "events", "--rounds", "0")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
