@@ -10,6 +10,10 @@ Distributions in the ``[vary]`` table: a number (fixed), ``{uniform = [low, high
 ``{normal = [mean, std], bounds = [low, high]}`` (a normal truncated to its bounds, by drawing
 again).  ``attitude = "uniform"`` draws the initial attitude uniformly on SO(3) (a normalized
 4-D gaussian); ``body_rates`` and ``velocity`` draw each axis from the one distribution.
+``event<N>_<key>`` draws a scalar value of the base scenario's N-th ``[[event]]`` (1-based; keys
+``t``, ``t_end``, ``efficiency``, ``stuck``, ``turbulence``, ``gyro_limit``, ``fix_delay``, in their
+own units, within the ranges a scenario file allows); the realized scenario file holds the drawn
+value.  A base scenario with a ``link`` event is refused: campaigns fly in-process.
 
 The flight function :func:`fly_flight` (realized scenario, realized airframe, controller, seed,
 settings) -> metrics dict is what a worker runs; a batched many-vehicle path may replace it.
