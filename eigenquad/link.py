@@ -277,6 +277,16 @@ def hil_gps(
     )
 
 
+def gps_raw_int(fix: mavlink.MAVLink_hil_gps_message) -> mavlink.MAVLink_gps_raw_int_message:
+    """GPS_RAW_INT (24) reporting the fix a HIL_GPS carries (same units: degE7, mm MSL, cm, cm/s,
+    cdeg; no fix: its fix_type and zeros).  The extension fields (``alt_ellipsoid``, accuracies)
+    are left 0, unknown.
+    """
+    return mavlink.MAVLink_gps_raw_int_message(
+        fix.time_usec, fix.fix_type, fix.lat, fix.lon, fix.alt, fix.eph, fix.epv, fix.vel,
+        fix.cog, fix.satellites_visible)
+
+
 def hil_state_quaternion(
     time_s: float,
     q: Quat,

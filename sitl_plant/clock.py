@@ -95,7 +95,7 @@ class ClockMixin:
             tick = k % control_every == 0
             if tick:
                 self.ticks += 1
-            if lockstep and not self.fs_active:
+            if lockstep and not self.fs_active and self.hil_peer:
                 if paced:  # lockstep is back: the clock no longer paces
                     paced = False
                     self._queue = []

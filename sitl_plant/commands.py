@@ -1,24 +1,47 @@
 """The plant's command protocol: COMMAND_LONG / COMMAND_INT through the shared
-:class:`eigenquad.commands.CommandDispatcher` (arm/disarm, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE).
+:class:`eigenquad.commands.CommandDispatcher` (arm/disarm, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
+GET_HOME_POSITION, REQUEST_AUTOPILOT_CAPABILITIES).
+
+What each command uses, from the MAVLink common message set (common.xml); the other parameters
+are reserved and may be NaN (as MAVSDK sends them):
+
+* MAV_CMD_COMPONENT_ARM_DISARM (400): param1 1 arm / 0 disarm (other values invalid); param2
+  21196 forces arming past the pre-arm check (a 3D position fix), anything else (NaN included: not
+  given) does not.  Disarming is never refused: a simulator has no reason to keep motors turning.
+* MAV_CMD_SET_MESSAGE_INTERVAL (511): param1 message id, param2 interval µs (-1 off, 0 default).
+* MAV_CMD_REQUEST_MESSAGE (512): param1 message id (one the plant can encode).
+* MAV_CMD_GET_HOME_POSITION (410, deprecated, all reserved): HOME_POSITION after the ACK.
+* MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520): param1 1: AUTOPILOT_VERSION after the ACK.
+
+Every command addressed to the plant gets one COMMAND_ACK, UNSUPPORTED for the others.  A
+non-finite value in a used parameter is DENIED, counted as a bad value, and said (stderr and a
+STATUSTEXT naming the command and the parameter).
 """
 
 from __future__ import annotations
+
+import math
 
 from eigenquad import commands, link
 
 M = link.mavlink
 
+FORCE = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force (the MAVLink spec's magic number)
+REFUSAL_REPEAT = 1.0  # s simulated between two STATUSTEXTs giving the same refusal
+
 
 class CommandsMixin:
-    """The PlantServer's commands: MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_SET_MESSAGE_INTERVAL,
-    MAV_CMD_REQUEST_MESSAGE (of a message it can encode); the others are UNSUPPORTED.  A
-    non-finite param1 or param2 is DENIED and counted as a bad value."""
+    """The PlantServer's commands (see the module docstring)."""
 
     def _make_dispatcher(self) -> commands.CommandDispatcher:
-        dispatcher = commands.CommandDispatcher()
-        dispatcher.on(M.MAV_CMD_COMPONENT_ARM_DISARM, self._on_arm)
-        dispatcher.on(M.MAV_CMD_SET_MESSAGE_INTERVAL, self._on_set_interval)
-        dispatcher.on(M.MAV_CMD_REQUEST_MESSAGE, self._on_request_message)
+        dispatcher = commands.CommandDispatcher(refuse=self._refuse)
+        dispatcher.on(M.MAV_CMD_COMPONENT_ARM_DISARM, self._on_arm, uses=("param1",))
+        dispatcher.on(M.MAV_CMD_SET_MESSAGE_INTERVAL, self._on_set_interval,
+                      uses=("param1", "param2"))
+        dispatcher.on(M.MAV_CMD_REQUEST_MESSAGE, self._on_request_message, uses=("param1",))
+        dispatcher.on(M.MAV_CMD_GET_HOME_POSITION, self._on_get_home)
+        dispatcher.on(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, self._on_capabilities,
+                      uses=("param1",))
         return dispatcher
 
     def _on_command(self, m, addr) -> None:
@@ -29,21 +52,27 @@ class CommandsMixin:
         if after is not None:
             after()
 
-    def _finite(self, m) -> bool:
-        if commands.finite(m.param1, m.param2):
-            return True
+    def _refuse(self, text: str) -> None:
+        """Count a refused command and say why, once a second (simulated) per reason: a flood
+        of bad commands must not become a flood of STATUSTEXTs."""
         self.bad_values += 1
-        return False
+        last = self._refusals.get(text)
+        if last is None or self.plant.time - last >= REFUSAL_REPEAT:
+            self._refusals[text] = self.plant.time
+            self._say(M.MAV_SEVERITY_WARNING, f"refused {text}")
 
     def _on_arm(self, m, addr):
-        if not self._finite(m) or m.param1 not in (0.0, 1.0):
-            return commands.DENIED, None
+        if m.param1 not in (0.0, 1.0):
+            return commands.DENIED, lambda: self._refuse(
+                f"COMPONENT_ARM_DISARM: param1 is {m.param1:g}")
         arm = m.param1 == 1.0
+        forced = math.isfinite(m.param2) and round(m.param2) == FORCE
+        if arm and not self.armed and not self.prearm_ok() and not forced:
+            return commands.DENIED, lambda: self._say(
+                M.MAV_SEVERITY_WARNING, "arming refused: pre-arm: no 3D position fix")
         return commands.ACCEPTED, lambda: self._set_armed(arm)
 
     def _on_set_interval(self, m, addr):
-        if not self._finite(m):
-            return commands.DENIED, None
         mid = int(m.param1)
         if mid not in self._encoders or not self.streams.set_interval(mid, m.param2, self._usec()):
             return commands.DENIED, None
@@ -51,9 +80,15 @@ class CommandsMixin:
         return commands.ACCEPTED, None
 
     def _on_request_message(self, m, addr):
-        if not self._finite(m):
-            return commands.DENIED, None
         mid = int(m.param1)
         if mid not in self._encoders:
             return commands.DENIED, None
         return commands.ACCEPTED, lambda: self._reply(self._encoders[mid](self._usec()), addr)
+
+    def _on_get_home(self, m, addr):
+        return commands.ACCEPTED, lambda: self._reply(self._home_position(self._usec()), addr)
+
+    def _on_capabilities(self, m, addr):
+        if m.param1 != 1.0:
+            return commands.DENIED, None
+        return commands.ACCEPTED, lambda: self._reply(self._autopilot_version(self._usec()), addr)

@@ -130,6 +130,11 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.answered = False
         self.last_cmd_time = 0.0  # simulated s of the last accepted motor command (or arming)
         self.peer_seen = False
+        self.hil_peer = False  # a flight controller heard (not only ground stations): HIL flows
+        self.fix_sent = False  # a 3D fix has been sent (the pre-arm check)
+        self.last_fix = link.hil_gps(0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), None, None, fix_type=0,
+                                     satellites=0)  # the latest HIL_GPS, sent or not
+        self._refusals: dict[str, float] = {}  # refusal text -> simulated s it was last said
         self.stop = False
         self.imu = None  # latest IMU sample
         self._touchdowns = len(plant.touchdowns)
@@ -164,6 +169,8 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             M.MAVLINK_MSG_ID_HIGHRES_IMU: self._highres_imu,
             M.MAVLINK_MSG_ID_ATTITUDE: self._attitude,
             M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: self._global_position,
+            M.MAVLINK_MSG_ID_GPS_RAW_INT: self._gps_raw_int,
+            M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
             M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: self._servo_output,
             M.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
             M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
@@ -282,6 +289,8 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             return  # our own, echoed (in px4-sim the flight stack is system 1 component 1)
         self.link.heard(addr)
         self.peer_seen = True
+        if m.type != M.MAV_TYPE_GCS:
+            self.hil_peer = True
         if self.px4 and m.type != M.MAV_TYPE_GCS:
             self._set_armed(bool(m.base_mode & _ARMED_BIT))
 

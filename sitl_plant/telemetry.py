@@ -1,6 +1,15 @@
 """The plant's output: the telemetry it streams (one encoder per message, scheduled by
 :class:`eigenquad.streams.Streams`), its sensors (HIL_GPS, then HIL_SENSOR, the last message of a
 step) and the record of the true state kept for the result file.
+
+Ground-station telemetry streams by default at the rates of PX4's ``normal`` MAVLink mode
+(``streams_mode_normal`` in PX4-Autopilot src/modules/mavlink/mavlink_main.cpp): ATTITUDE 15 Hz,
+GLOBAL_POSITION_INT 5 Hz, GPS_RAW_INT 5 Hz, SYS_STATUS 1 Hz, EXTENDED_SYS_STATE 1 Hz; HOME_POSITION
+on request.  A companion without a ground station turns them off (SET_MESSAGE_INTERVAL -1).
+
+The simulator's own messages (HIL_SENSOR, HIL_GPS) go out only once a flight controller (a peer
+whose HEARTBEAT is not MAV_TYPE_GCS) has been heard: a ground station alone is sent telemetry at
+station rates, not the 1 kHz sensor stream it could not keep up with.
 """
 
 from __future__ import annotations
@@ -19,9 +28,14 @@ TEMPERATURE = 20.0  # °C, HIL_SENSOR / HIGHRES_IMU temperature
 NO_FIX = 1  # HIL_GPS fix_type before the first fix (0-1: no fix; 3: 3D fix)
 
 _ARMED_BIT = M.MAV_MODE_FLAG_SAFETY_ARMED
-_SENSORS = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-            | M.MAV_SYS_STATUS_SENSOR_GPS)
+# SYS_STATUS: what the plant has (present), uses (enabled) and how it is (health).  No geofence
+# bits: there is no fence (a ground station reads a present fence without health as a breach).
+_IMU = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+        | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
+_GPS = M.MAV_SYS_STATUS_SENSOR_GPS
+_MOTORS = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+_PREARM = M.MAV_SYS_STATUS_PREARM_CHECK
+_SENSORS = _IMU | _GPS | _MOTORS | _PREARM
 
 # Telemetry streams: message id -> default interval (µs, 0 = off) per protocol.
 STREAMS = {
@@ -31,8 +45,10 @@ STREAMS = {
     M.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: (20_000, 0),
     M.MAVLINK_MSG_ID_LOCAL_POSITION_NED: (33_333, 0),
     M.MAVLINK_MSG_ID_HIGHRES_IMU: (20_000, 0),
-    M.MAVLINK_MSG_ID_ATTITUDE: (0, 0),
-    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (0, 0),
+    M.MAVLINK_MSG_ID_ATTITUDE: (66_667, 0),  # 15 Hz: PX4 normal mode, as the rest of this block
+    M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: (200_000, 0),
+    M.MAVLINK_MSG_ID_GPS_RAW_INT: (200_000, 0),
+    M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: (1_000_000, 0),
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: (0, 0),
     M.MAVLINK_MSG_ID_HOME_POSITION: (0, 0),
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: (0, 0),
@@ -53,10 +69,29 @@ class TelemetryMixin:
         status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
         return link.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, base, status)
 
+    def prearm_ok(self) -> bool:
+        """The pre-arm check: a 3D position fix has been sent (what a vehicle needs to hold
+        position).  ``COMPONENT_ARM_DISARM`` with param2 21196 arms without it."""
+        return self.fix_sent
+
     def _sys_status(self, t_us):
         errors = min(self.bad_packets + self.bad_values, 65535)
-        return M.MAVLink_sys_status_message(_SENSORS, _SENSORS, _SENSORS, 0, 65535, -1, -1, 0,
+        enabled = _IMU | _GPS | _PREARM | (_MOTORS if self.armed else 0)
+        health = _IMU | _MOTORS
+        if self.fix_sent:
+            health |= _GPS
+        if self.armed or self.prearm_ok():  # the spec: "always healthy when armed"
+            health |= _PREARM
+        return M.MAVLink_sys_status_message(_SENSORS, enabled, health, 0, 65535, -1, -1, 0,
                                             errors, 0, 0, 0, 0)
+
+    def _extended_sys_state(self, t_us):
+        landed = (M.MAV_LANDED_STATE_ON_GROUND if self.plant.on_ground
+                  else M.MAV_LANDED_STATE_IN_AIR)
+        return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, landed)
+
+    def _gps_raw_int(self, t_us):
+        return link.gps_raw_int(self.last_fix)
 
     def _hil_state(self, t_us):
         p = self.plant
@@ -129,17 +164,24 @@ class TelemetryMixin:
         """HIL_GPS when due, then HIL_SENSOR when due (the last message of a step)."""
         p = self.plant
         t = p.time
+        hil = self.hil_peer
         if p.position_due:
             s = p.sample_position()
             if s is None:  # before the first fix: what a receiver sends without one
-                self._send(link.hil_gps(t, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), None, None,
-                                        fix_type=NO_FIX, satellites=0))
+                fix = link.hil_gps(t, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), None, None,
+                                   fix_type=NO_FIX, satellites=0)
             else:
                 lat, lon, alt = link.ned_to_geodetic(s.position, *self.home)
-                self._send(link.hil_gps(t, lat, lon, alt, s.velocity))
+                fix = link.hil_gps(t, lat, lon, alt, s.velocity)
+                self.fix_sent = True
+            self.last_fix = fix
+            if hil:
+                self._send(fix)
         if p.imu_due:
             s = p.sample_imu()
             self.imu = s
+            if not hil:  # sampled all the same: the noise streams stay those of every run
+                return
             alt = self.home[2] + s.pressure_alt
             self._send(link.hil_sensor(t, s.gyro, s.accel, s.mag,
                                        link.pressure_from_altitude(alt), alt, TEMPERATURE))
