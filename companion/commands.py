@@ -4,6 +4,7 @@ intervals), retried until their COMMAND_ACK, and the answers to commands address
 
 from __future__ import annotations
 
+from companion.station import STATION_INTERVAL
 from companion.vehicle_link import (
     _ID_COMMAND_LONG,
     _ID_HEARTBEAT,
@@ -21,6 +22,9 @@ mavlink = link.mavlink
 COMMAND_RETRY = 0.5  # s wall between COMMAND_LONG retries
 COMMAND_TRIES = 10
 LOG_STATE_US = 20_000  # µs between true-state, estimate and set-point records of a log (50 Hz)
+# A vehicle's ground-station streams, off when no station is attached.
+STATION_STREAMS = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                   mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE)
 
 
 class CommandsMixin:
@@ -63,20 +67,24 @@ class CommandsMixin:
             self.exit_code = 0
 
     def _request_streams(self) -> None:
-        """Ask for the streams the companion needs and, with no ground station attached, stop
-        the telemetry nobody reads (less to pack, send and parse in the lockstep loop).  With a
-        log, the plant's true state (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) at
-        :data:`LOG_STATE_US`, for the log.  Sent before the first tick's answer, so every lockstep
-        run sees the same streams."""
+        """Ask for the streams the companion needs and stop the telemetry nobody reads (less to
+        pack, send and parse in the lockstep loop): HIL_STATE_QUATERNION at the control rate for
+        ``--estimator truth``, else off; without a ground station the plant's ground-station
+        and state streams off; with one, the state streams at station rates (PX4's normal
+        mode) and HIGHRES_IMU off.  With a log, the plant's true state (ATTITUDE_QUATERNION,
+        LOCAL_POSITION_NED) at :data:`LOG_STATE_US` (the station gets them at its rates).  Sent
+        before the first tick's answer, so every lockstep run sees the same streams."""
         aq = mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION
         lp = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
         interval = {mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION:
-                    self.period_us if self.truth_mode else -1}
+                    self.period_us if self.truth_mode else -1,
+                    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: -1}
         if self.gcs is None:
-            for mid in (aq, lp, mavlink.MAVLINK_MSG_ID_HIGHRES_IMU):
+            for mid in (aq, lp) + STATION_STREAMS:
                 interval[mid] = -1
-        elif not self.truth_mode:
-            interval = {}  # a ground station may want the true state too
+        else:
+            interval[aq] = STATION_INTERVAL[aq]
+            interval[lp] = STATION_INTERVAL[lp]
         if self.tlog is not None:
             interval[aq] = interval[lp] = LOG_STATE_US
         for mid, us in interval.items():

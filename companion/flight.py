@@ -341,7 +341,7 @@ class FlightMixin:
                       f"control tick at {t:.3f} s failed, sending a safe command: {exc!r}\n"
                       f"{traceback.format_exc()}")
         self._answer(t_us, commands, safe)
-        if self.tlog is not None and t_us >= f.next_log_us:
+        if (self.tlog is not None or self.gcs is not None) and t_us >= f.next_log_us:
             f.next_log_us = t_us + LOG_STATE_US
             self._log_state(t_us)
         if not f.announced and any(commands):
@@ -369,10 +369,12 @@ class FlightMixin:
                 link.position_target_local_ned(s, target.position, target.velocity, target.yaw))
         tlog, gcs = self.tlog, self.gcs
         for msg in msgs:
-            buf = link.pack(self.mav, msg)
-            tlog.write_bytes(self.log_time, buf)
-            if gcs is not None:
-                gcs.send(buf)
+            if tlog is not None:
+                tlog.write_bytes(self.log_time, link.pack(self.mav, msg))
+            if gcs is not None:  # at station rates, with the station link's sequence
+                buf = self.station.own(msg, t_us)
+                if buf is not None:
+                    gcs.send(buf)
 
     def _control(self, t_us: int, t: float):
         f = self.flight

@@ -51,8 +51,11 @@ PARAM_REQUEST_LIST / READ / SET with PARAM_VALUE; a valid PARAM_SET re-designs t
 (:mod:`companion.gain_cache`), else in a background thread while the present gains fly on, applied
 when it is done; an invalid one is refused (STATUSTEXT, PARAM_VALUE with the unchanged value).
 COMMAND_LONG to component 191 is answered with COMMAND_ACK (UNSUPPORTED but for
-MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the companion is also a router: vehicle
-messages go to the ground station, the ground station's to the vehicle (its own answered here).
+MAV_CMD_REQUEST_MESSAGE of HEARTBEAT). With ``--gcs URL`` the companion is also a router
+(:mod:`companion.station`): the vehicle's telemetry goes to the ground station at station rates
+(PX4's normal mode; never the HIL stream), each link with its own sequence numbers; the ground
+station's messages go to the vehicle, those for component 191 are answered here.  Per link, what
+comes from systems that do not belong there, or is for other systems, is ignored and counted.
 
 Log (``--log FILE.tlog``): every message received and sent; the vehicle's true state asked for at
 50 Hz by SET_MESSAGE_INTERVAL (the plant's ATTITUDE_QUATERNION and LOCAL_POSITION_NED; a
@@ -94,8 +97,14 @@ from companion.command_line import add_parser, run_companion  # noqa: F401 (the 
 from companion.commands import CommandsMixin
 from companion.flight import Flight, FlightMixin
 from companion.settings import ParamsMixin
+from companion.station import LinkCounts, Station
 from companion.truth import RateCheck
-from companion.vehicle_link import COMPANION_COMPONENT, COMPANION_SYSTEM, LinkMixin
+from companion.vehicle_link import (
+    COMPANION_COMPONENT,
+    COMPANION_SYSTEM,
+    VEHICLE_SYSTEM,
+    LinkMixin,
+)
 from eigenquad import link
 from eigenquad.environment import DeclinationCache
 from eigenquad.samples import PositionSample
@@ -125,6 +134,8 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
         self.vehicle = open_link(args.connect, baud=args.baud, peers="last", report=self.report)
         self.vehicle.parser = link.make_mav(255, 0)
         self.gcs = None
+        self.station = Station(COMPANION_SYSTEM, COMPANION_COMPONENT, VEHICLE_SYSTEM)
+        self.vehicle_counts = LinkCounts()
         if args.gcs:
             self.gcs = open_link(args.gcs, baud=args.baud, peers="last", report=self.report,
                                  option="--gcs")

@@ -4,6 +4,12 @@ and routing of what arrives, link-loss detection, and what it sends (heartbeat, 
 Vehicle data is taken only from the vehicle's address; a UDP datagram is parsed on its own (a
 broken packet never swallows the next one); no exception escapes one message.  Link loss: no sensor
 data for SENSOR_TIMEOUT, or no vehicle heartbeat for HEARTBEAT_TIMEOUT (wall clock), reported once.
+
+Each link has its own sequence numbers (:mod:`companion.station` for the ground station's).  Let
+in per link: on the vehicle link only the autopilot (system 1, component 1, from the vehicle's
+address) and only what is for our system, everybody, or the station (routed there); on the
+station link only the station (:meth:`companion.station.Station.admit`).  What else arrives is
+ignored and counted per link (summary line at exit).
 """
 
 from __future__ import annotations
@@ -12,6 +18,7 @@ import select
 import time
 import traceback
 
+from companion.station import FOR_OTHERS, FROM_OTHERS, target_of
 from eigenquad import link
 from eigenquad.transport import Link, reset_parser
 
@@ -48,18 +55,31 @@ class LinkMixin:
     """The Node's link handling (see the module docstring)."""
 
     def _send(self, msg, to=None) -> None:
-        buf = link.pack(self.mav, msg)
+        """Send one of our messages on one link (default the vehicle's), packed with that
+        link's own sequence, and log it."""
+        if to is not None and to is self.gcs:
+            buf = self.station.own(msg)
+        else:
+            buf = link.pack(self.mav, msg)
         (to or self.vehicle).send(buf)
         if self.tlog is not None:
             self.tlog.write_bytes(self.log_time, buf)
 
     def _send_gcs_too(self, msg) -> None:
+        """Send one of our messages on both links, each with its own sequence (the vehicle
+        link's packet is the one logged)."""
         buf = link.pack(self.mav, msg)
         self.vehicle.send(buf)
         if self.gcs is not None:
-            self.gcs.send(buf)
+            self.gcs.send(self.station.own(msg))
         if self.tlog is not None:
             self.tlog.write_bytes(self.log_time, buf)
+
+    def _to_station(self, m) -> None:
+        """A vehicle message on to the station, if it is a station's (and due)."""
+        buf = self.station.forward(m, round(self.log_time * 1e6))
+        if buf is not None:
+            self.gcs.send(buf)
 
     def _heartbeat(self) -> None:
         self.last_hb_sent = self.now
@@ -134,6 +154,7 @@ class LinkMixin:
                     f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
                     f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
                     f"({rtf} real time)")
+        self.report(self.link_stats())
         if self.tlog is not None:
             try:
                 self.tlog.close()
@@ -142,6 +163,20 @@ class LinkMixin:
         for t in (self.vehicle, self.gcs):
             if t is not None:
                 t.close()
+
+    def link_stats(self) -> str:
+        """What each link let not in (from other systems, for other systems) and, with a ground
+        station, what went there."""
+        text = "links: " + self.vehicle_counts.text("vehicle")
+        if self.gcs is not None:
+            st = self.station
+            text += (f"; {st.counts.text('station')}; to the station {st.forwarded} vehicle "
+                     f"messages forwarded, {st.held} held back to station rates")
+        return text
+
+    def _ignore(self, counts, why: int) -> None:
+        counts.count(why)
+        self.ignored += 1
 
     def _wall_duties(self) -> None:
         now = self.now
@@ -261,26 +296,29 @@ class LinkMixin:
                 v.peer = addr
             else:
                 from_vehicle = False
-        if self.gcs is not None and from_vehicle:
-            self.gcs.send(m.get_msgbuf())
+        if not from_vehicle:  # only the autopilot belongs on the vehicle link
+            self._ignore(self.vehicle_counts, FROM_OTHERS)
+            return
+        target = target_of(m)[0]
+        station = self.station.system if self.gcs is not None else None
+        if target not in (0, COMPANION_SYSTEM) and (station is None or target != station):
+            self._ignore(self.vehicle_counts, FOR_OTHERS)
+            return
+        if self.gcs is not None:
+            self._to_station(m)
+            if target != 0 and target == station:
+                return  # the station's answer, routed there: not ours
         if mid == _ID_HIL_SENSOR:
-            if from_vehicle and m.id == 0:  # the primary IMU (PX4 keys lockstep on it too)
+            if m.id == 0:  # the primary IMU (PX4 keys lockstep on it too)
                 self._sensor(m)
             else:
                 self.ignored += 1
         elif mid == _ID_HIL_GPS:
-            if from_vehicle:
-                self._gps(m)
-            else:
-                self.ignored += 1
+            self._gps(m)
         elif mid == _ID_HIL_STATE:
-            if from_vehicle:
-                self._state(m)
-            else:
-                self.ignored += 1
+            self._state(m)
         elif mid == _ID_HEARTBEAT:
-            if from_vehicle:
-                self._vehicle_heartbeat(m)
+            self._vehicle_heartbeat(m)
         elif mid == _ID_COMMAND_ACK:
             self._command_ack(m)
         else:
@@ -289,13 +327,15 @@ class LinkMixin:
     def _gcs_message(self, m, addr) -> None:
         if not self._intake(m):
             return
+        if not self.station.admit(m):
+            self.ignored += 1
+            return
         if self.gcs.kind == "udpin" and addr is not None:
             self.gcs.peer = addr
-        target = (getattr(m, "target_system", None), getattr(m, "target_component", None))
-        mine = target == (COMPANION_SYSTEM, COMPANION_COMPONENT)
-        if not mine:
+        target = target_of(m)
+        if target != (COMPANION_SYSTEM, COMPANION_COMPONENT):
             self.vehicle.send(m.get_msgbuf())  # for the vehicle (or everybody)
-        if target[0] in (0, COMPANION_SYSTEM) or mine:
+        if target[1] in (0, COMPANION_COMPONENT):
             self._addressed(m, self.gcs)
 
     def _addressed(self, m, reply_to: Link) -> None:

@@ -6,8 +6,9 @@ What each command uses, from the MAVLink common message set (common.xml); the ot
 are reserved and may be NaN (as MAVSDK sends them):
 
 * MAV_CMD_COMPONENT_ARM_DISARM (400): param1 1 arm / 0 disarm (other values invalid); param2
-  21196 forces arming past the pre-arm check (a 3D position fix), anything else (NaN included: not
-  given) does not.  Disarming is never refused: a simulator has no reason to keep motors turning.
+  21196 (or ArduPilot's 2989) forces arming past the pre-arm check (a 3D position fix, see
+  ARMING_CHECK), anything else (NaN included: not given) does not.  Disarming is never refused:
+  a simulator has no reason to keep motors turning.
 * MAV_CMD_SET_MESSAGE_INTERVAL (511): param1 message id, param2 interval µs (-1 off, 0 default).
 * MAV_CMD_REQUEST_MESSAGE (512): param1 message id (one the plant can encode).
 * MAV_CMD_GET_HOME_POSITION (410, deprecated, all reserved): HOME_POSITION after the ACK.
@@ -26,7 +27,9 @@ from eigenquad import commands, link
 
 M = link.mavlink
 
-FORCE = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2: force (the MAVLink spec's magic number)
+# MAV_CMD_COMPONENT_ARM_DISARM param2 that forces: the MAVLink spec's 21196, and ArduPilot's
+# 2989 for arming, which MAVProxy's "arm throttle force" sends.
+FORCE = (21196, 2989)
 REFUSAL_REPEAT = 1.0  # s simulated between two STATUSTEXTs giving the same refusal
 
 
@@ -66,7 +69,7 @@ class CommandsMixin:
             return commands.DENIED, lambda: self._refuse(
                 f"COMPONENT_ARM_DISARM: param1 is {m.param1:g}")
         arm = m.param1 == 1.0
-        forced = math.isfinite(m.param2) and round(m.param2) == FORCE
+        forced = math.isfinite(m.param2) and round(m.param2) in FORCE
         if arm and not self.armed and not self.prearm_ok() and not forced:
             return commands.DENIED, lambda: self._say(
                 M.MAV_SEVERITY_WARNING, "arming refused: pre-arm: no 3D position fix")

@@ -132,6 +132,7 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.peer_seen = False
         self.hil_peer = False  # a flight controller heard (not only ground stations): HIL flows
         self.fix_sent = False  # a 3D fix has been sent (the pre-arm check)
+        self.arming_check = True  # ARMING_CHECK: arming needs the pre-arm check
         self.last_fix = link.hil_gps(0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), None, None, fix_type=0,
                                      satellites=0)  # the latest HIL_GPS, sent or not
         self._refusals: dict[str, float] = {}  # refusal text -> simulated s it was last said

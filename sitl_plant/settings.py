@@ -37,7 +37,16 @@ class SettingsMixin:
             Param("SIM_MASS", lambda: plant.airframe.mass),
             Param("SIM_MOTORS", lambda: float(self.n)),
             Param("SIM_GRAVITY", lambda: plant.dynamics.gravity),
+            # ArduPilot's name and meaning (1 all checks, 0 none), which ground stations read
+            # (MAVProxy warns "Arming checks disabled" without it): here the one pre-arm check,
+            # a 3D position fix.
+            Param("ARMING_CHECK", lambda: 1.0 if self.arming_check else 0.0,
+                  self._set_arming_check, 0.0, 1.0),
         ])
+
+    def _set_arming_check(self, value: float) -> None:
+        self.arming_check = value != 0.0
+        self._say(M.MAV_SEVERITY_INFO, "pre-arm check " + ("on" if self.arming_check else "off"))
 
     def _on_param_list(self, m, addr) -> None:
         if self._for_us(m):

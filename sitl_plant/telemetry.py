@@ -28,8 +28,9 @@ TEMPERATURE = 20.0  # °C, HIL_SENSOR / HIGHRES_IMU temperature
 NO_FIX = 1  # HIL_GPS fix_type before the first fix (0-1: no fix; 3: 3D fix)
 
 _ARMED_BIT = M.MAV_MODE_FLAG_SAFETY_ARMED
-# SYS_STATUS: what the plant has (present), uses (enabled) and how it is (health).  No geofence
-# bits: there is no fence (a ground station reads a present fence without health as a breach).
+# SYS_STATUS: what the plant has (present), uses (enabled) and how it is (health: 1 is "no
+# error").  There is no fence: not present, not enabled, and healthy, for a fence that is not
+# there cannot be breached (ground stations such as MAVProxy read a clear health bit as a breach).
 _IMU = (M.MAV_SYS_STATUS_SENSOR_3D_GYRO | M.MAV_SYS_STATUS_SENSOR_3D_ACCEL
         | M.MAV_SYS_STATUS_SENSOR_3D_MAG | M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
 _GPS = M.MAV_SYS_STATUS_SENSOR_GPS
@@ -71,13 +72,14 @@ class TelemetryMixin:
 
     def prearm_ok(self) -> bool:
         """The pre-arm check: a 3D position fix has been sent (what a vehicle needs to hold
-        position).  ``COMPONENT_ARM_DISARM`` with param2 21196 arms without it."""
-        return self.fix_sent
+        position), or ARMING_CHECK 0.  ``COMPONENT_ARM_DISARM`` with param2 21196 arms without
+        it."""
+        return self.fix_sent or not self.arming_check
 
     def _sys_status(self, t_us):
         errors = min(self.bad_packets + self.bad_values, 65535)
         enabled = _IMU | _GPS | _PREARM | (_MOTORS if self.armed else 0)
-        health = _IMU | _MOTORS
+        health = _IMU | _MOTORS | M.MAV_SYS_STATUS_GEOFENCE
         if self.fix_sent:
             health |= _GPS
         if self.armed or self.prearm_ok():  # the spec: "always healthy when armed"

@@ -480,7 +480,12 @@ def test_garbage_datagrams_while_flying(tmp_path, procs):
         f"worst at t={r['time'][worst]:.2f} s, position {r['position'][worst]}\n{comp.text}\n"
         f"{plant.text}")
     assert counts["bad_packets"] > 1000, comp.text
-    assert counts["bad_values"] > 100, comp.text
+    # Every datagram came from our address, not the vehicle's: whatever it carried (NaN
+    # parameters, commands, sensor data with the vehicle's ids) was ignored as not from the
+    # autopilot, counted on the vehicle link, and never looked at.
+    from_others = int(re.search(r"vehicle link: (\d+) from others", comp.text).group(1))
+    assert from_others > 1000 and counts["ignored"] >= from_others, comp.text
+    assert counts["bad_values"] == 0, comp.text
     assert counts["handler_errors"] == 0, comp.text
     # Real time: a sensor datagram may be lost in a burst, but nearly every tick is answered.
     assert counts["ticks"] >= 0.97 * duration * 250, counts
