@@ -732,3 +732,159 @@ def test_usage_errors_are_one_line(args):
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "error" in r.stderr
+
+
+# --- the command protocol and ground-station telemetry (issue 7) --------------------------------
+
+NAN = math.nan
+
+
+def command_int(c: Client, command: int, *params: float) -> None:
+    """COMMAND_INT to (1, 1): param1..4, x, y (int32), z."""
+    p = list(params) + [0.0] * (7 - len(params))
+    c.send(M.MAVLink_command_int_message(1, 1, 0, command, 0, 0, p[0], p[1], p[2], p[3],
+                                         int(p[4]), int(p[5]), p[6]))
+
+
+def test_command_protocol_nan_in_reserved_parameters(tmp_path):
+    """As MAVSDK sends them: NaN in every parameter a command does not use is accepted; a NaN
+    where the command uses the value is DENIED with a STATUSTEXT naming the command and the
+    parameter, and counted; every COMMAND_LONG and COMMAND_INT addressed to the plant gets one
+    COMMAND_ACK."""
+    plant = PlantProcess(tmp_path)
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+        c.start()
+        arm = M.MAV_CMD_COMPONENT_ARM_DISARM
+        # arm: param1 used, param2 (force) optional, 3-7 reserved: all NaN but param1
+        c.command(arm, 1, NAN, NAN, NAN, NAN, NAN, NAN)
+        assert c.wait_for(ack_for(arm)).result == M.MAV_RESULT_ACCEPTED
+        c.wait_for(armed_heartbeat(True))
+        # NaN in param1: refused, with the reason, still armed
+        c.command(arm, NAN, 0, 0, 0, 0, 0, 0)
+        assert c.wait_for(ack_for(arm)).result == M.MAV_RESULT_DENIED
+        c.wait_for(statustext("COMPONENT_ARM_DISARM: param1 is nan"))
+        c.wait_for(armed_heartbeat(True))
+        # disarm by COMMAND_INT with NaN in param2..4 and z
+        command_int(c, arm, 0, NAN, NAN, NAN, 0, 0, NAN)
+        assert c.wait_for(ack_for(arm)).result == M.MAV_RESULT_ACCEPTED
+        c.wait_for(armed_heartbeat(False))
+        # param1 out of its range (not 0 or 1): refused and said
+        c.command(arm, 3, NAN)
+        assert c.wait_for(ack_for(arm)).result == M.MAV_RESULT_DENIED
+        c.wait_for(statustext("COMPONENT_ARM_DISARM: param1 is 3"))
+        # SET_MESSAGE_INTERVAL uses param1 and param2; param3-7 may be NaN
+        interval = M.MAV_CMD_SET_MESSAGE_INTERVAL
+        c.command(interval, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, NAN, NAN, NAN, NAN, NAN, NAN)
+        assert c.wait_for(ack_for(interval)).result == M.MAV_RESULT_DENIED
+        c.wait_for(statustext("SET_MESSAGE_INTERVAL: param2 is nan"))
+        c.command(interval, M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW, 100_000, NAN, NAN, NAN, NAN, NAN)
+        assert c.wait_for(ack_for(interval)).result == M.MAV_RESULT_ACCEPTED
+        servo = [c.wait_for(of_type("SERVO_OUTPUT_RAW")) for _ in range(3)]
+        assert servo[2].time_usec - servo[1].time_usec == 100_000  # 10 Hz of simulated time
+        # HOME_POSITION on request, both ways a ground station asks
+        c.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION, NAN, NAN, NAN, NAN,
+                  NAN, NAN)
+        assert c.wait_for(ack_for(M.MAV_CMD_REQUEST_MESSAGE)).result == M.MAV_RESULT_ACCEPTED
+        home = c.wait_for(of_type("HOME_POSITION"))
+        assert (home.latitude, home.longitude, home.altitude) == (473977420, 85455940, 488000)
+        c.command(M.MAV_CMD_GET_HOME_POSITION, NAN, NAN, NAN, NAN, NAN, NAN, NAN)
+        assert c.wait_for(ack_for(M.MAV_CMD_GET_HOME_POSITION)).result == M.MAV_RESULT_ACCEPTED
+        assert c.wait_for(of_type("HOME_POSITION")).latitude == 473977420
+        command_int(c, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1, NAN, NAN, NAN, 0, 0, NAN)
+        assert c.wait_for(ack_for(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES)).result == \
+            M.MAV_RESULT_ACCEPTED
+        assert c.wait_for(of_type("AUTOPILOT_VERSION")).capabilities & \
+            M.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        # a command the plant does not handle, by COMMAND_INT and COMMAND_LONG: UNSUPPORTED
+        command_int(c, M.MAV_CMD_NAV_TAKEOFF, NAN, NAN, NAN, NAN, 0, 0, 10.0)
+        assert c.wait_for(ack_for(M.MAV_CMD_NAV_TAKEOFF)).result == M.MAV_RESULT_UNSUPPORTED
+        c.command(M.MAV_CMD_DO_SET_SERVO, 1, 1500)
+        assert c.wait_for(ack_for(M.MAV_CMD_DO_SET_SERVO)).result == M.MAV_RESULT_UNSUPPORTED
+    finally:
+        assert plant.stop() == 0
+    # the three refused commands are the bad values
+    assert summary_counts(plant.stderr)["bad values"] == 3, plant.stderr
+
+
+def _between(log: list, t0_us: int, t1_us: int) -> list:
+    """The messages the plant sent between its HIL_SENSOR at t0 and the one at t1 (µs)."""
+    times = [(i, m.time_usec) for i, m in enumerate(log) if m.get_type() == "HIL_SENSOR"]
+    start = next(i for i, t in times if t >= t0_us)
+    end = next(i for i, t in times if t >= t1_us)
+    return log[start:end]
+
+
+def test_ground_station_telemetry_at_px4_rates(tmp_path):
+    """A ground station alone gets station telemetry and no HIL stream; once a flight controller
+    is heard the HIL stream flows and, per simulated second, ATTITUDE 15, GLOBAL_POSITION_INT 5,
+    GPS_RAW_INT 5, SYS_STATUS 1, EXTENDED_SYS_STATE 1 (PX4's normal-mode rates); SYS_STATUS with
+    the sensors, motors and pre-arm check, no fence; the landed state on the ground."""
+    plant = PlantProcess(tmp_path)
+    try:
+        plant.wait_ready()
+        gcs = Client(plant.port, sysid=255, compid=190)
+        gcs.send(link.heartbeat(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, M.MAV_STATE_ACTIVE))
+        gcs.wait_for(of_type("ATTITUDE"), 30)
+        gcs.wait_for(of_type("SYS_STATUS"), 30)
+        assert not [m for m in gcs.log if m.get_type() in ("HIL_SENSOR", "HIL_GPS")]
+        c = Client(plant.port)
+        c.start()
+        c.wait_for(lambda m: m.get_type() == "HIL_SENSOR" and m.time_usec >= 3_500_000, 120)
+        window = _between(c.log, 1_000_000, 3_000_000)  # two seconds of simulated time
+        count = {}
+        for m in window:
+            count[m.get_type()] = count.get(m.get_type(), 0) + 1
+        assert 29 <= count["ATTITUDE"] <= 31, count
+        assert count["GLOBAL_POSITION_INT"] == 10 and count["GPS_RAW_INT"] == 10, count
+        assert count["SYS_STATUS"] == 2 and count["EXTENDED_SYS_STATE"] == 2, count
+        status = next(m for m in window if m.get_type() == "SYS_STATUS")
+        for bit in (M.MAV_SYS_STATUS_SENSOR_3D_GYRO, M.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+                    M.MAV_SYS_STATUS_SENSOR_3D_MAG, M.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE,
+                    M.MAV_SYS_STATUS_SENSOR_GPS, M.MAV_SYS_STATUS_PREARM_CHECK):
+            assert status.onboard_control_sensors_present & bit
+            assert status.onboard_control_sensors_enabled & bit
+            assert status.onboard_control_sensors_health & bit  # a fix: pre-arm check passes
+        fence = M.MAV_SYS_STATUS_GEOFENCE
+        assert not status.onboard_control_sensors_present & fence
+        assert not status.onboard_control_sensors_enabled & fence
+        assert status.onboard_control_sensors_health & fence  # no fence: nothing breached
+        motors = M.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+        assert not status.onboard_control_sensors_enabled & motors  # disarmed
+        state = next(m for m in window if m.get_type() == "EXTENDED_SYS_STATE")
+        assert state.landed_state == M.MAV_LANDED_STATE_ON_GROUND
+        gps = next(m for m in window if m.get_type() == "GPS_RAW_INT")
+        pos = next(m for m in window if m.get_type() == "GLOBAL_POSITION_INT")
+        assert gps.fix_type == 3 and abs(gps.lat - 473977420) < 10 and abs(gps.alt - 488000) < 100
+        assert pos.relative_alt == 0 and pos.alt == 488000  # mm: on the ground at home
+    finally:
+        assert plant.stop() == 0
+
+
+def test_arming_needs_a_fix_unless_forced(tmp_path):
+    """Before the first 3D fix the pre-arm check fails: SYS_STATUS says so, a plain arm is
+    DENIED with the reason, and param2 21196 (the spec's force) arms all the same."""
+    text = (ROOT / "mixer" / "airframes" / "default.toml").read_text()
+    airframe = tmp_path / "slow-fix.toml"
+    airframe.write_text(re.sub(r"(?m)^first_fix = [\d.]+", "first_fix = 600.0", text))
+    plant = PlantProcess(tmp_path, "--airframe", str(airframe))
+    try:
+        plant.wait_ready()
+        c = Client(plant.port)
+        c.start()
+        status = c.wait_for(of_type("SYS_STATUS"))
+        assert status.onboard_control_sensors_present & M.MAV_SYS_STATUS_PREARM_CHECK
+        assert not status.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+        assert not status.onboard_control_sensors_health & M.MAV_SYS_STATUS_SENSOR_GPS
+        arm = M.MAV_CMD_COMPONENT_ARM_DISARM
+        c.command(arm, 1, NAN)
+        assert c.wait_for(ack_for(arm)).result == M.MAV_RESULT_DENIED
+        c.wait_for(statustext("pre-arm: no 3D position fix"))
+        c.command(arm, 1, 21196)
+        assert c.wait_for(ack_for(arm)).result == M.MAV_RESULT_ACCEPTED
+        c.wait_for(armed_heartbeat(True))
+        status = c.wait_for(of_type("SYS_STATUS"))  # "always healthy when armed" (the spec)
+        assert status.onboard_control_sensors_health & M.MAV_SYS_STATUS_PREARM_CHECK
+    finally:
+        assert plant.stop() == 0
