@@ -199,13 +199,17 @@ class Station:
         return True
 
     def _due(self, component: int, mid: int, t_us: int) -> bool:
+        """Rate limit on the vehicle's time, keeping the schedule's phase.  The time is that of
+        the latest sensor sample, which a stream sent in the same step precedes: a tenth of the
+        interval of slack lets a stream at the station rate through whole."""
         interval = STATION_INTERVAL.get(mid)
         if interval is None:
             return True
         key = (component, mid)
         due = self.next_due.get(key)
-        if due is not None and due - interval <= t_us < due:
+        slack = interval // 10
+        if due is not None and due - interval <= t_us < due - slack:
             return False  # (before due - interval: the vehicle's time went back, a restart)
-        on_time = due is not None and due <= t_us < due + interval
+        on_time = due is not None and due - slack <= t_us < due + interval
         self.next_due[key] = due + interval if on_time else t_us + interval
         return True

@@ -540,3 +540,81 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     assert np.max(np.abs(r["velocity"][last])) < 0.1
     spread = np.ptp(r["position"][last], axis=0)
     assert np.all(spread < 0.1), spread
+
+
+def test_station_link_own_sequence_station_rates_and_filtering(tmp_path, procs):
+    """``--gcs`` in lockstep (ten times real time: the hardest case for a station): the station
+    gets no HIL stream, every sender's sequence on its link without a gap (the companion's own and
+    the vehicle's forwarded messages), the vehicle's ATTITUDE at 15 Hz and the companion's estimate
+    at 10 Hz of vehicle time (PX4's normal mode); messages from other systems on the station link
+    and commands for other systems are ignored and counted, and change nothing."""
+    sc = scenario_file(tmp_path, "hover", 8.0)
+    port = free_port()
+    station = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    station.bind(("127.0.0.1", 0))
+    station.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+    station.settimeout(0.2)
+    gport = station.getsockname()[1]
+    me, intruder, vehicle = (link.make_mav(s, c) for s, c in ((255, 190), (7, 190), (1, 1)))
+    parser = link.make_mav(255, 190)
+    got: list = []
+    procs(*plant_args(port, sc, tmp_path / "r.npz"))
+    comp = procs(*companion_args(port, sc, "--gcs", f"udpout:127.0.0.1:{gport}"))
+
+    def receive(until, timeout=120.0):
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                data, addr = station.recvfrom(65535)
+            except TimeoutError:
+                if comp.proc.poll() is not None:
+                    return None, None
+                continue
+            for m in parser.parse_buffer(data) or []:
+                got.append(m)
+                if until(m):
+                    return m, addr
+        raise AssertionError(f"station: nothing awaited within {timeout} s\n{comp.text}")
+
+    def param(name):
+        return lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name
+
+    try:
+        _, addr = receive(lambda m: m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1)
+        send = lambda mav, msg: station.sendto(link.pack(mav, msg), addr)  # noqa: E731
+        send(me, link.heartbeat(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 4))
+        send(me, mavlink.MAVLink_param_request_read_message(1, 191, b"EQ_POS_V", -1))
+        before = receive(param("EQ_POS_V"))[0].param_value
+        send(intruder, mavlink.MAVLink_param_set_message(1, 191, b"EQ_POS_V", 0.1, 9))
+        send(vehicle, mavlink.MAVLink_param_set_message(1, 191, b"EQ_POS_V", 0.2, 9))
+        send(me, mavlink.MAVLink_command_long_message(9, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0))
+        send(me, mavlink.MAVLink_param_request_read_message(1, 191, b"EQ_POS_V", -1))
+        assert receive(param("EQ_POS_V"))[0].param_value == before
+        receive(lambda m: False)  # the rest of the flight, until the companion exits
+    finally:
+        station.close()
+    assert comp.wait(60) == 0, comp.text
+    stats = re.search(r"station link: (\d+) from others, (\d+) for others", comp.text)
+    assert stats and (int(stats.group(1)), int(stats.group(2))) == (2, 1), comp.text
+    types = {m.get_type() for m in got}
+    assert not types & {"HIL_SENSOR", "HIL_GPS", "HIL_STATE_QUATERNION",
+                        "HIL_ACTUATOR_CONTROLS", "HIGHRES_IMU"}, types
+    last, gaps, counted = {}, 0, 0
+    for m in got:
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        if src in last:
+            gaps += (m.get_seq() - last[src] - 1) % 256
+            counted += 1
+        last[src] = m.get_seq()
+    assert counted > 300 and gaps == 0, (counted, gaps)
+    assert set(last) == {(1, 1), (1, 191)}
+
+    def period(name, component):
+        t = [m.time_boot_ms for m in got if m.get_type() == name
+             and m.get_srcComponent() == component]
+        assert len(t) > 10, (name, component, len(t))
+        return (t[-1] - t[0]) / (len(t) - 1) * 1e-3
+
+    assert period("ATTITUDE", 1) == pytest.approx(1 / 15, rel=0.05)
+    assert period("ATTITUDE_QUATERNION", 191) == pytest.approx(0.1, rel=0.05)
+    assert period("GLOBAL_POSITION_INT", 1) == pytest.approx(0.2, rel=0.05)
