@@ -21,7 +21,7 @@ ignored and counted, per link, in two counts: *from others* and *for others*.
 
 from __future__ import annotations
 
-from eigenquad import link
+from eigenquad_core import link
 
 mavlink = link.mavlink
 

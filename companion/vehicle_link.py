@@ -19,8 +19,8 @@ import time
 import traceback
 
 from companion.station import FOR_OTHERS, FROM_OTHERS, target_of
-from eigenquad import link
-from eigenquad.transport import Link, reset_parser
+from eigenquad_core import link
+from eigenquad_core.transport import Link, reset_parser
 
 mavlink = link.mavlink
 

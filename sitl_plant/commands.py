@@ -1,6 +1,6 @@
 """The plant's command protocol: COMMAND_LONG / COMMAND_INT through the shared
-:class:`eigenquad.commands.CommandDispatcher` (arm/disarm, SET_MESSAGE_INTERVAL, REQUEST_MESSAGE,
-GET_HOME_POSITION, REQUEST_AUTOPILOT_CAPABILITIES).
+:class:`eigenquad_core.commands.CommandDispatcher` (arm/disarm, SET_MESSAGE_INTERVAL,
+REQUEST_MESSAGE, GET_HOME_POSITION, REQUEST_AUTOPILOT_CAPABILITIES).
 
 What each command uses, from the MAVLink common message set (common.xml); the other parameters
 are reserved and may be NaN (as MAVSDK sends them):
@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 
-from eigenquad import commands, link
+from eigenquad_core import commands, link
 
 M = link.mavlink
 

@@ -1,6 +1,6 @@
 """The plant's output: the telemetry it streams (one encoder per message, scheduled by
-:class:`eigenquad.streams.Streams`), its sensors (HIL_GPS, then HIL_SENSOR, the last message of a
-step) and the record of the true state kept for the result file.
+:class:`eigenquad_core.streams.Streams`), its sensors (HIL_GPS, then HIL_SENSOR, the last message
+of a step) and the record of the true state kept for the result file.
 
 Ground-station telemetry streams by default at the rates of PX4's ``normal`` MAVLink mode
 (``streams_mode_normal`` in PX4-Autopilot src/modules/mavlink/mavlink_main.cpp): ATTITUDE 15 Hz,
@@ -17,8 +17,8 @@ from __future__ import annotations
 import math
 import time
 
-from eigenquad import link
-from eigenquad import quaternion as quat
+from eigenquad_core import link
+from eigenquad_core import quaternion as quat
 
 M = link.mavlink
 
