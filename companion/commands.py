@@ -36,10 +36,16 @@ class CommandsMixin:
 
     def _make_dispatcher(self) -> commands.CommandDispatcher:
         """The commands the companion answers: MAV_CMD_REQUEST_MESSAGE of HEARTBEAT (by
-        COMMAND_LONG); every other command is UNSUPPORTED."""
-        dispatcher = commands.CommandDispatcher()
-        dispatcher.on(mavlink.MAV_CMD_REQUEST_MESSAGE, self._on_request_message)
+        COMMAND_LONG; param1 used, the others may be NaN); every other command is
+        UNSUPPORTED."""
+        dispatcher = commands.CommandDispatcher(refuse=self._refuse)
+        dispatcher.on(mavlink.MAV_CMD_REQUEST_MESSAGE, self._on_request_message, uses=("param1",))
         return dispatcher
+
+    def _refuse(self, text: str) -> None:
+        """A command refused for a non-finite parameter it uses: counted and said."""
+        self.bad_values += 1
+        self._statustext(mavlink.MAV_SEVERITY_WARNING, f"refused {text}")
 
     def _on_request_message(self, m, to: Link):
         if m.get_msgId() == _ID_COMMAND_LONG and m.param1 == _ID_HEARTBEAT:

@@ -585,6 +585,17 @@ def test_station_link_own_sequence_station_rates_and_filtering(tmp_path, procs):
         send(me, link.heartbeat(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 4))
         send(me, mavlink.MAVLink_param_request_read_message(1, 191, b"EQ_POS_V", -1))
         before = receive(param("EQ_POS_V"))[0].param_value
+        # The companion's own command protocol: NaN reserved parameters accepted, a NaN in
+        # param1 DENIED with the reason, both answered from component 191.
+        nan = math.nan
+        ack = lambda m: m.get_type() == "COMMAND_ACK" and m.get_srcComponent() == 191  # noqa
+        send(me, mavlink.MAVLink_command_long_message(1, 191, 512, 0, 0, nan, nan, nan, nan,
+                                                      nan, nan))
+        assert receive(ack)[0].result == mavlink.MAV_RESULT_ACCEPTED
+        send(me, mavlink.MAVLink_command_long_message(1, 191, 512, 0, nan, 0, 0, 0, 0, 0, 0))
+        assert receive(ack)[0].result == mavlink.MAV_RESULT_DENIED
+        receive(lambda m: m.get_type() == "STATUSTEXT" and "REQUEST_MESSAGE: param1 is nan"
+                in m.text)
         send(intruder, mavlink.MAVLink_param_set_message(1, 191, b"EQ_POS_V", 0.1, 9))
         send(vehicle, mavlink.MAVLink_param_set_message(1, 191, b"EQ_POS_V", 0.2, 9))
         send(me, mavlink.MAVLink_command_long_message(9, 1, 400, 0, 0, 0, 0, 0, 0, 0, 0))
