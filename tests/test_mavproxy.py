@@ -161,11 +161,11 @@ def test_mavproxy_on_the_plant_alone(tmp_path):
         climb = round(HOVER * 1.08, 3)  # open-loop motors a little above hover: it climbs
         assert set_param(gcs, "SIM_FS_CMD", climb) == pytest.approx(climb, abs=1e-3)
         gcs.send("arm throttle")
-        gcs.wait_for(r"ARMED", 60)
+        gcs.wait_for(r"\bARMED", 60)
         gcs.send("disarm")
         gcs.wait_for(r"DISARMED", 60)
         gcs.send("arm throttle")
-        gcs.wait_for(r"ARMED", 60)
+        gcs.wait_for(r"\bARMED", 60)
         # No commands come: after SIM_ACT_TIMEOUT the plant fails safe to SIM_FS_CMD and climbs.
         height = int(gcs.wait_for(r"height ([2-9]|\d\d+)\b", 120).group(1))
         assert height >= 2
