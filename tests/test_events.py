@@ -71,11 +71,11 @@ def test_no_shipped_airframe_has_the_margin_for_half_a_motor():
     assert thrust_to_weight(light_default()) == pytest.approx(2.4, abs=0.01)
 
 
-def test_efficiency_scales_that_rotors_thrust():
+def test_efficiency_scales_that_rotors_thrust(tmp_path):
     """At hover speeds, motor 1 at η = 0.5 takes 1/8 of the weight away: the body accelerates
     down at g/8 (plant alone, noise off)."""
     af = load_airframe("default")
-    sc = scenario(_tmp(), """
+    sc = scenario(tmp_path, """
         [[event]]
         t = 0.0
         kind = "motor"
@@ -85,18 +85,6 @@ def test_efficiency_scales_that_rotors_thrust():
     plant = Plant.from_scenario(sc, af, seed=0, noise=False)
     assert plant.acceleration()[2] == pytest.approx(af.gravity / 8.0, rel=1e-9)
     assert plant.event_log == [(0.0, "event 1: motor 1 efficiency 0.5")]
-
-
-_TMP = []
-
-
-def _tmp():
-    import tempfile
-    from pathlib import Path
-
-    if not _TMP:
-        _TMP.append(Path(tempfile.mkdtemp(prefix="eq-events-")))
-    return _TMP[0]
 
 
 def test_half_a_motor_lost_at_hover_keeps_altitude(tmp_path):
@@ -123,9 +111,9 @@ def test_half_a_motor_lost_at_hover_keeps_altitude(tmp_path):
     assert [(round(t, 3), text) for t, text in texts] == [(2.0, "event 1: motor 1 efficiency 0.5")]
 
 
-def test_stuck_motor_holds_its_command():
+def test_stuck_motor_holds_its_command(tmp_path):
     af = load_airframe("default")
-    sc = scenario(_tmp(), """
+    sc = scenario(tmp_path, """
         [[event]]
         t = 0.0
         t_end = 0.5
@@ -232,11 +220,11 @@ def test_turbulence_same_seed_same_flight(tmp_path):
 # -- impulse ------------------------------------------------------------------------------------
 
 
-def test_impulse_changes_momentum_by_force_times_duration():
+def test_impulse_changes_momentum_by_force_times_duration(tmp_path):
     """Plant alone, no gravity, no thrust: a force F for Δt changes m v by F Δt; a torque τ about
     a principal axis (rotors stopped) changes I ω by τ Δt."""
     af = load_airframe("default")
-    sc = scenario(_tmp(), """
+    sc = scenario(tmp_path, """
         [[event]]
         t = 0.1
         t_end = 0.35
@@ -279,8 +267,8 @@ def test_fix_dropout_keeps_the_hover(tmp_path):
                                                    "event 1 ends: sensor"]
 
 
-def test_no_fix_is_delivered_during_a_dropout():
-    sc = scenario(_tmp(), """
+def test_no_fix_is_delivered_during_a_dropout(tmp_path):
+    sc = scenario(tmp_path, """
         [[event]]
         t = 0.1
         t_end = 0.3
@@ -297,8 +285,8 @@ def test_no_fix_is_delivered_during_a_dropout():
     assert len(fixes) == 20  # 50 Hz: the deliveries keep their schedule
 
 
-def test_fix_delay_change():
-    sc = scenario(_tmp(), """
+def test_fix_delay_change(tmp_path):
+    sc = scenario(tmp_path, """
         [[event]]
         t = 0.2
         kind = "sensor"
@@ -338,8 +326,8 @@ def test_gyro_bias_step_shows_in_the_attitude(tmp_path):
     assert np.max(np.linalg.norm(d["position"] - [0, 0, -10.0], axis=1)) < 0.3
 
 
-def test_gyro_saturates_and_accel_bias_steps():
-    sc = scenario(_tmp(), """
+def test_gyro_saturates_and_accel_bias_steps(tmp_path):
+    sc = scenario(tmp_path, """
         [[event]]
         t = 0.0
         kind = "sensor"
