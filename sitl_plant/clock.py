@@ -79,6 +79,7 @@ class ClockMixin:
         dt = p.dt
         control_every, record_every = self.control_every, self.record_every
         lockstep = self.lockstep
+        emulation = self.emulation
         anchor_wall, anchor_step = self.wall_start, 0
         paced = not lockstep
         self._queue = [] if lockstep else None
@@ -124,11 +125,13 @@ class ClockMixin:
                         self._receive()
                         break
                     self._wait_io(remaining)
-                if (not lockstep and self.armed and not self.fs_active
+                if (not lockstep and self.armed and not self.fs_active and emulation is None
                         and p.time - self.last_cmd_time > self.actuator_timeout):
                     self._failsafe(f"no motor command for {self.actuator_timeout:g} s")
             if self.stop:
                 break
+            if emulation is not None:  # the emulated autopilot flies this step
+                emulation.step()
             p.step()
             if len(p.touchdowns) != self._touchdowns:
                 self._touchdown()

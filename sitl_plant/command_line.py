@@ -75,6 +75,11 @@ def add_parser(sub) -> None:
     p.add_argument("--state-rates", choices=("frd", "flu"), default="frd",
                    help="test aid: body axes of HIL_STATE_QUATERNION's rates (default frd; flu "
                         "emulates a simulator with another body convention)")
+    p.add_argument("--emulate", choices=("none", "px4", "ardupilot"), default="none",
+                   help="stand in for a PX4 or ArduPilot autopilot: its HEARTBEAT, "
+                        "AUTOPILOT_VERSION, modes and parameters; SET_ATTITUDE_TARGET in "
+                        "OFFBOARD / GUIDED flown by its own rate loop and mixer, with its "
+                        "failsafes (default none: the generic plant)")
     p.set_defaults(func=run_plant)
 
 
@@ -136,7 +141,7 @@ def run_plant(args) -> int:
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,
                          armed=scenario.initial.motors == "hover", noise_scale=args.noise,
-                         seed=args.seed, state_rates=args.state_rates)
+                         seed=args.seed, state_rates=args.state_rates, emulate=args.emulate)
     return serve(server, url, args.result)
 
 
@@ -153,7 +158,8 @@ def serve(server: PlantServer, url: str, result: str | None) -> int:
 
     old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
     mode = "lockstep" if server.lockstep else "real time"
-    print(f"eigenquad plant: {server.protocol} on {url}, {mode}, control "
+    emulating = f", emulating {server.emulate}" if server.emulation is not None else ""
+    print(f"eigenquad plant: {server.protocol}{emulating} on {url}, {mode}, control "
           f"{server.control_rate:g} Hz; waiting for a heartbeat", file=server.out, flush=True)
     try:
         server.run()

@@ -11,14 +11,19 @@ M = link.mavlink
 
 class CommandsMixin:
     """The PlantServer's commands: MAV_CMD_COMPONENT_ARM_DISARM, MAV_CMD_SET_MESSAGE_INTERVAL,
-    MAV_CMD_REQUEST_MESSAGE (of a message it can encode); the others are UNSUPPORTED.  A
-    non-finite param1 or param2 is DENIED and counted as a bad value."""
+    MAV_CMD_REQUEST_MESSAGE (of a message it can encode), MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES
+    (param1 1: AUTOPILOT_VERSION), and with ``--emulate`` MAV_CMD_DO_SET_MODE (the emulated
+    autopilot's modes, :mod:`sitl_plant.emulation`); the others are UNSUPPORTED.  A non-finite
+    param1 or param2 is DENIED and counted as a bad value."""
 
     def _make_dispatcher(self) -> commands.CommandDispatcher:
         dispatcher = commands.CommandDispatcher()
         dispatcher.on(M.MAV_CMD_COMPONENT_ARM_DISARM, self._on_arm)
         dispatcher.on(M.MAV_CMD_SET_MESSAGE_INTERVAL, self._on_set_interval)
         dispatcher.on(M.MAV_CMD_REQUEST_MESSAGE, self._on_request_message)
+        dispatcher.on(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, self._on_capabilities)
+        if self.emulation is not None:
+            dispatcher.on(M.MAV_CMD_DO_SET_MODE, self._on_do_set_mode)
         return dispatcher
 
     def _on_command(self, m, addr) -> None:
@@ -57,3 +62,26 @@ class CommandsMixin:
         if mid not in self._encoders:
             return commands.DENIED, None
         return commands.ACCEPTED, lambda: self._reply(self._encoders[mid](self._usec()), addr)
+
+    def _on_capabilities(self, m, addr):
+        if not self._finite(m) or m.param1 != 1.0:
+            return commands.DENIED, None
+        return commands.ACCEPTED, lambda: self._reply(self._autopilot_version(self._usec()), addr)
+
+    def _on_do_set_mode(self, m, addr):
+        if not self._finite(m):
+            return commands.DENIED, None
+        return self.emulation.set_mode(m.param1, m.param2, m.param3), None
+
+    def _on_set_mode(self, m, addr) -> None:
+        """SET_MODE (11), answered with a COMMAND_ACK as the emulated autopilot answers it (PX4:
+        command 176, ArduPilot: command 11)."""
+        if m.target_system not in (0, self.sysid):
+            self.other_targets += 1
+            return
+        px4 = self.emulation.px4
+        result = self.emulation.set_mode(m.base_mode, m.custom_mode >> 16 & 0xFF if px4
+                                         else m.custom_mode, m.custom_mode >> 24 if px4 else 0)
+        command = M.MAV_CMD_DO_SET_MODE if px4 else M.MAVLINK_MSG_ID_SET_MODE
+        self._reply(M.MAVLink_command_ack_message(command, result, 0, 0, m.get_srcSystem(),
+                                                  m.get_srcComponent()), addr)

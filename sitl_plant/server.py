@@ -52,6 +52,9 @@ Where each part lives (the :class:`PlantServer` here holds the state, sends and 
 * :mod:`sitl_plant.actuators` -- motor commands in, arming, the failsafe;
 * :mod:`sitl_plant.settings` -- the ``SIM_*`` parameters;
 * :mod:`sitl_plant.commands` -- COMMAND_LONG / COMMAND_INT handlers;
+* :mod:`sitl_plant.emulation` -- ``--emulate px4|ardupilot``: the autopilot's identity, modes,
+  set-points (SET_ATTITUDE_TARGET, SET_ACTUATOR_CONTROL_TARGET) and failsafes, flown by
+  :mod:`sitl_plant.rate_loop` and :mod:`sitl_plant.hold` through the airframe's mixer;
 * :mod:`sitl_plant.command_line` -- ``eigenquad plant``'s options, checks and run;
 * shared with the companion: :mod:`eigenquad.params`, :mod:`eigenquad.commands`,
   :mod:`eigenquad.streams`.
@@ -72,6 +75,7 @@ from sitl_plant.actuators import _ARMED_BIT, ActuatorsMixin
 from sitl_plant.clock import DEFAULT_CONTROL_RATE, ClockMixin
 from sitl_plant.command_line import add_parser, run_plant  # noqa: F401 (the subcommand)
 from sitl_plant.commands import CommandsMixin
+from sitl_plant.emulation import Emulation
 from sitl_plant.settings import SettingsMixin
 from sitl_plant.telemetry import COUNTER_REPORT_US, FIXED, RECORD_RATE, STREAMS, TelemetryMixin
 
@@ -85,7 +89,7 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                  lockstep: bool = True, control_rate: float | None = None,
                  actuator_timeout: float = 0.5, home=None, duration: float | None = None,
                  armed: bool = False, noise_scale: float = 1.0, seed: int = 0,
-                 state_rates: str = "frd", out=sys.stderr):
+                 state_rates: str = "frd", emulate: str = "none", out=sys.stderr):
         self.plant, self.link = plant, transport
         self.mav = link.make_mav(sysid, 1)
         self.sysid, self.protocol, self.lockstep = sysid, protocol, lockstep
@@ -181,6 +185,15 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             M.MAVLINK_MSG_ID_BAD_DATA: self._on_bad_data,
             M.MAVLINK_MSG_ID_UNKNOWN: self._on_unknown,
         }
+        # --emulate px4|ardupilot: the autopilot's identity, modes, set-points and loops
+        self.emulate = emulate
+        self.emulation = None
+        if emulate != "none":
+            if self.px4:
+                raise UsageError("--emulate: needs --protocol mavlink (an autopilot's link)")
+            self.emulation = Emulation(self, emulate)
+            self._handlers[M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET] = self._on_attitude_target
+            self._handlers[M.MAVLINK_MSG_ID_SET_MODE] = self._on_set_mode
         self.param_table = self._make_param_table()
         self.dispatcher = self._make_dispatcher()
         # recording

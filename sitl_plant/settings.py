@@ -10,6 +10,7 @@ import numpy as np
 
 from eigenquad import link, params
 from eigenquad.params import Param, ParamTable
+from sitl_plant.emulation import KINDS
 
 M = link.mavlink
 
@@ -18,9 +19,13 @@ class SettingsMixin:
     """The PlantServer's SIM_* parameters."""
 
     def _make_param_table(self) -> ParamTable:
-        """The plant's SIM_* parameters (read-only ones have no setter)."""
+        """The plant's SIM_* parameters (read-only ones have no setter); SIM_EMULATE (0 none, 1 px4,
+    2 ardupilot) is always there: it says that the vehicle is this simulator.  With ``--emulate``
+    the emulated autopilot's own parameters come first (:mod:`sitl_plant.emulation`)."""
         plant = self.plant
-        return ParamTable([
+        emulated = self.emulation.params() if self.emulation is not None else []
+        return ParamTable(emulated + [
+            Param("SIM_EMULATE", lambda: float(KINDS.index(self.emulate))),
             Param("SIM_ACT_TIMEOUT", lambda: self.actuator_timeout, self._set_timeout, 0.01, 60),
             Param("SIM_FS_CMD", lambda: self.fs_command, self._set_fs_command, 0.0, 1.0),
             Param("SIM_NOISE", lambda: self.noise_scale, self._set_noise, 0.0, 100.0),

@@ -10,6 +10,7 @@ import time
 
 from eigenquad import link
 from eigenquad import quaternion as quat
+from sitl_plant.emulation import autopilot_version
 
 M = link.mavlink
 
@@ -49,6 +50,8 @@ class TelemetryMixin:
 
     def _heartbeat(self, t_us):
         self.link.expire()
+        if self.emulation is not None:
+            return self.emulation.heartbeat(self.armed)
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (_ARMED_BIT if self.armed else 0)
         status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
         return link.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, base, status)
@@ -107,9 +110,7 @@ class TelemetryMixin:
                                                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
 
     def _autopilot_version(self, t_us):
-        caps = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-        return M.MAVLink_autopilot_version_message(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                                   0, 0, self.sysid)
+        return autopilot_version(self.emulate, self.sysid)  # with the simulator's marks
 
     def _streams(self, t_us: int) -> None:
         """Send the telemetry due at ``t_us``, and the error counters every 10 s."""

@@ -1,0 +1,567 @@
+"""``eigenquad plant --emulate px4|ardupilot``: the plant stands in for a PX4 or ArduPilot
+autopilot on its MAVLink link, with that autopilot's identity, flight-mode numbers, parameters,
+off-board set-point rules and failsafes, flying the rotors itself through its own rate loop and
+mixer.  Everything here is standard MAVLink as the real autopilots behave; where the emulation
+differs it says so below.
+
+Identity
+--------
+* HEARTBEAT (1 Hz, component 1): type MAV_TYPE_QUADROTOR, autopilot MAV_AUTOPILOT_PX4 (12) or
+  MAV_AUTOPILOT_ARDUPILOTMEGA (3), base_mode MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | SAFETY_ARMED while
+  armed (ArduPilot also STABILIZE_ENABLED, and GUIDED_ENABLED in GUIDED and AUTO), system_status
+  ACTIVE armed / STANDBY disarmed, custom_mode in the autopilot's numbering:
+
+  - PX4: ``main_mode << 16 | sub_mode << 24`` (px4_custom_mode.h): MANUAL 1, ALTCTL 2, POSCTL 3,
+    AUTO 4 (sub modes READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6), ACRO 5, OFFBOARD 6,
+    STABILIZED 7.  Boots in POSCTL.
+  - ArduPilot Copter: the mode number: STABILIZE 0, ACRO 1, ALT_HOLD 2, AUTO 3, GUIDED 4,
+    LOITER 5, RTL 6, LAND 9, POSHOLD 16, BRAKE 17, GUIDED_NOGPS 20.  Boots in STABILIZE.
+
+* AUTOPILOT_VERSION (on MAV_CMD_REQUEST_MESSAGE 148 or MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+  flight_sw_version PX4 v1.13.3 (the last PX4 that takes SET_ACTUATOR_CONTROL_TARGET) or
+  ArduCopter 4.5.7, encoded ``major << 24 | minor << 16 | patch << 8 | 255`` (official release);
+  capabilities MAVLINK2, PARAM_FLOAT, COMMAND_INT, SET_ATTITUDE_TARGET (and, PX4,
+  SET_ACTUATOR_TARGET, bit 1024, reserved in today's common.xml).  **It says that it is a
+  simulator**, whatever it emulates:
+  ``vendor_id`` 0x4551 ("EQ"), ``product_id`` 0x5349 ("SI") and ``os_custom_version`` the
+  ASCII bytes ``eqsim`` padded with zeros (:data:`SIM_VENDOR_ID`, :data:`SIM_PRODUCT_ID`,
+  :data:`SIM_MARK`); and the parameter ``SIM_EMULATE`` (0 none, 1 px4, 2 ardupilot) is always in
+  its parameter list, beside the other ``SIM_*``.  A real PX4 or ArduPilot has neither.
+
+Parameters (besides the SIM_* ones)
+-----------------------------------
+* PX4: MPC_THR_HOVER (read-only: the airframe's ``m g / Σ T_max``, see
+  :mod:`sitl_plant.rate_loop`), COM_OF_LOSS_T (s, default 1.0, 0..60), COM_OBL_RC_ACT (default 0;
+  0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold).
+* ArduPilot: MOT_THST_HOVER (read-only, the same value), GUID_OPTIONS (default 0; bit 3 = 8: the
+  thrust of SET_ATTITUDE_TARGET is thrust, otherwise a climb rate), GUID_TIMEOUT (s, default 3,
+  0.1..5), WPNAV_SPEED_UP (cm/s, default 250), WPNAV_SPEED_DN (cm/s, default 150).
+
+Modes: MAV_CMD_DO_SET_MODE (176) and SET_MODE (11)
+--------------------------------------------------
+* PX4: param1 base_mode with CUSTOM_MODE_ENABLED, param2 main mode, param3 sub mode (AUTO with
+  sub mode 0 is MISSION).  COMMAND_ACK ACCEPTED, or TEMPORARILY_REJECTED (Commander's answer when
+  the transition is denied) for OFFBOARD without a live set-point stream, with the STATUSTEXT
+  "Switching to Offboard is currently not possible".  A live stream: the last two set-points
+  (SET_ATTITUDE_TARGET, or SET_ACTUATOR_CONTROL_TARGET group 0) less than 0.5 s apart and the
+  last less than 0.5 s old: faster than 2 Hz.  Unknown main/sub modes and a base_mode without
+  CUSTOM_MODE_ENABLED: DENIED (the real Commander acknowledges an unknown main mode ACCEPTED and
+  stays where it is; DENIED is what a companion can act on).  SET_MODE is answered by the same
+  COMMAND_ACK (command 176), as PX4 turns SET_MODE into that command.
+* ArduPilot: param1 base_mode with CUSTOM_MODE_ENABLED, param2 the mode number.  ACCEPTED, or
+  FAILED for a mode it does not have or that is not emulated (GCS_MAVLINK::_set_mode_common's
+  answer), with the STATUSTEXT "No such mode N" / "Mode N not emulated"; UNSUPPORTED without
+  CUSTOM_MODE_ENABLED.  SET_MODE is answered by a COMMAND_ACK whose command is 11 (the SET_MODE
+  message id), as ArduPilot does.
+
+Set-points
+----------
+* SET_ATTITUDE_TARGET (82), addressed to this system (target_system 0 or ours): body rates
+  (type_mask bits 1/2/4 ignore roll/pitch/yaw rate: 0 then) and thrust 0..1; with type_mask bit 128
+  clear the attitude quaternion too (flown by the attitude loop, the rates fed forward).  A
+  set-point whose thrust is ignored (bit 64) is ignored (counted).  PX4 flies it in OFFBOARD and
+  counts it as the off-board stream in any mode; ArduPilot flies it in GUIDED and GUIDED_NOGPS and
+  ignores it in other modes.  Thrust 0..1 is a fraction of the collective at full thrust, so the
+  hover thrust is MPC_THR_HOVER / MOT_THST_HOVER.  ArduPilot without GUID_OPTIONS bit 3 reads the
+  thrust as a climb rate, as it does: 0.5 holds the height, 1.0 climbs at WPNAV_SPEED_UP, 0.0
+  descends at WPNAV_SPEED_DN (linear between), the emulated vertical speed loop setting the
+  collective.
+* SET_ACTUATOR_CONTROL_TARGET (139), PX4 only, group_mlx 0, read as PX4 ≤ 1.13 reads it:
+  controls[0..2] roll, pitch, yaw moments −1..1 and controls[3] thrust 0..1 into the mixer (the
+  normalization of :class:`sitl_plant.rate_loop.Normalization`), flown in OFFBOARD (the rate loop
+  is then bypassed, as in PX4's offboard actuator mode), counted as the off-board stream in any
+  mode.  ArduPilot ignores it.
+* HIL_ACTUATOR_CONTROLS: a real PX4 or ArduPilot takes no motor commands from a companion, so the
+  motor values are not applied; the message still answers its lockstep tick.
+* Lockstep: a SET_ATTITUDE_TARGET answers the control tick whose time it carries in
+  ``time_boot_ms`` (the HIL_SENSOR time it answers, in ms; control periods are whole ms); one
+  carrying another time still applies as a set-point.  SET_ACTUATOR_CONTROL_TARGET answers any
+  tick, as in the generic plant.  With no answer within SIM_ACT_TIMEOUT the plant runs on in real
+  time and the emulated autopilot keeps flying (its motors are not cut: the autopilot, not the
+  companion, flies them), until answers come back.
+
+Failsafes (sim time; each announced in a STATUSTEXT, CRITICAL)
+---------------------------------------------------------------
+* PX4: in OFFBOARD, no set-point for COM_OF_LOSS_T (1 s): the mode COM_OBL_RC_ACT names
+  (default 0, Position: POSCTL holding where it is), text "Failsafe: offboard lost, Position mode".
+  The vehicle stays in that mode when set-points come back: the companion must ask for OFFBOARD
+  again (what PX4 1.14's failsafe state machine does with a user take-over; the emulation never
+  hands control back on its own).
+* ArduPilot: in GUIDED flying set-points, none for GUID_TIMEOUT (3 s): level attitude at the
+  present heading and climb rate 0, still GUIDED (mode_guided's angle-control timeout; emulated
+  as holding the height where the timeout hit), text
+  "Guided: set-point timeout, holding level".  A new set-point takes over again.
+
+Flying without set-points (no RC is emulated: the sticks rest centred)
+----------------------------------------------------------------------
+POSCTL, AUTO (READY, TAKEOFF, LOITER, MISSION; no mission is emulated), LOITER, POSHOLD, BRAKE,
+AUTO, and GUIDED before its first set-point hold the position and heading where the mode began;
+MANUAL, STABILIZED, ACRO, ALTCTL, STABILIZE and ALT_HOLD hold the height level (the horizontal
+velocity is not held); LAND and RTL (no return flight is emulated) descend where they are at 0.7
+m/s (PX4 MPC_LAND_SPEED) / 0.5 m/s (ArduPilot LAND_SPEED) and disarm on touch-down.  On the
+ground, armed in a hold mode, the motors idle at zero.  The loops are those of
+:mod:`sitl_plant.hold` and :mod:`sitl_plant.rate_loop`; the estimate is the true state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from eigenquad import commands, link
+from eigenquad import quaternion as quat
+from eigenquad.params import Param
+from mixer.allocation import Mixer
+from sitl_plant import hold
+from sitl_plant.rate_loop import Normalization, RateLoop, attitude_rates
+
+M = link.mavlink
+
+KINDS = ("none", "px4", "ardupilot")  # --emulate choices; SIM_EMULATE is the index
+
+# The simulator's marks in AUTOPILOT_VERSION, whatever it emulates.
+SIM_VENDOR_ID = 0x4551  # "EQ"
+SIM_PRODUCT_ID = 0x5349  # "SI"
+SIM_MARK = b"eqsim"  # os_custom_version, zero-padded to 8 bytes
+
+# What a mode flies.
+SETPOINTS = "set-points"  # PX4 OFFBOARD
+GUIDED = "guided"  # ArduPilot GUIDED: set-points, else a hold
+POSITION = "position"  # hold position and heading
+ALTITUDE = "altitude"  # hold height, level
+LAND = "land"  # descend where it is, disarm on touch-down
+
+STREAM_GAP = 0.5  # s: set-points further apart than this are not a > 2 Hz stream
+OFFBOARD = (6, 0)  # PX4 (main, sub)
+PX4_LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED default
+ARDUPILOT_LAND_SPEED = 0.5  # m/s, LAND_SPEED default (50 cm/s)
+THRUST_AS_THRUST = 8  # GUID_OPTIONS bit 3
+
+
+@dataclass(frozen=True)
+class Mode:
+    """One flight mode of an emulated autopilot."""
+
+    name: str  # as that autopilot's ground stations name it
+    custom_mode: int  # HEARTBEAT custom_mode
+    flies: str  # SETPOINTS, GUIDED, POSITION, ALTITUDE or LAND
+
+
+def _px4(main: int, sub: int, name: str, flies: str) -> tuple[tuple[int, int], Mode]:
+    return (main, sub), Mode(name, main << 16 | sub << 24, flies)
+
+
+PX4_MODES = dict([
+    _px4(1, 0, "MANUAL", ALTITUDE), _px4(2, 0, "ALTCTL", ALTITUDE),
+    _px4(3, 0, "POSCTL", POSITION), _px4(4, 1, "AUTO.READY", POSITION),
+    _px4(4, 2, "AUTO.TAKEOFF", POSITION), _px4(4, 3, "AUTO.LOITER", POSITION),
+    _px4(4, 4, "AUTO.MISSION", POSITION), _px4(4, 5, "AUTO.RTL", LAND),
+    _px4(4, 6, "AUTO.LAND", LAND), _px4(5, 0, "ACRO", ALTITUDE),
+    _px4(6, 0, "OFFBOARD", SETPOINTS), _px4(7, 0, "STABILIZED", ALTITUDE),
+])
+# COM_OBL_RC_ACT value -> the mode an offboard loss switches to.
+PX4_LOSS_ACTIONS = {0: (3, 0), 1: (2, 0), 2: (1, 0), 3: (4, 5), 4: (4, 6), 5: (4, 3)}
+
+ARDUPILOT_MODES = {n: Mode(name, n, flies) for n, name, flies in (
+    (0, "STABILIZE", ALTITUDE), (1, "ACRO", ALTITUDE), (2, "ALT_HOLD", ALTITUDE),
+    (3, "AUTO", POSITION), (4, "GUIDED", GUIDED), (5, "LOITER", POSITION), (6, "RTL", LAND),
+    (9, "LAND", LAND), (16, "POSHOLD", POSITION), (17, "BRAKE", POSITION),
+    (20, "GUIDED_NOGPS", GUIDED))}
+# Copter mode numbers that exist but are not emulated (FAILED "Mode N not emulated").
+ARDUPILOT_OTHER = (7, 11, 13, 14, 15, 18, 19, 21, 22, 23, 24, 25, 26, 27, 28, 29)
+
+
+def _version(major: int, minor: int, patch: int) -> int:
+    return major << 24 | minor << 16 | patch << 8 | 255  # FIRMWARE_VERSION_TYPE_OFFICIAL
+
+
+_CAPS = (M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+         | M.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+_ATT = M.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+_ACT = 1024  # SET_ACTUATOR_TARGET when PX4 1.13 set it; common.xml now calls bit 10 RESERVED3
+
+
+def autopilot_version(kind: str, sysid: int):
+    """AUTOPILOT_VERSION of the plant emulating ``kind``, with the simulator's marks.
+
+    Parameters
+    ----------
+    kind : str
+        "none" (the generic plant), "px4" or "ardupilot".
+    sysid : int
+        The plant's system id (the message's ``uid``).
+
+    Returns
+    -------
+    MAVLink_autopilot_version_message
+        Capabilities and version of the emulated autopilot; vendor_id SIM_VENDOR_ID, product_id
+        SIM_PRODUCT_ID, os_custom_version SIM_MARK.
+    """
+    caps, version = {"none": (_CAPS, 0), "px4": (_CAPS | _ATT | _ACT, _version(1, 13, 3)),
+                     "ardupilot": (_CAPS | _ATT, _version(4, 5, 7))}[kind]
+    mark = list(SIM_MARK.ljust(8, b"\0"))
+    return M.MAVLink_autopilot_version_message(caps, version, 0, 0, 0, [0] * 8, [0] * 8, mark,
+                                               SIM_VENDOR_ID, SIM_PRODUCT_ID, sysid)
+
+
+class Emulation:
+    """The emulated autopilot of one PlantServer: modes, set-points, failsafes, its loops.
+
+    Parameters
+    ----------
+    server : PlantServer
+        The plant process (its plant, arming, STATUSTEXT and output stream).
+    kind : str
+        "px4" or "ardupilot".
+    """
+
+    def __init__(self, server, kind: str):
+        if kind not in ("px4", "ardupilot"):
+            raise ValueError(f"emulate {kind!r}: px4 or ardupilot")
+        self.server = server
+        self.kind = kind
+        self.px4 = kind == "px4"
+        airframe = server.plant.airframe
+        self.mass, self.gravity = airframe.mass, server.plant.dynamics.gravity
+        self.scale = Normalization.from_airframe(airframe)
+        self.hover = self.scale.hover_thrust(airframe)
+        self.mixer = Mixer(airframe)
+        self.rates = RateLoop(airframe.inertia)
+        self.hold_gains = hold.HoldGains()
+        self.dt = server.plant.dt
+        self.commands = [0.0] * server.n
+        # parameters
+        self.loss_timeout = 1.0  # s, COM_OF_LOSS_T
+        self.loss_action = 0  # COM_OBL_RC_ACT
+        self.guided_options = 0  # GUID_OPTIONS
+        self.guided_timeout = 3.0  # s, GUID_TIMEOUT
+        self.speed_up, self.speed_down = 250.0, 150.0  # cm/s, WPNAV_SPEED_UP / _DN
+        # set-points: the last two arrival times (sim s) and the last content
+        self.sp_time = self.sp_prev = -math.inf
+        self.sp_rates = (0.0, 0.0, 0.0)
+        self.sp_q = None  # attitude set-point, or None (rates only)
+        self.sp_thrust = 0.0  # normalized
+        self.sp_controls = None  # PX4 actuator controls (roll, pitch, yaw, thrust), or None
+        self.ignored = 0  # set-points not usable in this mode or form, counted
+        self.guided_flying = False  # ArduPilot: set-points fly GUIDED now
+        self.guided_level = False  # ArduPilot: GUIDED after a set-point timeout (level)
+        self.failsafes = 0
+        self.modes = PX4_MODES if self.px4 else ARDUPILOT_MODES
+        self.mode = self.modes[(3, 0)] if self.px4 else self.modes[0]
+        self._hold_here()
+
+    # -- identity --------------------------------------------------------------------------------
+
+    def heartbeat(self, armed: bool):
+        """HEARTBEAT of the emulated autopilot (see the module docstring).
+
+        Parameters
+        ----------
+        armed : bool
+            The SAFETY_ARMED bit.
+
+        Returns
+        -------
+        MAVLink_heartbeat_message
+            type QUADROTOR, the autopilot's MAV_AUTOPILOT, base_mode and custom_mode.
+        """
+        base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (M.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
+        if self.px4:
+            autopilot = M.MAV_AUTOPILOT_PX4
+        else:
+            autopilot = M.MAV_AUTOPILOT_ARDUPILOTMEGA
+            base |= M.MAV_MODE_FLAG_STABILIZE_ENABLED
+            if self.mode.flies in (GUIDED,) or self.mode.name == "AUTO":
+                base |= M.MAV_MODE_FLAG_GUIDED_ENABLED
+        status = M.MAV_STATE_ACTIVE if armed else M.MAV_STATE_STANDBY
+        return link.heartbeat(M.MAV_TYPE_QUADROTOR, autopilot, base, status,
+                              self.mode.custom_mode)
+
+    def params(self) -> list[Param]:
+        """The emulated autopilot's parameters (module docstring), for the plant's table.
+
+        Returns
+        -------
+        list of Param
+            PX4's or ArduPilot's entries.
+        """
+        if self.px4:
+            return [
+                Param("MPC_THR_HOVER", lambda: self.hover),
+                Param("COM_OF_LOSS_T", lambda: self.loss_timeout,
+                      lambda v: setattr(self, "loss_timeout", v), 0.0, 60.0),
+                Param("COM_OBL_RC_ACT", lambda: float(self.loss_action),
+                      lambda v: setattr(self, "loss_action", round(v)), 0.0, 5.0),
+            ]
+        return [
+            Param("MOT_THST_HOVER", lambda: self.hover),
+            Param("GUID_OPTIONS", lambda: float(self.guided_options),
+                  lambda v: setattr(self, "guided_options", round(v)), 0.0, 65535.0),
+            Param("GUID_TIMEOUT", lambda: self.guided_timeout,
+                  lambda v: setattr(self, "guided_timeout", v), 0.1, 5.0),
+            Param("WPNAV_SPEED_UP", lambda: self.speed_up,
+                  lambda v: setattr(self, "speed_up", v), 10.0, 1000.0),
+            Param("WPNAV_SPEED_DN", lambda: self.speed_down,
+                  lambda v: setattr(self, "speed_down", v), 10.0, 500.0),
+        ]
+
+    # -- modes -----------------------------------------------------------------------------------
+
+    def set_mode(self, base_mode: float, custom: float, sub: float = 0.0) -> int:
+        """Try a mode change as DO_SET_MODE's parameters give it; the MAV_RESULT.
+
+        Parameters
+        ----------
+        base_mode : float
+            param1 (SET_MODE's base_mode).
+        custom : float
+            param2: PX4 main mode, ArduPilot mode number.
+        sub : float
+            param3: PX4 sub mode (ArduPilot ignores it); a non-finite value counts as 0.
+
+        Returns
+        -------
+        int
+            MAV_RESULT (module docstring); the change is made when ACCEPTED.
+        """
+        if not (math.isfinite(base_mode) and math.isfinite(custom)):
+            return commands.DENIED
+        custom_enabled = int(base_mode) & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.px4:
+            if not custom_enabled:
+                return commands.DENIED
+            main = int(custom)
+            sub = int(sub) if math.isfinite(sub) and main == 4 else 0
+            if main == 4 and sub == 0:
+                sub = 4  # AUTO without a sub mode: MISSION
+            mode = self.modes.get((main, sub))
+            if mode is None:
+                return commands.DENIED
+            if (main, sub) == OFFBOARD and not self.stream_alive() and self.mode is not mode:
+                self.server._say(M.MAV_SEVERITY_CRITICAL,
+                                 "Switching to Offboard is currently not possible")
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+        else:
+            if not custom_enabled:
+                return commands.UNSUPPORTED
+            number = int(custom)
+            mode = self.modes.get(number)
+            if mode is None:
+                text = (f"Mode {number} not emulated" if number in ARDUPILOT_OTHER
+                        else f"No such mode {number}")
+                self.server._say(M.MAV_SEVERITY_WARNING, text)
+                return M.MAV_RESULT_FAILED
+        self.enter(mode)
+        return commands.ACCEPTED
+
+    def enter(self, mode: Mode) -> None:
+        """Switch to ``mode`` (its hold point is where the vehicle is now).
+
+        Parameters
+        ----------
+        mode : Mode
+            One of this autopilot's modes.
+        """
+        if mode is self.mode:
+            return
+        self.mode = mode
+        self.guided_flying = self.guided_level = False
+        self._hold_here()
+        print(f"eigenquad plant: t={self.server.plant.time:.3f} s: mode {mode.name}",
+              file=self.server.out, flush=True)
+
+    def stream_alive(self) -> bool:
+        """The off-board set-point stream is faster than 2 Hz now (module docstring).
+
+        Returns
+        -------
+        bool
+            The last two set-points less than STREAM_GAP apart, the last less than STREAM_GAP old.
+        """
+        t = self.server.plant.time
+        return t - self.sp_time < STREAM_GAP and self.sp_time - self.sp_prev < STREAM_GAP
+
+    def _hold_here(self) -> None:
+        p = self.server.plant
+        self.hold_point = p.position
+        self.hold_yaw = quat.as_euler(p.attitude)[2]
+
+    # -- set-points ------------------------------------------------------------------------------
+
+    def _stamp(self) -> None:
+        self.sp_prev, self.sp_time = self.sp_time, self.server.plant.time
+
+    def on_attitude_target(self, m) -> bool:
+        """A SET_ATTITUDE_TARGET (addressed to us): take it as the autopilot would.
+
+        Parameters
+        ----------
+        m : MAVLink_set_attitude_target_message
+            The set-point.
+
+        Returns
+        -------
+        bool
+            True when it counts as a set-point (PX4: always when usable; ArduPilot: in GUIDED).
+
+        Raises
+        ------
+        eigenquad.link.LinkError
+            A non-finite rate, thrust or (when used) quaternion: counted as a bad value.
+        """
+        mask = m.type_mask
+        if mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+            self.ignored += 1
+            return False
+        rates = tuple(0.0 if mask & bit else float(v) for bit, v in (
+            (M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE, m.body_roll_rate),
+            (M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE, m.body_pitch_rate),
+            (M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE, m.body_yaw_rate)))
+        values = [*rates, float(m.thrust)]
+        q = None
+        if not mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            q = tuple(float(v) for v in m.q)
+            values += q
+        if not all(math.isfinite(v) for v in values):
+            raise link.LinkError("SET_ATTITUDE_TARGET: non-finite field")
+        if q is not None:
+            if quat.norm(q) < 0.5:
+                raise link.LinkError("SET_ATTITUDE_TARGET: quaternion not unit")
+            q = quat.normalize(q)
+        if not self.px4 and self.mode.flies != GUIDED:
+            self.ignored += 1  # ArduPilot takes it only in GUIDED
+            return False
+        self._stamp()
+        self.sp_rates, self.sp_q, self.sp_controls = rates, q, None
+        self.sp_thrust = float(m.thrust)
+        if not self.px4:
+            if not self.guided_flying:
+                self.rates.reset()
+            self.guided_flying, self.guided_level = True, False
+        return True
+
+    def on_actuator_target(self, m) -> bool:
+        """A SET_ACTUATOR_CONTROL_TARGET (addressed to us), as PX4 ≤ 1.13 reads group 0.
+
+        Parameters
+        ----------
+        m : MAVLink_set_actuator_control_target_message
+            controls[0..3]: roll, pitch, yaw (−1..1), thrust (0..1).
+
+        Returns
+        -------
+        bool
+            True when taken (PX4, group 0); ArduPilot ignores it.
+
+        Raises
+        ------
+        eigenquad.link.LinkError
+            A non-finite control: counted as a bad value.
+        """
+        if not self.px4 or m.group_mlx != 0:
+            self.ignored += 1
+            return False
+        c = [float(v) for v in m.controls[:4]]
+        if not all(math.isfinite(v) for v in c):
+            raise link.LinkError("SET_ACTUATOR_CONTROL_TARGET: non-finite control")
+        self._stamp()
+        self.sp_controls = (max(-1.0, min(1.0, c[0])), max(-1.0, min(1.0, c[1])),
+                            max(-1.0, min(1.0, c[2])), max(0.0, min(1.0, c[3])))
+        return True
+
+    # -- the loop --------------------------------------------------------------------------------
+
+    def step(self) -> None:
+        """One physics step: failsafes, then the motor commands for what the mode flies."""
+        s = self.server
+        p = s.plant
+        t = p.time
+        flies = self.mode.flies
+        if flies == SETPOINTS and t - self.sp_time > self.loss_timeout:
+            self._offboard_lost()
+            flies = self.mode.flies
+        elif (flies == GUIDED and self.guided_flying
+              and t - self.sp_time > self.guided_timeout):
+            self._guided_timeout()
+        if not s.armed:
+            self.rates.reset()
+            return
+        if p.on_ground and (flies == LAND or (flies in (POSITION, ALTITUDE) or
+                                              (flies == GUIDED and not self.guided_flying))):
+            self.rates.reset()
+            self._output(0.0, (0.0, 0.0, 0.0))
+            if flies == LAND:
+                s._say(M.MAV_SEVERITY_INFO, f"{self.mode.name}: landed, disarming")
+                s._set_armed(False)
+            return
+        if flies == SETPOINTS and self.sp_controls is not None:
+            r, pi, y, thrust = self.sp_controls
+            mx, my, mz = self.scale.max_moment
+            self._output(thrust * self.scale.max_thrust, (r * mx, pi * my, y * mz))
+            return
+        if flies == SETPOINTS or (flies == GUIDED and self.guided_flying):
+            q_sp, ff, thrust = self._from_setpoint(p)
+        else:
+            q_sp, thrust = self._holding(p, flies)
+            ff = (0.0, 0.0, 0.0)
+        rate_sp = ff
+        if q_sp is not None:
+            att = attitude_rates(p.attitude, q_sp)
+            rate_sp = (att[0] + ff[0], att[1] + ff[1], att[2] + ff[2])
+        if p.on_ground:
+            self.rates.reset()
+        self._output(thrust, self.rates.moments(rate_sp, p.body_rates, self.dt))
+
+    def _output(self, thrust: float, moments) -> None:
+        self.commands = self.mixer.commands(thrust, *moments)
+        self.server.plant.set_commands(self.commands)
+
+    def _from_setpoint(self, p):
+        """Attitude set-point (or None), rate feed-forward and collective (N) of the set-point."""
+        thrust = self.sp_thrust
+        if self.px4 or self.guided_options & THRUST_AS_THRUST:
+            collective = min(max(thrust, 0.0), 1.0) * self.scale.max_thrust
+        else:  # ArduPilot: thrust is a climb rate (GCS_MAVLINK_Copter), up positive, cm/s
+            thrust = min(max(thrust, 0.0), 1.0)
+            climb = ((thrust - 0.5) * 2.0 * self.speed_up if thrust >= 0.5
+                     else (thrust - 0.5) * 2.0 * self.speed_down) * 0.01
+            az = hold.vertical_accel(self.hold_gains, p.position[2], p.velocity[2], None, -climb)
+            collective = hold.collective(self.mass, self.gravity, az, p.attitude)
+        return self.sp_q, self.sp_rates, collective
+
+    def _holding(self, p, flies):
+        """Attitude set-point and collective (N) of a hold, level, or landing."""
+        g = self.hold_gains
+        pos, vel = p.position, p.velocity
+        if flies == GUIDED:  # before the first set-point: hold the position; after a timeout:
+            flies = ALTITUDE if self.guided_level else POSITION  # level at that height
+        if flies == ALTITUDE:
+            az = hold.vertical_accel(g, pos[2], vel[2], self.hold_point[2])
+            q_sp = hold.level_attitude(self.hold_yaw)
+        else:
+            ax, ay = hold.horizontal_accel(g, pos, vel, self.hold_point[:2])
+            if flies == LAND:
+                speed = PX4_LAND_SPEED if self.px4 else ARDUPILOT_LAND_SPEED
+                az = hold.vertical_accel(g, pos[2], vel[2], None, speed)
+            else:
+                az = hold.vertical_accel(g, pos[2], vel[2], self.hold_point[2])
+            q_sp = hold.attitude_for((ax, ay, az), self.hold_yaw, self.gravity, g.max_tilt)
+        return q_sp, hold.collective(self.mass, self.gravity, az, p.attitude)
+
+    # -- failsafes -------------------------------------------------------------------------------
+
+    def _offboard_lost(self) -> None:
+        key = PX4_LOSS_ACTIONS.get(self.loss_action, (3, 0))
+        mode = self.modes[key]
+        self.failsafes += 1
+        self.server.failsafe_events += 1
+        self.server._say(M.MAV_SEVERITY_CRITICAL, f"Failsafe: offboard lost, {mode.name}")
+        self.enter(mode)
+
+    def _guided_timeout(self) -> None:
+        self.guided_flying = False
+        self.failsafes += 1
+        self.server.failsafe_events += 1
+        self.guided_level = True
+        self._hold_here()
+        self.server._say(M.MAV_SEVERITY_CRITICAL, "Guided: set-point timeout, holding level")
