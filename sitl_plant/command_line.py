@@ -109,6 +109,9 @@ def run_plant(args) -> int:
     from sitl_plant.plant import Plant
     from sitl_plant.server import PlantServer
 
+    if args.emulate != "none" and args.protocol != "mavlink":
+        raise UsageError(f"--emulate {args.emulate}: needs --protocol mavlink (an autopilot's "
+                         f"link), not {args.protocol}")
     lockstep = True if args.lockstep is None else args.lockstep
     timeout = _positive(args.actuator_timeout, "--actuator-timeout")
     if args.control_rate is not None:
