@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 
-from eigenquad import link
+from eigenquad_core import link
 
 M = link.mavlink
 

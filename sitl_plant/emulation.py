@@ -108,9 +108,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from eigenquad import commands, link
-from eigenquad import quaternion as quat
-from eigenquad.params import Param
+from eigenquad_core import commands, link
+from eigenquad_core import quaternion as quat
+from eigenquad_core.params import Param
 from mixer.allocation import Mixer
 from sitl_plant import hold
 from sitl_plant.rate_loop import Normalization, RateLoop, attitude_rates
@@ -406,7 +406,7 @@ class Emulation:
 
         Raises
         ------
-        eigenquad.link.LinkError
+        eigenquad_core.link.LinkError
             A non-finite rate, thrust or (when used) quaternion: counted as a bad value.
         """
         mask = m.type_mask
@@ -455,7 +455,7 @@ class Emulation:
 
         Raises
         ------
-        eigenquad.link.LinkError
+        eigenquad_core.link.LinkError
             A non-finite control: counted as a bad value.
         """
         if not self.px4 or m.group_mlx != 0:

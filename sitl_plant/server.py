@@ -56,8 +56,8 @@ Where each part lives (the :class:`PlantServer` here holds the state, sends and 
   set-points (SET_ATTITUDE_TARGET, SET_ACTUATOR_CONTROL_TARGET) and failsafes, flown by
   :mod:`sitl_plant.rate_loop` and :mod:`sitl_plant.hold` through the airframe's mixer;
 * :mod:`sitl_plant.command_line` -- ``eigenquad plant``'s options, checks and run;
-* shared with the companion: :mod:`eigenquad.params`, :mod:`eigenquad.commands`,
-  :mod:`eigenquad.streams`.
+* shared with the companion: :mod:`eigenquad_core.params`, :mod:`eigenquad_core.commands`,
+  :mod:`eigenquad_core.streams`.
 """
 
 from __future__ import annotations
@@ -67,10 +67,10 @@ import time
 
 import numpy as np
 
-from eigenquad import link
-from eigenquad.config import UsageError
-from eigenquad.streams import Streams
-from eigenquad.transport import reset_parser
+from eigenquad_core import link
+from eigenquad_core.config import UsageError
+from eigenquad_core.streams import Streams
+from eigenquad_core.transport import reset_parser
 from sitl_plant.actuators import _ARMED_BIT, ActuatorsMixin
 from sitl_plant.clock import DEFAULT_CONTROL_RATE, ClockMixin
 from sitl_plant.command_line import add_parser, run_plant  # noqa: F401 (the subcommand)

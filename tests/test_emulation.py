@@ -18,8 +18,8 @@ import time
 import pytest
 from test_plant_server import TICK_US, Client, PlantProcess, ack_for, of_type, statustext
 
-from eigenquad import link
-from eigenquad import quaternion as quat
+from eigenquad_core import link
+from eigenquad_core import quaternion as quat
 from mixer.airframe import load_airframe
 
 M = link.mavlink
