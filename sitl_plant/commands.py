@@ -6,6 +6,7 @@ REQUEST_MESSAGE).
 from __future__ import annotations
 
 from eigenquad_core import commands, link
+from sitl_plant.emulation import data_stream_messages
 
 M = link.mavlink
 
@@ -86,3 +87,13 @@ class CommandsMixin:
         command = M.MAV_CMD_DO_SET_MODE if px4 else M.MAVLINK_MSG_ID_SET_MODE
         self._reply(M.MAVLink_command_ack_message(command, result, 0, 0, m.get_srcSystem(),
                                                   m.get_srcComponent()), addr)
+
+    def _on_data_stream(self, m, addr) -> None:
+        """REQUEST_DATA_STREAM (66, ArduPilot emulation): a group of streams at a rate, or off."""
+        if not self._for_us(m):
+            return
+        on = m.start_stop and m.req_message_rate > 0
+        interval = 1e6 / m.req_message_rate if on else -1
+        for mid in data_stream_messages(m.req_stream_id):
+            self.streams.set_interval(mid, interval, self._usec())
+        self._next_any = 0

@@ -80,6 +80,13 @@ Set-points
   time and the emulated autopilot keeps flying (its motors are not cut: the autopilot, not the
   companion, flies them), until answers come back.
 
+Telemetry
+---------
+Both stream what the generic plant streams and take MAV_CMD_SET_MESSAGE_INTERVAL.  ArduPilot also
+takes REQUEST_DATA_STREAM (66), as older ArduPilot versions need: ``req_message_rate`` Hz for
+every message of ``req_stream_id`` that the plant has (:data:`ARDUPILOT_DATA_STREAMS`; HIGHRES_IMU
+stands in for RAW_IMU), ``start_stop`` 0 stops them; MAV_DATA_STREAM_ALL (0) sets them all.
+
 Failsafes (sim time; each announced in a STATUSTEXT, CRITICAL)
 ---------------------------------------------------------------
 * PX4: in OFFBOARD, no set-point for COM_OF_LOSS_T (1 s): the mode COM_OBL_RC_ACT names
@@ -169,6 +176,35 @@ ARDUPILOT_MODES = {n: Mode(name, n, flies) for n, name, flies in (
     (20, "GUIDED_NOGPS", GUIDED))}
 # Copter mode numbers that exist but are not emulated (FAILED "Mode N not emulated").
 ARDUPILOT_OTHER = (7, 11, 13, 14, 15, 18, 19, 21, 22, 23, 24, 25, 26, 27, 28, 29)
+
+
+# REQUEST_DATA_STREAM groups (ArduPilot's GCS_MAVLink stream tables, the messages we have).
+ARDUPILOT_DATA_STREAMS = {
+    M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_HIGHRES_IMU,),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS,),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                 M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+}
+
+
+def data_stream_messages(stream_id: int) -> tuple[int, ...]:
+    """The message ids a REQUEST_DATA_STREAM group sets (ArduPilot emulation).
+
+    Parameters
+    ----------
+    stream_id : int
+        MAV_DATA_STREAM; MAV_DATA_STREAM_ALL (0) is every group.
+
+    Returns
+    -------
+    tuple of int
+        Message ids (empty for a group with none of ours).
+    """
+    if stream_id == M.MAV_DATA_STREAM_ALL:
+        return tuple(mid for group in ARDUPILOT_DATA_STREAMS.values() for mid in group)
+    return ARDUPILOT_DATA_STREAMS.get(stream_id, ())
 
 
 def _version(major: int, minor: int, patch: int) -> int:

@@ -194,6 +194,8 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             self.emulation = Emulation(self, emulate)
             self._handlers[M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET] = self._on_attitude_target
             self._handlers[M.MAVLINK_MSG_ID_SET_MODE] = self._on_set_mode
+            if emulate == "ardupilot":
+                self._handlers[M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM] = self._on_data_stream
         self.param_table = self._make_param_table()
         self.dispatcher = self._make_dispatcher()
         # recording

@@ -243,6 +243,15 @@ def test_ardupilot_identity_guided_thrust_and_timeout(tmp_path):
         assert pilot.param("GUID_TIMEOUT") == 3.0
         assert pilot.param("SIM_EMULATE") == 2.0
 
+        # REQUEST_DATA_STREAM, as older ArduPilot takes it: EXTRA1 (ATTITUDE) at 10 Hz, then off.
+        pilot.send(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_EXTRA1, 10, 1))
+        pilot.fly_for(0.1)
+        got = [m for m in pilot.fly_for(2.0) if m.get_type() == "ATTITUDE"]
+        assert 19 <= len(got) <= 21
+        pilot.send(M.MAVLink_request_data_stream_message(1, 1, M.MAV_DATA_STREAM_EXTRA1, 10, 0))
+        pilot.fly_for(0.1)
+        assert not [m for m in pilot.fly_for(1.0) if m.get_type() == "ATTITUDE"]
+
         custom = float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
         assert pilot.set_mode(custom, 99) == M.MAV_RESULT_FAILED  # no such mode
         assert any(map(statustext("No such mode 99"), pilot.log))
