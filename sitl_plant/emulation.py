@@ -92,8 +92,8 @@ Failsafes (sim time; each announced in a STATUSTEXT, CRITICAL)
 * PX4: in OFFBOARD, no set-point for COM_OF_LOSS_T (1 s): the mode COM_OBL_RC_ACT names
   (default 0, Position: POSCTL holding where it is), text "Failsafe: offboard lost, Position mode".
   The vehicle stays in that mode when set-points come back: the companion must ask for OFFBOARD
-  again (what PX4 1.14's failsafe state machine does with a user take-over; the emulation never
-  hands control back on its own).
+  again (a choice: the emulation never hands control back on its own, whatever a PX4 version's
+  failsafe state machine might do when the signal returns).
 * ArduPilot: in GUIDED flying set-points, none for GUID_TIMEOUT (3 s): level attitude at the
   present heading and climb rate 0, still GUIDED (mode_guided's angle-control timeout; emulated
   as holding the height where the timeout hit), text
@@ -106,7 +106,8 @@ AUTO, and GUIDED before its first set-point hold the position and heading where 
 MANUAL, STABILIZED, ACRO, ALTCTL, STABILIZE and ALT_HOLD hold the height level (the horizontal
 velocity is not held); LAND and RTL (no return flight is emulated) descend where they are at 0.7
 m/s (PX4 MPC_LAND_SPEED) / 0.5 m/s (ArduPilot LAND_SPEED) and disarm on touch-down.  On the
-ground, armed in a hold mode, the motors idle at zero.  The loops are those of
+ground, armed in a hold mode, the motors idle at zero.  The loops run at 250 Hz (PX4 SITL's gyro
+rate; the motor commands hold between), the failsafe checks at every physics step; they are those of
 :mod:`sitl_plant.hold` and :mod:`sitl_plant.rate_loop`; the estimate is the true state.
 """
 
@@ -138,6 +139,7 @@ POSITION = "position"  # hold position and heading
 ALTITUDE = "altitude"  # hold height, level
 LAND = "land"  # descend where it is, disarm on touch-down
 
+LOOP_RATE = 250.0  # Hz, the emulated rate, attitude and hold loops (PX4 SITL's gyro rate)
 STREAM_GAP = 0.5  # s: set-points further apart than this are not a > 2 Hz stream
 OFFBOARD = (6, 0)  # PX4 (main, sub)
 PX4_LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED default
@@ -264,7 +266,9 @@ class Emulation:
         self.mixer = Mixer(airframe)
         self.rates = RateLoop(airframe.inertia)
         self.hold_gains = hold.HoldGains()
-        self.dt = server.plant.dt
+        # The loops run at LOOP_RATE (every `every` physics steps; the motors hold between).
+        self.every = max(1, round(server.plant.rate / LOOP_RATE))
+        self.dt = self.every * server.plant.dt
         self.commands = [0.0] * server.n
         # parameters
         self.loss_timeout = 1.0  # s, COM_OF_LOSS_T
@@ -522,6 +526,8 @@ class Emulation:
         if not s.armed:
             self.rates.reset()
             return
+        if p.steps % self.every:
+            return  # the loops run at LOOP_RATE; the motors hold their commands in between
         if p.on_ground and (flies == LAND or (flies in (POSITION, ALTITUDE) or
                                               (flies == GUIDED and not self.guided_flying))):
             self.rates.reset()

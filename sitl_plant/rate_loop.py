@@ -2,7 +2,7 @@
 multicopter rate and attitude controllers (mc_rate_control, mc_att_control) and ArduPilot's
 AC_AttitudeControl do, in SI units, and the mapping of PX4's normalized actuator controls.
 
-Rate loop (:class:`RateLoop`, every physics step): a PI on the body-rate error with the rigid
+Rate loop (:class:`RateLoop`, at the emulation's 250 Hz): a PI on the body-rate error with the rigid
 body's gyroscopic term fed forward, giving the body moment in N m that the airframe's mixer
 (:class:`mixer.allocation.Mixer`) turns into motor commands::
 
