@@ -378,3 +378,49 @@ def test_emulate_needs_the_mavlink_protocol(tmp_path):
                        cwd=ROOT, timeout=60)
     assert r.returncode == 2
     assert r.stderr.strip().count("\n") == 0 and "--emulate" in r.stderr
+
+
+def fly_attitude(tmp_path, name: str):
+    """A PX4 OFFBOARD flight on attitude set-points (type_mask keeps the quaternion): level,
+    then 10 deg of roll; the plant's true state at exit."""
+    result = tmp_path / f"{name}.npz"
+    plant = PlantProcess(tmp_path, "--emulate", "px4", "--scenario", "hover", "--seed", "3",
+                         "--actuator-timeout", "20", "--duration", "3", "--result", str(result))
+    plant.wait_ready()
+    pilot = Pilot(plant.port, hover_thrust())
+    target = [quat.IDENTITY]
+
+    def send(t_us):
+        pilot.send(M.MAVLink_set_attitude_target_message(
+            t_us // 1000, 1, 1, 0, list(target[0]), 0.0, 0.0, 0.0, Pilot.law(pilot)[1]))
+
+    def sensor(t_us):
+        pilot.sensor_times.append(t_us)
+        if t_us % TICK_US == 0:
+            send(t_us)
+
+    pilot._sensor = sensor
+    try:
+        pilot.start()
+        pilot.fly_for(0.1)
+        assert pilot.set_mode(float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), 6, 0) == \
+            M.MAV_RESULT_ACCEPTED
+        pilot.fly_for(0.9)
+        target[0] = quat.from_euler(math.radians(10.0), 0.0, 0.0)
+        pilot.fly_for(1.5)
+        roll = quat.as_euler(tuple(pilot.state.attitude_quaternion))[0]
+        pilot.fly_for(0.3)
+    finally:
+        assert plant.stop(timeout=60) == 0
+    import numpy as np
+
+    return roll, np.load(result)
+
+
+def test_px4_attitude_setpoints_and_one_seed_one_flight(tmp_path):
+    roll, first = fly_attitude(tmp_path, "first")
+    assert abs(math.degrees(roll) - 10.0) < 0.5
+    _, second = fly_attitude(tmp_path, "second")
+    assert len(first["time"]) > 250
+    for key in ("position", "attitude", "commands"):
+        assert (first[key] == second[key]).all(), key
