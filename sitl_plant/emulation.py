@@ -17,7 +17,8 @@ Identity
   - ArduPilot Copter: the mode number: STABILIZE 0, ACRO 1, ALT_HOLD 2, AUTO 3, GUIDED 4,
     LOITER 5, RTL 6, LAND 9, POSHOLD 16, BRAKE 17, GUIDED_NOGPS 20.  Boots in STABILIZE.
 
-* AUTOPILOT_VERSION (on MAV_CMD_REQUEST_MESSAGE 148 or MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+* AUTOPILOT_VERSION (on MAV_CMD_REQUEST_MESSAGE with param1 148, or on
+  MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES with param1 1; the generic plant answers both too):
   flight_sw_version PX4 v1.13.3 (the last PX4 that takes SET_ACTUATOR_CONTROL_TARGET) or
   ArduCopter 4.5.7, encoded ``major << 24 | minor << 16 | patch << 8 | 255`` (official release);
   capabilities MAVLINK2, PARAM_FLOAT, COMMAND_INT, SET_ATTITUDE_TARGET (and, PX4,
@@ -26,7 +27,9 @@ Identity
   ``vendor_id`` 0x4551 ("EQ"), ``product_id`` 0x5349 ("SI") and ``os_custom_version`` the
   ASCII bytes ``eqsim`` padded with zeros (:data:`SIM_VENDOR_ID`, :data:`SIM_PRODUCT_ID`,
   :data:`SIM_MARK`); and the parameter ``SIM_EMULATE`` (0 none, 1 px4, 2 ardupilot) is always in
-  its parameter list, beside the other ``SIM_*``.  A real PX4 or ArduPilot has neither.
+  its parameter list, beside the other ``SIM_*``.  A PX4 or ArduPilot on a vehicle has neither
+  (their own SITL builds have SIM_* parameters too, and are simulators as well); SIM_EMULATE and
+  the vendor/product ids name this plant.
 
 Parameters (besides the SIM_* ones)
 -----------------------------------
