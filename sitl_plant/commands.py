@@ -66,13 +66,13 @@ class CommandsMixin:
         return commands.ACCEPTED, lambda: self._reply(self._encoders[mid](self._usec()), addr)
 
     def _on_capabilities(self, m, addr):
-        if not self._finite(m) or m.param1 != 1.0:
+        if m.param1 != 1.0:
             return commands.DENIED, None
         return commands.ACCEPTED, lambda: self._reply(self._autopilot_version(self._usec()), addr)
 
     def _on_do_set_mode(self, m, addr):
-        if not self._finite(m):
-            return commands.DENIED, None
+        # param1 base mode, param2 custom (main) mode, param3 PX4's sub mode; NaN in param1 or
+        # param2: DENIED by set_mode
         return self.emulation.set_mode(m.param1, m.param2, m.param3), None
 
     def _on_set_mode(self, m, addr) -> None:
