@@ -360,7 +360,8 @@ class Emulation:
         custom : float
             param2: PX4 main mode, ArduPilot mode number.
         sub : float
-            param3: PX4 sub mode (ArduPilot ignores it); a non-finite value counts as 0.
+            param3: PX4 sub mode, used with AUTO only (NaN there: DENIED; elsewhere ignored, NaN
+            allowed); ArduPilot ignores it.
 
         Returns
         -------
@@ -374,7 +375,9 @@ class Emulation:
             if not custom_enabled:
                 return commands.DENIED
             main = int(custom)
-            sub = int(sub) if math.isfinite(sub) and main == 4 else 0
+            if main == 4 and not math.isfinite(sub):
+                return commands.DENIED  # AUTO uses the sub mode: NaN there is refused
+            sub = int(sub) if main == 4 else 0  # the others do not use param3 (NaN allowed)
             if main == 4 and sub == 0:
                 sub = 4  # AUTO without a sub mode: MISSION
             mode = self.modes.get((main, sub))

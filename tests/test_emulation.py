@@ -170,6 +170,11 @@ def test_px4_identity_offboard_rules_hover_takeover_and_loss(tmp_path):
         assert any(map(statustext("Offboard is currently not possible"), pilot.log))
         assert pilot.set_mode(custom, 9, 0) == M.MAV_RESULT_DENIED
         assert pilot.set_mode(custom, 4, 9) == M.MAV_RESULT_DENIED
+        # NaN where DO_SET_MODE uses the value is refused, in the reserved parameters it is not.
+        nan = math.nan
+        assert pilot.set_mode(custom, nan) == M.MAV_RESULT_DENIED
+        assert pilot.set_mode(custom, 4, nan) == M.MAV_RESULT_DENIED  # AUTO uses the sub mode
+        assert pilot.set_mode(custom, 3, nan, nan, nan, nan, nan) == M.MAV_RESULT_ACCEPTED
 
         # A 1 Hz trickle of set-points is no stream either.
         pilot.flying = True
