@@ -13,8 +13,9 @@ with ``∫e`` clamped to ±``integral_limit`` (rad) against wind-up, and reset w
 rests on the ground.  PX4 writes the same law in normalized torque units
 (MC_ROLLRATE_P/I/D with MC_ROLLRATE_K); here the gains are the closed loop's own (1/s, 1/s²),
 independent of the airframe: ``Kp`` 20 / 20 / 10 1/s (roll, pitch, yaw; the rate loop's
-bandwidth, well inside the motors' 12-25 ms lag), ``Ki`` 40 / 40 / 20 1/s².  No D term: the
-motor lag is the only fast pole.
+bandwidth, well inside the motors' 12-25 ms lag), ``Ki`` 20 / 20 / 10 1/s² (a 1 rad/s step:
+90 % in 0.084 s, 7 % overshoot on the default airframe, 14 % on heavy-x whose motors are slower;
+``eigenquad bench emulation``).  No D term: the motor lag is the only fast pole.
 
 Attitude loop (:func:`attitude_rates`): the rate set-point along the body-frame error
 quaternion ``q_e = q⁻¹ ⊗ q_sp`` (shortest of ±q_e), ``ω_sp = K ⊙ 2 sgn(w_e) v_e``, with PX4's
@@ -44,7 +45,7 @@ class RateGains:
     """Body-rate PI gains (roll, pitch, yaw about body x, y, z)."""
 
     kp: tuple[float, float, float] = (20.0, 20.0, 10.0)  # 1/s, rate error to angular acceleration
-    ki: tuple[float, float, float] = (40.0, 40.0, 20.0)  # 1/s², integral of the error
+    ki: tuple[float, float, float] = (20.0, 20.0, 10.0)  # 1/s², integral of the error
     integral_limit: float = 0.3  # rad, |∫e dt| per axis
 
 
