@@ -104,7 +104,9 @@ def _run_replay(args) -> int:
     return run(args)
 
 
-BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay", "events")  # bench_<name>
+# eigenquad.bench_<name>
+BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay", "events",
+           "emulation")
 
 
 def _bench_parser(sub) -> None:

@@ -81,6 +81,7 @@ class ClockMixin:
         dt = p.dt
         control_every, record_every = self.control_every, self.record_every
         lockstep = self.lockstep
+        emulation = self.emulation
         anchor_wall, anchor_step = self.wall_start, 0
         paced = not lockstep
         self._queue = [] if lockstep else None
@@ -126,11 +127,13 @@ class ClockMixin:
                         self._receive()
                         break
                     self._wait_io(remaining)
-                if (not lockstep and self.armed and not self.fs_active
+                if (not lockstep and self.armed and not self.fs_active and emulation is None
                         and p.time - self.last_cmd_time > self.actuator_timeout):
                     self._failsafe(f"no motor command for {self.actuator_timeout:g} s")
             if self.stop:
                 break
+            if emulation is not None:  # the emulated autopilot flies this step
+                emulation.step()
             p.step()
             if p.events is not None and p.events.said:  # a scenario event: said at its time
                 for text in p.take_event_messages():

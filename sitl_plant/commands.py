@@ -13,6 +13,9 @@ are reserved and may be NaN (as MAVSDK sends them):
 * MAV_CMD_REQUEST_MESSAGE (512): param1 message id (one the plant can encode).
 * MAV_CMD_GET_HOME_POSITION (410, deprecated, all reserved): HOME_POSITION after the ACK.
 * MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES (520): param1 1: AUTOPILOT_VERSION after the ACK.
+* MAV_CMD_DO_SET_MODE (176), with ``--emulate`` only: param1 base mode, param2 the emulated
+  autopilot's mode number (PX4 main mode), param3 PX4's sub mode, used with AUTO only
+  (:mod:`sitl_plant.emulation`).  Without ``--emulate``: UNSUPPORTED.
 
 Every command addressed to the plant gets one COMMAND_ACK, UNSUPPORTED for the others.  A
 non-finite value in a used parameter is DENIED, counted as a bad value, and said (stderr and a
@@ -24,6 +27,7 @@ from __future__ import annotations
 import math
 
 from eigenquad_core import commands, link
+from sitl_plant.emulation import data_stream_messages
 
 M = link.mavlink
 
@@ -45,6 +49,8 @@ class CommandsMixin:
         dispatcher.on(M.MAV_CMD_GET_HOME_POSITION, self._on_get_home)
         dispatcher.on(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, self._on_capabilities,
                       uses=("param1",))
+        if self.emulation is not None:  # the emulated autopilot's modes (sitl_plant.emulation)
+            dispatcher.on(M.MAV_CMD_DO_SET_MODE, self._on_do_set_mode, uses=("param1", "param2"))
         return dispatcher
 
     def _on_command(self, m, addr) -> None:
@@ -95,3 +101,31 @@ class CommandsMixin:
         if m.param1 != 1.0:
             return commands.DENIED, None
         return commands.ACCEPTED, lambda: self._reply(self._autopilot_version(self._usec()), addr)
+
+    def _on_do_set_mode(self, m, addr):
+        # param1 base mode, param2 custom (main) mode, param3 PX4's sub mode (NaN refused by
+        # set_mode where AUTO uses it)
+        return self.emulation.set_mode(m.param1, m.param2, m.param3), None
+
+    def _on_set_mode(self, m, addr) -> None:
+        """SET_MODE (11), answered with a COMMAND_ACK as the emulated autopilot answers it (PX4:
+        command 176, ArduPilot: command 11)."""
+        if m.target_system not in (0, self.sysid):
+            self.other_targets += 1
+            return
+        px4 = self.emulation.px4
+        result = self.emulation.set_mode(m.base_mode, m.custom_mode >> 16 & 0xFF if px4
+                                         else m.custom_mode, m.custom_mode >> 24 if px4 else 0)
+        command = M.MAV_CMD_DO_SET_MODE if px4 else M.MAVLINK_MSG_ID_SET_MODE
+        self._reply(M.MAVLink_command_ack_message(command, result, 0, 0, m.get_srcSystem(),
+                                                  m.get_srcComponent()), addr)
+
+    def _on_data_stream(self, m, addr) -> None:
+        """REQUEST_DATA_STREAM (66, ArduPilot emulation): a group of streams at a rate, or off."""
+        if not self._for_us(m):
+            return
+        on = m.start_stop and m.req_message_rate > 0
+        interval = 1e6 / m.req_message_rate if on else -1
+        for mid in data_stream_messages(m.req_stream_id):
+            self.streams.set_interval(mid, interval, self._usec())
+        self._next_any = 0
