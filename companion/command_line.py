@@ -25,15 +25,22 @@ def add_parser(subparsers) -> None:
     p.add_argument("--protocol", choices=("mavlink", "px4-sim"), default="mavlink",
                    help="mavlink (companion of the eigenquad plant) or px4-sim (flight-stack "
                         "side of PX4's simulator protocol)")
-    p.add_argument("--estimator", choices=("onboard", "truth"), default="onboard",
-                   help="onboard (HIL_SENSOR + HIL_GPS) or truth (HIL_STATE_QUATERNION's attitude, "
-                        "position, velocity; the HIL_SENSOR gyro's rates)")
+    p.add_argument("--estimator", choices=("onboard", "truth", "autopilot"), default=None,
+                   help="onboard (HIL_SENSOR + HIL_GPS), truth (HIL_STATE_QUATERNION's attitude, "
+                        "position, velocity; the HIL_SENSOR gyro's rates) or autopilot (its "
+                        "ATTITUDE_QUATERNION, LOCAL_POSITION_NED or ODOMETRY, HIGHRES_IMU); "
+                        "default autopilot on PX4 and ArduPilot, onboard on a generic vehicle")
     add_flight_options(p, scenario_default="mission")
     p.add_argument("--control-rate", type=float, default=250.0, metavar="HZ",
                    help="control ticks per second (default 250, up to the IMU rate)")
-    p.add_argument("--actuator-message", default="hil_actuator_controls",
-                   choices=("hil_actuator_controls", "set_actuator_control_target"),
-                   help="motor command message (default hil_actuator_controls)")
+    p.add_argument("--output", choices=("motors", "rates"), default=None,
+                   help="motors (HIL_ACTUATOR_CONTROLS; on PX4 <= 1.13 SET_ACTUATOR_CONTROL_TARGET "
+                        "group 0, normalized moments and thrust) or rates (SET_ATTITUDE_TARGET "
+                        "body rates and thrust in PX4 OFFBOARD / ArduPilot GUIDED); default "
+                        "rates on PX4 and ArduPilot, motors on a generic vehicle")
+    p.add_argument("--arm", action="store_true",
+                   help="allow the companion to arm a vehicle that is not a SITL plant (without "
+                        "it, a real vehicle must be armed by its pilot)")
     p.add_argument("--log", metavar="FILE.tlog",
                    help="write every message received and sent, the vehicle's true state "
                         "(asked for at 50 Hz) and the companion's estimate and set-points")
@@ -62,9 +69,11 @@ def run_companion(args) -> int:
     if abs(period_us - round(period_us)) > 1e-6 or round(period_us) % imu_us:
         raise UsageError(f"--control-rate {rate:g} Hz: the period must be a whole number of IMU "
                         f"periods ({imu_us} µs)")
-    if len(airframe.rotors) > (8 if args.actuator_message == "set_actuator_control_target"
-                               else 16):
-        raise UsageError(f"{args.actuator_message} cannot carry {len(airframe.rotors)} motors")
+    if len(airframe.rotors) > 16:
+        raise UsageError(f"HIL_ACTUATOR_CONTROLS cannot carry {len(airframe.rotors)} motors")
+    if args.protocol == "px4-sim" and (args.output == "rates" or args.estimator == "autopilot"):
+        raise UsageError("--protocol px4-sim: the companion is the flight stack there (motors, "
+                         "onboard or truth estimator)")
     try:
         node = Node(args, scenario, airframe, ControllerConfig(kind=args.controller))
     except (ValueError, OSError) as exc:

@@ -49,6 +49,7 @@ class CommandsMixin:
             after()
 
     def _command_ack(self, m) -> None:
+        self._mode_ack(m)
         c = self.command
         if c is None or m.command != c["command"]:
             return
@@ -59,6 +60,8 @@ class CommandsMixin:
         what = "arm" if c["p1"] else "disarm"
         if m.result != mavlink.MAV_RESULT_ACCEPTED:
             self.report(f"{what} refused by the vehicle (MAV_RESULT {m.result})")
+        elif c["command"] == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            self.vehicle_armed = bool(c["p1"])  # before its next heartbeat says so
         if not c["p1"] and self.flight.finished:
             self.exit_code = 0
 
@@ -79,6 +82,8 @@ class CommandsMixin:
             interval = {}  # a ground station may want the true state too
         if self.tlog is not None:
             interval[aq] = interval[lp] = LOG_STATE_US
+        if self.estimator_kind == "autopilot":  # the vehicle's estimate, at every tick
+            interval[aq] = interval[lp] = self.period_us
         for mid, us in interval.items():
             self._send(interval_request(VEHICLE_SYSTEM, VEHICLE_COMPONENT, mid, us))
 

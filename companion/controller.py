@@ -101,6 +101,7 @@ class FlightController:
         self.thrusts = list(self._hover_thrusts)
         self.collective = airframe.hover_thrust  # N, the last tick's collective thrust
         self.moment = (0.0, 0.0, 0.0)  # N m, the last tick's body moment
+        self.accel_command = (0.0, 0.0, 0.0)  # rad/s², the last tick's angular acceleration
         inv = self.mixer.allocation.inverse
         # Per rotor: thrust per unit moment about x, y, z, and the room above and below hover.
         self._authority_rows = tuple(
@@ -178,6 +179,7 @@ class FlightController:
         else:
             thrust = af.hover_thrust if target.thrust is None else target.thrust
             v = self.attitude.update(estimate.attitude, estimate.rates, target.attitude)
+        self.accel_command = v  # rad/s², body: what the rate form (companion.rate_output) reads
         moment = self._moment(v, estimate.rates)
         self.collective, self.moment = thrust, moment  # N and N m: what this tick asked for
         self.thrusts = self.mixer.allocation.thrusts(thrust, *moment)

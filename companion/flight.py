@@ -74,6 +74,11 @@ class Flight:
         self.est = None  # the estimate and target of the last tick (for the log)
         self.target = None
         self.next_log_us = 0  # µs: the next estimate and set-point record
+        # Through an autopilot (companion.autopilot_flight):
+        self.arm_asked = False
+        self.armed_seen = False  # the vehicle's heartbeat showed it armed in this flight
+        self.fly_t0: float | None = None  # s of flight time when flying began (armed, in mode)
+        self.last_learn: float | None = None
 
 
 class FlightMixin:
@@ -93,6 +98,12 @@ class FlightMixin:
         t_us = m.time_usec
         px4 = self.px4
         tick = px4 or t_us % self.period_us == 0
+        if self.handshake is not None and not self.handshake.done:
+            self.held_sensor = m  # answered when the vehicle is known (lockstep waits for it)
+            return
+        if self.offboard is not None:
+            self.ignored += 1  # an autopilot flight ticks on the autopilot's attitude
+            return
         last = self.last_sensor_us
         if last is not None and t_us <= last:
             if not self._backwards(t_us, last):
@@ -195,7 +206,7 @@ class FlightMixin:
     def _waiting_for_fix(self, t_us: int) -> bool:
         """A ground start without a 3D fix yet: say so once, and do not arm (heartbeats go on at
         1 Hz of simulated time).  The flight, and the scenario's time, start with the fix."""
-        if self.truth_mode or self.scenario.initial.motors != "stopped":
+        if self.estimator_kind != "onboard" or self.scenario.initial.motors != "stopped":
             return False
         if self.first_sensor_us is None or t_us < self.first_sensor_us:
             self.first_sensor_us = self.wait_hb_us = t_us
@@ -216,13 +227,17 @@ class FlightMixin:
         f = self.flight
         f.t0_us = t_us
         f.wall_start = self.now
-        f.armed = True
         if self.px4:
+            f.armed = True
             self._request_truth()
             self._heartbeat()  # PX4 arms by its heartbeat
             return
         self._request_streams()
-        self._command_long(_ARM, 1.0)
+        if self._may_arm():
+            f.armed = True
+            self._command_long(_ARM, 1.0)
+        else:
+            self._no_arm_notice()  # motors only once the pilot has armed it
 
     def _start_estimator(self, imu, fix) -> None:
         f = self.flight
@@ -293,6 +308,8 @@ class FlightMixin:
 
     def _estimate(self):
         f = self.flight
+        if self.estimator_kind == "autopilot":
+            return self.ap_est.estimate((self.last_sensor_us - f.t0_us) * 1e-6)
         if self.truth_mode:
             if f.truth is None or f.gyro is None:
                 return None
@@ -313,6 +330,13 @@ class FlightMixin:
                         "HIL_SENSOR gyro (another body convention?): flying on the gyro's rates")
             self._statustext(mavlink.MAV_SEVERITY_WARNING, "state msg rates disagree with gyro")
 
+    def _armed_by_pilot(self) -> None:
+        """A vehicle the companion may not arm: fly once its heartbeat shows it armed."""
+        f = self.flight
+        if not f.armed and not f.finished and self.vehicle_armed and f.t0_us is not None:
+            f.armed = True
+            self.report("the vehicle was armed: flying")
+
     def _safe_commands(self):
         f = self.flight
         if f.armed and not f.finished:
@@ -331,6 +355,7 @@ class FlightMixin:
     def _tick(self, t_us: int, t: float) -> None:
         self.ticks += 1
         f = self.flight
+        self._armed_by_pilot()
         try:
             commands = self._control(t_us, t)
             safe = False
@@ -380,6 +405,9 @@ class FlightMixin:
         if f.finished or not f.armed:
             return zeros
         est = self._estimate()
+        if self.estimator_kind == "autopilot" and est is not None and not f.started:
+            f.started = True
+            f.fc.reset(est)
         if self.truth_mode and est is not None and not f.started:
             f.started = True
             f.fc.reset(est)

@@ -78,6 +78,12 @@ Where each part lives (the :class:`Node` here holds the state and combines them)
   answered;
 * :mod:`companion.flight` -- one flight: sensors into the estimator, control ticks, the mission's
   end;
+* :mod:`companion.handshake`, :mod:`companion.autopilot` -- who the vehicle is (PX4, ArduPilot,
+  generic; SITL or real), its hover thrust;
+* :mod:`companion.autopilot_flight`, :mod:`companion.autopilot_estimate`,
+  :mod:`companion.offboard`, :mod:`companion.rate_output` -- flying through an autopilot (its
+  estimate, OFFBOARD / GUIDED, body rates and thrust or PX4's group 0 controls), arming rules;
+* :mod:`companion.link_quality` -- loss from sequence numbers, round trip from TIMESYNC;
 * :mod:`companion.command_line` -- ``eigenquad companion``'s options and start;
 * shared with the plant: :mod:`eigenquad.params`, :mod:`eigenquad.commands`,
   :mod:`eigenquad.streams` (the MAVLink parameter, command and stream-interval protocols).
@@ -90,9 +96,13 @@ import os
 import sys
 import time
 
+from companion.autopilot_estimate import AutopilotEstimate
+from companion.autopilot_flight import AutopilotMixin
 from companion.command_line import add_parser, run_companion  # noqa: F401 (the subcommand)
 from companion.commands import CommandsMixin
 from companion.flight import Flight, FlightMixin
+from companion.handshake import Handshake
+from companion.link_quality import LinkQuality
 from companion.settings import ParamsMixin
 from companion.truth import RateCheck
 from companion.vehicle_link import COMPANION_COMPONENT, COMPANION_SYSTEM, LinkMixin
@@ -102,7 +112,7 @@ from eigenquad.samples import PositionSample
 from eigenquad.transport import open_link
 
 
-class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
+class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
     """The companion: link, estimator, mission, controller, parameters."""
 
     def __init__(self, args, scenario, airframe, config, report=None):
@@ -115,7 +125,23 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
         self.protocol = args.protocol
         self.px4 = self.protocol == "px4-sim"
         self.truth_mode = args.estimator == "truth"
-        self.use_sact = args.actuator_message == "set_actuator_control_target"
+        self.estimator_kind = args.estimator or "onboard"  # settled by the handshake
+        self.use_sact = False
+        # The handshake (not in px4-sim, where we are the flight stack): who the vehicle is.
+        self.handshake = None if self.px4 else Handshake()
+        self.autopilot = None  # companion.autopilot.Autopilot, once identified
+        self.output = "motors" if self.px4 else None
+        self.message_kind = "hil"  # hil, sact (PX4 group 0) or rates (SET_ATTITUDE_TARGET)
+        self.offboard = None  # companion.offboard.OffboardMode on PX4 / ArduPilot
+        self.rate_out = None  # companion.rate_output.RateOutput for rates
+        self.ap_est = AutopilotEstimate(scenario.initial.position)
+        self.ap_attitude_seen = False
+        self.quality = LinkQuality()
+        self.last_timesync = -math.inf
+        self.held_sensor = None  # the first HIL_SENSOR, answered once the handshake is done
+        self.taken_over = False
+        self.mode_command_sent = False
+        self.setpoints = 0
         self.n = len(airframe.rotors)
         self.period_us = round(1e6 / args.control_rate)
         self.imu_period_us = round(1e6 / airframe.imu.rate)

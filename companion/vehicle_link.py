@@ -39,6 +39,12 @@ _ID_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
 _ID_PARAM_REQUEST_LIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
 _ID_PARAM_REQUEST_READ = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
 _ID_PARAM_SET = mavlink.MAVLINK_MSG_ID_PARAM_SET
+# What the autopilot side reads (companion.autopilot_flight): estimate, handshake, TIMESYNC.
+_AUTOPILOT_IDS = frozenset((
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_TIMESYNC,
+    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE))
 _BAD_IDS = (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN)
 _ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 _ARMED_BASE_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -84,7 +90,7 @@ class LinkMixin:
     def run(self) -> int:
         self.report(f"link {self.vehicle.url} (local {self.vehicle.local}), protocol "
                     f"{self.protocol}, control {self.args.control_rate:g} Hz, scenario "
-                    f"{self.scenario.name}, estimator {self.args.estimator}")
+                    f"{self.scenario.name}, estimator {self.args.estimator or 'by the vehicle'}")
         try:
             while self.exit_code is None and self.stop_signal is None:
                 self.now = time.monotonic()
@@ -134,6 +140,9 @@ class LinkMixin:
                     f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
                     f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
                     f"({rtf} real time)")
+        if not self.px4:
+            self.report(self.quality.summary())
+            self.report(self.vehicle_state())
         if self.tlog is not None:
             try:
                 self.tlog.close()
@@ -167,6 +176,17 @@ class LinkMixin:
             if now - self.last_hb_sent >= interval:
                 self._heartbeat()
         self._retry_command(now)
+        hs = self.handshake
+        if hs is not None and not hs.done:
+            self._handshake_send(hs.poll(now))
+            if hs.done:
+                self._handshake_finished()
+        if hs is not None and hs.started is not None and now - self.last_timesync >= 1.0:
+            self.last_timesync = now
+            self._send(self.quality.request())
+        o = self.offboard
+        if o is not None and o.state == "asking" and o.should_ask(0.0, now):
+            self._ask_mode()
         f = self.flight
         if (self.px4 and f.finished and f.finish_wall is not None
                 and now - f.finish_wall > PX4_END_WALL):
@@ -263,6 +283,11 @@ class LinkMixin:
                 from_vehicle = False
         if self.gcs is not None and from_vehicle:
             self.gcs.send(m.get_msgbuf())
+        if from_vehicle:
+            self.quality.packet(m, self.now)
+            if mid in _AUTOPILOT_IDS:
+                self._ap_message(m)
+                return
         if mid == _ID_HIL_SENSOR:
             if from_vehicle and m.id == 0:  # the primary IMU (PX4 keys lockstep on it too)
                 self._sensor(m)
@@ -282,6 +307,8 @@ class LinkMixin:
             if from_vehicle:
                 self._vehicle_heartbeat(m)
         elif mid == _ID_COMMAND_ACK:
+            if from_vehicle and self.handshake is not None and not self.handshake.done:
+                self._ap_message(m)
             self._command_ack(m)
         else:
             self._addressed(m, self.vehicle)
@@ -321,6 +348,8 @@ class LinkMixin:
     def _vehicle_heartbeat(self, m) -> None:
         self.vehicle_hb_wall = self.now
         self.vehicle_armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if not self.px4:
+            self._ap_heartbeat(m)
         if self.hb_lost:
             self.hb_lost = False
             self.report("link restored: vehicle heartbeat")

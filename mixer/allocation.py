@@ -95,6 +95,16 @@ class Allocation:
             out.append(total)
         return tuple(out)
 
+    def max_moments(self) -> tuple[float, float, float]:
+        """The largest moment about body x, y, z (N m): every rotor that adds to it at full
+        thrust, the others at zero (``Σ_i max(0, B_ki) T_max,i``, B the rows of (16)).
+
+        This is what PX4's group 0 control 1.0 means (full differential on the rotors of that
+        axis): :func:`normalized_wrench` and :func:`wrench_from_normalized` scale by it.
+        """
+        return tuple(sum(max(a, 0.0) * t for a, t in zip(self._rows[k], self.max_thrust))
+                     for k in (1, 2, 3))
+
     def thrusts(self, thrust: float, mx: float, my: float, mz: float) -> list[float]:
         """Rotor thrusts (N) for a wrench request, with saturation (see module docstring).
 
@@ -172,3 +182,43 @@ class Mixer:
     def commands_for(self, thrusts) -> list[float]:
         """Motor commands in 0..1 that hold the given rotor thrusts (N) at steady state."""
         return [min(max(m.command_for_thrust(t), 0.0), 1.0) for m, t in zip(self.motors, thrusts)]
+
+
+def normalized_wrench(allocation: Allocation, thrust: float, moment) -> tuple[float, ...]:
+    """PX4's actuator control group 0 (roll, pitch, yaw −1..1, thrust 0..1) of a wrench.
+
+    Parameters
+    ----------
+    allocation : Allocation
+    thrust : float
+        Collective thrust, N; divided by the sum of the rotors' maximal thrusts.
+    moment : sequence of 3 float
+        Body moment (N m, FRD); each divided by :meth:`Allocation.max_moments`.
+
+    Returns
+    -------
+    tuple of 4 float
+        ``(roll, pitch, yaw, thrust)``, clipped to −1..1 and 0..1 (NaN becomes 0).
+    """
+    mmax = allocation.max_moments()
+    out = [_clip(_sane(moment[k]) / mmax[k], -1.0, 1.0) for k in range(3)]
+    out.append(_clip(_sane(thrust) / sum(allocation.max_thrust), 0.0, 1.0))
+    return tuple(out)
+
+
+def wrench_from_normalized(allocation: Allocation, controls) -> tuple[float, float, float, float]:
+    """The inverse of :func:`normalized_wrench`: ``(T N, Mx, My, Mz N m)`` of group 0 controls.
+
+    Parameters
+    ----------
+    allocation : Allocation
+    controls : sequence of at least 4 float
+        Roll, pitch, yaw (−1..1) and thrust (0..1), PX4's group 0 order.
+    """
+    mmax = allocation.max_moments()
+    return (controls[3] * sum(allocation.max_thrust), controls[0] * mmax[0],
+            controls[1] * mmax[1], controls[2] * mmax[2])
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    return lo if v < lo else hi if v > hi else v

@@ -183,7 +183,7 @@ def test_truth_estimator_and_set_actuator_control_target_fly_hover(tmp_path, pro
     """--estimator truth (HIL_STATE_QUATERNION) and SET_ACTUATOR_CONTROL_TARGET, lockstep."""
     sc = scenario_file(tmp_path, "hover", 3.0)
     for extra in (("--estimator", "truth"),
-                  ("--actuator-message", "set_actuator_control_target")):
+                  ("--estimator", "autopilot")):
         port = free_port()
         result = tmp_path / f"r{port}.npz"
         plant = procs(*plant_args(port, sc, result))

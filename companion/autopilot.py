@@ -1,0 +1,185 @@
+"""Who is on the other end of the vehicle link: PX4, ArduPilot, or a generic vehicle (our plant),
+a simulator or a real vehicle, and each autopilot's own flight-mode numbers.
+
+Identity comes from HEARTBEAT.autopilot (MAV_AUTOPILOT_PX4 12, MAV_AUTOPILOT_ARDUPILOTMEGA 3,
+anything else generic) and AUTOPILOT_VERSION.  A simulator says so: its AUTOPILOT_VERSION's
+custom version strings (flight, middleware or OS, 8 bytes each) contain "sim" or "sitl", or it
+answers a ``SIM_*`` parameter (``eigenquad plant`` has ``SIM_ACT_TIMEOUT``; ArduPilot SITL has
+``SIM_SPEEDUP``).  A vehicle that says neither is real: the companion then never arms it unless
+``--arm`` is given.
+
+Modes.  PX4's custom_mode is ``main << 16 | sub << 24`` (px4_custom_mode.h: MANUAL 1, ALTCTL 2,
+POSCTL 3, AUTO 4, ACRO 5, OFFBOARD 6, STABILIZED 7); MAV_CMD_DO_SET_MODE takes param1 =
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, param2 = main mode, param3 = sub mode.  ArduCopter's
+custom_mode is the mode number (STABILIZE 0, ALT_HOLD 2, AUTO 3, GUIDED 4, LOITER 5, RTL 6, LAND
+9, POSHOLD 16), and DO_SET_MODE takes it as param2.  The companion commands only in the mode it
+asked for (PX4 OFFBOARD, ArduPilot GUIDED); a generic vehicle has no modes to ask for.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from eigenquad.link import mavlink
+
+PX4 = "px4"
+ARDUPILOT = "ardupilot"
+GENERIC = "generic"
+
+PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
+                  7: "STABILIZED", 8: "RATTITUDE"}
+PX4_OFFBOARD = 6
+COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
+                6: "RTL", 7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS"}
+COPTER_GUIDED = 4
+GUID_OPTIONS_THRUST = 8  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not climb
+
+HOVER_PARAM = {PX4: "MPC_THR_HOVER", ARDUPILOT: "MOT_THST_HOVER"}  # normalized 0..1
+SIM_PARAMS = ("SIM_ACT_TIMEOUT", "SIM_SPEEDUP")  # asked for at the handshake; any answer: SITL
+_SIM_WORDS = (b"sim", b"sitl")
+
+
+@dataclass(frozen=True)
+class Autopilot:
+    """The vehicle the companion talks to, as the handshake found it."""
+
+    kind: str  # PX4, ARDUPILOT or GENERIC
+    sitl: bool  # a simulator (it said so), not a real vehicle
+    why: str  # how the SITL question was decided, for the user
+    version: str = ""  # flight software version, "major.minor.patch", or "" unknown
+
+    @property
+    def has_modes(self) -> bool:
+        """PX4 and ArduPilot switch modes; a generic vehicle flies what it gets."""
+        return self.kind in (PX4, ARDUPILOT)
+
+    def describe(self) -> str:
+        """One line for the user: kind, version, simulator or real."""
+        v = f" {self.version}" if self.version else ""
+        return f"{self.kind}{v}, {'SITL' if self.sitl else 'real vehicle'} ({self.why})"
+
+
+def kind_of(heartbeat_autopilot: int) -> str:
+    """PX4, ARDUPILOT or GENERIC from HEARTBEAT.autopilot (MAV_AUTOPILOT).
+
+    Parameters
+    ----------
+    heartbeat_autopilot : int
+        MAV_AUTOPILOT of the vehicle's HEARTBEAT.
+    """
+    if heartbeat_autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return PX4
+    if heartbeat_autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ARDUPILOT
+    return GENERIC
+
+
+def says_simulator(version_msg) -> bool:
+    """True when an AUTOPILOT_VERSION's custom version strings contain "sim" or "sitl".
+
+    Parameters
+    ----------
+    version_msg : MAVLink_autopilot_version_message or None
+        The vehicle's AUTOPILOT_VERSION.
+    """
+    if version_msg is None:
+        return False
+    for field in ("flight_custom_version", "middleware_custom_version", "os_custom_version"):
+        raw = bytes(int(b) & 0xFF for b in getattr(version_msg, field, ()) or ())
+        if any(word in raw.lower() for word in _SIM_WORDS):
+            return True
+    return False
+
+
+def version_string(version_msg) -> str:
+    """``major.minor.patch`` of AUTOPILOT_VERSION.flight_sw_version ("" when absent or zero).
+
+    Parameters
+    ----------
+    version_msg : MAVLink_autopilot_version_message or None
+    """
+    if version_msg is None or not version_msg.flight_sw_version:
+        return ""
+    v = version_msg.flight_sw_version
+    return f"{v >> 24 & 0xFF}.{v >> 16 & 0xFF}.{v >> 8 & 0xFF}"
+
+
+def identify(heartbeat_autopilot: int, version_msg, sim_param: str | None) -> Autopilot:
+    """The autopilot from its HEARTBEAT, AUTOPILOT_VERSION and the SIM_* parameter probe.
+
+    Parameters
+    ----------
+    heartbeat_autopilot : int
+        MAV_AUTOPILOT of its HEARTBEAT.
+    version_msg : MAVLink_autopilot_version_message or None
+        Its AUTOPILOT_VERSION (None: it did not answer).
+    sim_param : str or None
+        The name of a ``SIM_*`` parameter it answered, or None.
+    """
+    reasons = []
+    if says_simulator(version_msg):
+        reasons.append("AUTOPILOT_VERSION says simulator")
+    if sim_param is not None:
+        reasons.append(f"it has {sim_param}")
+    why = " and ".join(reasons) if reasons else (
+        "no simulator in AUTOPILOT_VERSION, no SIM_* parameter" if version_msg is not None
+        else "no AUTOPILOT_VERSION, no SIM_* parameter")
+    return Autopilot(kind_of(heartbeat_autopilot), bool(reasons), why, version_string(version_msg))
+
+
+def offboard_custom_mode(kind: str) -> int:
+    """HEARTBEAT.custom_mode of the mode the companion flies in (PX4 OFFBOARD, ArduPilot GUIDED).
+
+    Parameters
+    ----------
+    kind : str
+        PX4 or ARDUPILOT.
+    """
+    return PX4_OFFBOARD << 16 if kind == PX4 else COPTER_GUIDED
+
+
+def mode_name(kind: str, custom_mode: int) -> str:
+    """A mode's name from HEARTBEAT.custom_mode ("MODE n" when not known).
+
+    Parameters
+    ----------
+    kind : str
+        PX4, ARDUPILOT or GENERIC.
+    custom_mode : int
+        HEARTBEAT.custom_mode.
+    """
+    if kind == PX4:
+        main = custom_mode >> 16 & 0xFF
+        return PX4_MAIN_MODES.get(main, f"MODE {main}")
+    if kind == ARDUPILOT:
+        return COPTER_MODES.get(custom_mode, f"MODE {custom_mode}")
+    return f"MODE {custom_mode}"
+
+
+def in_offboard(kind: str, custom_mode: int) -> bool:
+    """True when HEARTBEAT.custom_mode is the companion's mode (PX4: main mode OFFBOARD).
+
+    Parameters
+    ----------
+    kind : str
+        PX4 or ARDUPILOT.
+    custom_mode : int
+        HEARTBEAT.custom_mode.
+    """
+    if kind == PX4:
+        return custom_mode >> 16 & 0xFF == PX4_OFFBOARD
+    return custom_mode == COPTER_GUIDED
+
+
+def set_mode_params(kind: str) -> tuple[float, float, float]:
+    """MAV_CMD_DO_SET_MODE param1..3 asking for the companion's mode on this autopilot.
+
+    Parameters
+    ----------
+    kind : str
+        PX4 or ARDUPILOT.
+    """
+    base = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+    if kind == PX4:
+        return base, float(PX4_OFFBOARD), 0.0
+    return base, float(COPTER_GUIDED), 0.0

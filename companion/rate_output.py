@@ -1,0 +1,129 @@
+"""The eigenaxis law in rate form: body rates and normalized collective thrust for an autopilot's
+own rate loop (SET_ATTITUDE_TARGET in PX4 OFFBOARD or ArduPilot GUIDED).
+
+Rates.  The attitude controller's reference turns about the eigenaxis, ``ω_r = c(t) r̂`` (paper
+(30)-(32), :mod:`companion.attitude`); the vehicle is ``e = 2 ln(Q⁻¹ ⊗ Q_r)`` (body rotation
+vector, :func:`companion.eigenaxis.shortest_error`) away from it.  The commanded body rate is
+
+    ω_cmd = ω_r + τ α_r + k e
+
+the reference's rate, led by the autopilot's rate-loop lag τ times the reference's angular
+acceleration (so the rate loop is where the reference will be), plus the attitude error closed
+with gain k (1/s, PX4's MC_ROLL_P plays this part in its own attitude loop).  While the upset
+recovery law flies (:mod:`companion.recovery`, no eigenaxis reference), its angular acceleration
+``v`` becomes a rate through the same rate loop: ``ω_cmd = ω + τ v``.  Each component is clipped to
+``±max_rate``.
+
+Thrust.  SET_ATTITUDE_TARGET's thrust is 0..1 of the autopilot's throttle, which neither PX4
+(MPC_THR_HOVER) nor ArduPilot (MOT_THST_HOVER) relates to newtons but through hover: the companion
+sends ``u = h T / (m g)`` (T the collective the controller asks, N) with ``h`` the hover-thrust
+parameter read at the handshake (else the airframe's own hover share ``m g / Σ T_max``).  In flight
+``h`` is refined by a slow integrator on the vertical specific-force error: the accelerometer
+(HIGHRES_IMU, body z) measures ``f = −a_z`` = thrust / m; the expected ``T/m`` and the measured
+``f``, both low-passed over :attr:`RateLimits.filter_time` (the motors' lag), drive
+``ḣ = h (T/m − f) / (g τ_h)``, only while armed, airborne (T above half the weight), within 30°
+of level and not clipped.  ``h`` stays within 0.5x..2x of where it started and 0.05..0.95.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from companion.eigenaxis import shortest_error
+
+IGNORE_ATTITUDE = 128  # SET_ATTITUDE_TARGET type_mask: the attitude quaternion is not used
+TILT_COS = math.cos(math.radians(30.0))  # thrust learning only this close to level
+
+
+@dataclass(frozen=True)
+class RateLimits:
+    """The rate form's gains and bounds."""
+
+    attitude_gain: float = 6.0  # 1/s, k: attitude error to rate
+    rate_lag: float = 0.02  # s, τ: the autopilot's rate loop, roughly
+    max_rate: float = 12.0  # rad/s, per axis
+    hover_time: float = 3.0  # s, τ_h: the hover-thrust integrator
+    filter_time: float = 0.1  # s, low-pass of expected and measured specific force
+
+
+class RateOutput:
+    """Rates and thrust from the flight controller's tick (see the module docstring).
+
+    Parameters
+    ----------
+    mass : float
+        kg.
+    gravity : float
+        m/s².
+    hover : float
+        Normalized hover thrust h (0..1) to start from.
+    dt : float
+        Control period, s.
+    limits : RateLimits
+    """
+
+    def __init__(self, mass: float, gravity: float, hover: float, dt: float,
+                 limits: RateLimits = RateLimits()):
+        self.mass, self.gravity, self.dt, self.limits = mass, gravity, dt, limits
+        self.hover = self.hover0 = hover
+        self._expected = self._measured = None
+        self.rates = (0.0, 0.0, 0.0)
+        self.thrust = 0.0
+
+    def update(self, fc, estimate) -> tuple[tuple[float, float, float], float]:
+        """Body rates (rad/s, FRD) and thrust (0..1) for the tick the controller just ran.
+
+        Parameters
+        ----------
+        fc : companion.controller.FlightController
+            After its ``update`` of this tick.
+        estimate : companion.estimator.Estimate
+            The estimate that tick used.
+        """
+        lim = self.limits
+        att = fc.attitude
+        if fc.recovery.active or att.reference is None:
+            v, w = fc.accel_command, estimate.rates
+            raw = [w[k] + lim.rate_lag * v[k] for k in range(3)]
+        else:
+            # update() advanced the reference one tick: step back to now along its rate.
+            e = shortest_error(estimate.attitude, att.reference)
+            wr, ar = att.reference_rate, att.reference_accel
+            raw = [wr[k] - ar[k] * fc.dt + lim.rate_lag * ar[k] + lim.attitude_gain
+                   * (e[k] - wr[k] * fc.dt) for k in range(3)]
+        m = lim.max_rate
+        self.rates = tuple(min(max(r, -m), m) if math.isfinite(r) else 0.0 for r in raw)
+        u = self.hover * fc.collective / (self.mass * self.gravity)
+        self.thrust = min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0
+        return self.rates, self.thrust
+
+    def learn(self, collective: float, specific_force_z: float, attitude, dt: float) -> None:
+        """One step of the hover-thrust integrator (module docstring).
+
+        Parameters
+        ----------
+        collective : float
+            The thrust the controller asked for, N.
+        specific_force_z : float
+            Accelerometer z (body FRD, m/s²; −g level at rest).
+        attitude : tuple of 4 float
+            (w, x, y, z): only its tilt is used.
+        dt : float
+            s since the last call.
+        """
+        lim, g = self.limits, self.gravity
+        expected, measured = collective / self.mass, -specific_force_z
+        if not (math.isfinite(expected) and math.isfinite(measured)) or dt <= 0.0:
+            return
+        k = min(dt / lim.filter_time, 1.0)
+        if self._expected is None:
+            self._expected, self._measured = expected, measured
+        self._expected += (expected - self._expected) * k
+        self._measured += (measured - self._measured) * k
+        x, y = attitude[1], attitude[2]
+        cos_tilt = 1.0 - 2.0 * (x * x + y * y)
+        if expected < 0.5 * g or cos_tilt < TILT_COS or not 0.0 < self.thrust < 1.0:
+            return
+        h = self.hover * (1.0 + (self._expected - self._measured) / g * dt / lim.hover_time)
+        self.hover = min(max(h, 0.5 * self.hover0, 0.05), 2.0 * self.hover0, 0.95)
