@@ -4,9 +4,9 @@ a simulator or a real vehicle, and each autopilot's own flight-mode numbers.
 Identity comes from HEARTBEAT.autopilot (MAV_AUTOPILOT_PX4 12, MAV_AUTOPILOT_ARDUPILOTMEGA 3,
 anything else generic) and AUTOPILOT_VERSION.  A simulator says so: its AUTOPILOT_VERSION's
 custom version strings (flight, middleware or OS, 8 bytes each) contain "sim" or "sitl", or it
-answers a ``SIM_*`` parameter (``eigenquad plant`` has ``SIM_ACT_TIMEOUT``; ArduPilot SITL has
-``SIM_SPEEDUP``).  A vehicle that says neither is real: the companion then never arms it unless
-``--arm`` is given.
+answers a ``SIM_*`` parameter (``eigenquad plant`` has ``SIM_EMULATE`` and ``SIM_ACT_TIMEOUT``;
+ArduPilot SITL has ``SIM_SPEEDUP``).  A vehicle that says neither is real: the companion then
+never arms it unless ``--arm`` is given.
 
 Modes.  PX4's custom_mode is ``main << 16 | sub << 24`` (px4_custom_mode.h: MANUAL 1, ALTCTL 2,
 POSCTL 3, AUTO 4, ACRO 5, OFFBOARD 6, STABILIZED 7); MAV_CMD_DO_SET_MODE takes param1 =
@@ -35,7 +35,8 @@ COPTER_GUIDED = 4
 GUID_OPTIONS_THRUST = 8  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not climb
 
 HOVER_PARAM = {PX4: "MPC_THR_HOVER", ARDUPILOT: "MOT_THST_HOVER"}  # normalized 0..1
-SIM_PARAMS = ("SIM_ACT_TIMEOUT", "SIM_SPEEDUP")  # asked for at the handshake; any answer: SITL
+# Asked for at the handshake; any answer means SITL.
+SIM_PARAMS = ("SIM_EMULATE", "SIM_ACT_TIMEOUT", "SIM_SPEEDUP")
 _SIM_WORDS = (b"sim", b"sitl")
 
 

@@ -219,10 +219,13 @@ class AutopilotMixin:
     # --- ticks ----------------------------------------------------------------------------------
 
     def _ap_attitude(self, time_boot_ms: int) -> None:
-        """An attitude from the autopilot: a control tick when a period has passed."""
-        if self.offboard is None:  # a generic vehicle: the HIL_SENSOR path ticks
-            return
-        t_us = time_boot_ms * 1000
+        """An attitude from the autopilot: a control tick when a period has passed (unless
+        HIL_SENSOR ticks: a generic vehicle, or an autopilot SITL keying lockstep on it)."""
+        if self.offboard is not None and not self.hil_ticks:
+            self._ap_clock(time_boot_ms * 1000)
+
+    def _ap_clock(self, t_us: int) -> None:
+        """Vehicle time t_us (µs) from the autopilot: a control tick when a period has passed."""
         self.sensor_wall = self.now
         if self.wall_first is None:
             self.wall_first = self.now

@@ -102,7 +102,11 @@ class FlightMixin:
             self.held_sensor = m  # answered when the vehicle is known (lockstep waits for it)
             return
         if self.offboard is not None:
-            self.ignored += 1  # an autopilot flight ticks on the autopilot's attitude
+            # An autopilot SITL that also streams HIL_SENSOR keys its lockstep on it: tick there
+            # (on the autopilot's own estimate) rather than on its attitude messages.
+            self.hil_ticks = True
+            if tick:
+                self._ap_clock(t_us)
             return
         last = self.last_sensor_us
         if last is not None and t_us <= last:

@@ -41,7 +41,7 @@ class RateLimits:
     """The rate form's gains and bounds."""
 
     attitude_gain: float = 6.0  # 1/s, k: attitude error to rate
-    rate_lag: float = 0.02  # s, τ: the autopilot's rate loop, roughly
+    rate_lag: float = 0.05  # s, τ: the autopilot's rate loop (PX4-like P of 20 1/s)
     max_rate: float = 12.0  # rad/s, per axis
     hover_time: float = 3.0  # s, τ_h: the hover-thrust integrator
     filter_time: float = 0.1  # s, low-pass of expected and measured specific force
