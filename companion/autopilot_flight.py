@@ -306,7 +306,8 @@ class AutopilotMixin:
         o = self.offboard
         if o is None or m.command != _SET_MODE:
             return
-        o.ack(m.result)
+        if o.ack(m.result) == ACTIVE:
+            self.report(f"in {o.wanted} (COMMAND_ACK accepted)")
         if o.state == REFUSED:
             self.report(f"{o.wanted} refused by the autopilot (MAV_RESULT {m.result}): not "
                         "flying")
@@ -347,15 +348,19 @@ class AutopilotMixin:
         """One set-point: neutral (zero rates and thrust / zero controls) or this tick's."""
         fc = self.flight.fc
         if self.message_kind == "rates":
-            if neutral:
-                rates, thrust = (0.0, 0.0, 0.0), 0.0
+            if neutral:  # nothing to fly; hover thrust for a vehicle already armed (in the air)
+                rates = (0.0, 0.0, 0.0)
+                thrust = self.rate_out.hover if self.vehicle_armed and not self.flight.finished \
+                    else 0.0
             else:
                 rates, thrust = self.rate_out.update(fc, self.flight.est)
             msg = mavlink.MAVLink_set_attitude_target_message(
                 (t_us // 1000) & 0xFFFFFFFF, VEHICLE_SYSTEM, VEHICLE_COMPONENT, IGNORE_ATTITUDE,
                 [1.0, 0.0, 0.0, 0.0], rates[0], rates[1], rates[2], thrust)
         else:
-            controls = (0.0, 0.0, 0.0, 0.0) if neutral else normalized_wrench(
+            hover = self.airframe.hover_thrust / self.full_thrust
+            controls = (0.0, 0.0, 0.0, hover if self.vehicle_armed and not self.flight.finished
+                        else 0.0) if neutral else normalized_wrench(
                 fc.mixer.allocation, fc.collective, fc.mixer.allocation.forward(fc.thrusts)[1:])
             msg = link.set_actuator_control_target(t_us * 1e-6, list(controls), VEHICLE_SYSTEM,
                                                    VEHICLE_COMPONENT, group=0)

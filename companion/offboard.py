@@ -6,8 +6,11 @@ after COM_OF_LOSS_T without one), so the companion streams *neutral* set-points 
 and zero thrust, or zero actuator controls: nothing to fly) for :data:`PRESTREAM` s of vehicle time
 and at least :data:`PRESTREAM_COUNT` of them before it sends MAV_CMD_DO_SET_MODE, and keeps
 streaming them until it is in the mode and the vehicle is armed.  The mode counts as entered when
-the vehicle's HEARTBEAT shows it (the COMMAND_ACK says only that it was accepted); a DENIED or
-UNSUPPORTED answer, or no answer after :data:`ASK_TRIES` tries, is a refusal.
+its COMMAND_ACK says ACCEPTED (both autopilots switch before they answer) or the vehicle's
+HEARTBEAT shows it; any other answer but IN_PROGRESS, or no answer after :data:`ASK_TRIES` tries,
+is a refusal.  The neutral set-point is zero body rates with zero thrust while the vehicle is
+disarmed, and with the hover thrust while it is armed (a vehicle hovering in POSCTL that switches
+to OFFBOARD on it is held, not dropped, until the first real set-point a tick later).
 
 Once in the mode, the vehicle's HEARTBEAT showing another mode is a *take-over* (a pilot's switch,
 a ground station, a failsafe): the companion stops commanding at once, says so and never asks for
@@ -101,8 +104,10 @@ class OffboardMode:
         self.tries += 1
         return True
 
-    def ack(self, result: int) -> None:
-        """The COMMAND_ACK of DO_SET_MODE (MAV_RESULT).
+    def ack(self, result: int) -> str | None:
+        """The COMMAND_ACK of DO_SET_MODE (MAV_RESULT); returns ACTIVE when it accepted the
+        mode (PX4 and ArduPilot switch before they answer, and the HEARTBEAT sent before the
+        ACK arrives before it on an ordered link), REFUSED when it refused.
 
         Parameters
         ----------
@@ -111,9 +116,16 @@ class OffboardMode:
         """
         from eigenquad.link import mavlink
 
-        if self.state == ASKING and result not in (mavlink.MAV_RESULT_ACCEPTED,
-                                                   mavlink.MAV_RESULT_IN_PROGRESS):
+        if self.state != ASKING:
+            return None
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            self.state = ACTIVE
+            self.custom_mode = ap.offboard_custom_mode(self.kind)
+            return ACTIVE
+        if result != mavlink.MAV_RESULT_IN_PROGRESS:
             self.state = REFUSED
+            return REFUSED
+        return None
 
     def heartbeat(self, custom_mode: int) -> str | None:
         """The vehicle's HEARTBEAT.custom_mode; returns ACTIVE when the mode was just entered,
