@@ -44,6 +44,7 @@ mavlink = link.mavlink
 SLOW_STREAM_US = 20_000  # µs: LOCAL_POSITION_NED and HIGHRES_IMU at 50 Hz
 TICK_SLACK_US = 500  # µs: a tick comes at least a control period less this after the last
 _SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+_SET_MODE_MSG = mavlink.MAVLINK_MSG_ID_SET_MODE  # ArduPilot acknowledges SET_MODE with its id
 
 
 class AutopilotMixin:
@@ -63,6 +64,8 @@ class AutopilotMixin:
         args = self.args
         self.estimator_kind = args.estimator or ("autopilot" if a.has_modes else "onboard")
         self.truth_mode = self.estimator_kind == "truth"
+        if self.estimator_kind == "autopilot":
+            self.log_only = frozenset()  # its attitude and position are the estimate: decoded
         output = args.output or ("rates" if a.has_modes else "motors")
         if a.has_modes and self.estimator_kind != "autopilot":
             return self._refuse(f"--estimator {self.estimator_kind} needs HIL_SENSOR, which "
@@ -206,6 +209,24 @@ class AutopilotMixin:
         if self.vehicle_armed:
             self.flight.armed_seen = True
 
+    def _station_command(self, m) -> None:
+        """A ground station's message on its way to the vehicle: remember a mode change (DO_SET_MODE
+        or SET_MODE) so that its ACK tells a take-over at once."""
+        o = self.offboard
+        if o is None:
+            return
+        t = m.get_type()
+        if t in ("COMMAND_LONG", "COMMAND_INT") and m.command == _SET_MODE:
+            main, sub = m.param2, m.param3
+            if not (math.isfinite(main) and math.isfinite(sub)):
+                return
+            custom = (int(main) << 16 | int(sub) << 24) if o.kind == ap.PX4 else int(main)
+        elif t == "SET_MODE":
+            custom = m.custom_mode
+        else:
+            return
+        self.station_mode = ((m.get_srcSystem(), m.get_srcComponent()), custom)
+
     def _take_over(self, why: str) -> None:
         o = self.offboard
         if self.taken_over:
@@ -304,8 +325,22 @@ class AutopilotMixin:
 
     def _mode_ack(self, m) -> None:
         o = self.offboard
-        if o is None or m.command != _SET_MODE:
+        if o is None or m.command not in (_SET_MODE, _SET_MODE_MSG):
             return
+        station = self.station_mode
+        if station is not None and (m.target_system, m.target_component) == station[0]:
+            # A ground station's mode change, routed through us, accepted by the vehicle: a
+            # take-over as soon as it is known, not at the vehicle's next 1 Hz heartbeat.
+            self.station_mode = None
+            if m.result == mavlink.MAV_RESULT_ACCEPTED and not ap.in_offboard(o.kind, station[1]) \
+                    and o.state == ACTIVE:
+                o.custom_mode = station[1]
+                o.left_to = o.mode
+                self._take_over(f"mode changed to {o.left_to} (a ground station's command)")
+            return
+        if (m.target_system, m.target_component) not in ((0, 0), (self.mav.srcSystem,
+                                                                self.mav.srcComponent)):
+            return  # an answer to somebody else
         if o.ack(m.result) == ACTIVE:
             self.report(f"in {o.wanted} (COMMAND_ACK accepted)")
         if o.state == REFUSED:

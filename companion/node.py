@@ -140,6 +140,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.last_timesync = -math.inf
         self.held_sensor = None  # the first HIL_SENSOR, answered once the handshake is done
         self.taken_over = False
+        self.station_mode = None  # ((system, component), custom_mode): a station's mode change
         self.hil_ticks = False  # the vehicle streams HIL_SENSOR: ticks come from it
         self.mode_command_sent = False
         self.setpoints = 0

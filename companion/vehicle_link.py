@@ -322,6 +322,7 @@ class LinkMixin:
         mine = target == (COMPANION_SYSTEM, COMPANION_COMPONENT)
         if not mine:
             self.vehicle.send(m.get_msgbuf())  # for the vehicle (or everybody)
+            self._station_command(m)
         if target[0] in (0, COMPANION_SYSTEM) or mine:
             self._addressed(m, self.gcs)
 

@@ -32,11 +32,12 @@ from eigenquad.fly import free_udp_port
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIOS = ("hover", "hover-ground", "step")
 HOVER_FLOOR = 0.005  # m: a still hover's RMS below this is at the level of the IMU's bias
+_CRASH = re.compile(r"t=([0-9.]+) s: crash")
 _START = re.compile(r"flying the scenario at vehicle time ([0-9.]+) s")
 
 
 def fly_emulated(scenario: str, output: str, emulate: str = "px4", seed: int = 1,
-                 timeout: float = 600.0) -> dict:
+                 timeout: float = 600.0, log: str | None = None) -> dict:
     """One lockstep flight of the companion against ``eigenquad plant --emulate``; its metrics.
 
     Parameters
@@ -46,17 +47,20 @@ def fly_emulated(scenario: str, output: str, emulate: str = "px4", seed: int = 1
     output : str
         The companion's ``--output`` (motors or rates).
     emulate : str
-        px4 or ardupilot.
+        px4, ardupilot or none (the generic plant, whose scenario starts at vehicle time 0).
     seed : int
         Both processes' seed.
     timeout : float
         s the companion may take.
+    log : str or None
+        The companion's ``--log`` file, if one is wanted.
 
     Returns
     -------
     dict
-        :func:`eigenquad.metrics.evaluate`'s row, plus ``start`` (vehicle s at which the scenario
-        began) and ``companion`` (its stderr).
+        :func:`eigenquad.metrics.evaluate`'s row (``crashed`` within the scenario's time), plus
+        ``start`` (vehicle s at which the scenario began), ``companion`` and ``plant`` (their
+        stderr) and ``landed_disarmed`` (the plant's, at its end).
     """
     from eigenquad.metrics import evaluate
     from eigenquad.scenario import load_scenario
@@ -71,14 +75,15 @@ def fly_emulated(scenario: str, output: str, emulate: str = "px4", seed: int = 1
     with tempfile.TemporaryDirectory() as tmp:
         result = Path(tmp) / "r.npz"
         cli = [sys.executable, "-m", "eigenquad.cli"]
+        plant_log = open(Path(tmp) / "plant.txt", "w+")  # a file: a full pipe would stall it
         plant = subprocess.Popen(
             [*cli, "plant", "--connect", f"udpin:127.0.0.1:{port}", "--emulate", emulate,
              "--scenario", scenario, "--seed", str(seed), "--result", str(result)],
-            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE, text=True)
+            env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=plant_log,
+            text=True)
         comp = subprocess.Popen(
             [*cli, "companion", "--connect", f"udpout:127.0.0.1:{port}", "--scenario", scenario,
-             "--seed", str(seed), "--output", output],
+             "--seed", str(seed), "--output", output, *(("--log", log) if log else ())],
             env=env, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE, text=True)
         try:
@@ -89,24 +94,30 @@ def fly_emulated(scenario: str, output: str, emulate: str = "px4", seed: int = 1
             for p in (comp, plant):
                 if p.poll() is None:
                     p.kill()
+            plant_log.seek(0)
+            plant_err = plant_log.read()
+            plant_log.close()
         if comp.returncode != 0:
             raise RuntimeError(f"companion exit {comp.returncode}:\n{comp_err}")
         m = _START.search(comp_err)
-        if m is None:
+        if m is None and emulate != "none":
             raise RuntimeError(f"the companion never flew:\n{comp_err}")
-        start = float(m.group(1))
+        start = float(m.group(1)) if m is not None else 0.0
         with np.load(result) as res:
             data = {k: np.asarray(res[k], dtype=float) for k in
                     ("time", "position", "velocity", "attitude", "rates", "commands")}
-            crashed = bool(res["crashed"])
+            landed = bool(res["landed_disarmed"])
     sc, af = load_scenario(scenario), load_airframe("default")
+    # A crash within the scenario's time (a plant run on after the companion's disarm in the air
+    # drops the vehicle: not the flight's).
+    crashed = any(float(t) <= start + sc.duration for t in _CRASH.findall(plant_err))
     keep = (data["time"] >= start - 1e-9) & (data["time"] <= start + sc.duration + 1e-9)
     data = {k: v[keep] for k, v in data.items()}
     data["time"] = data["time"] - start
     flight = Flight(sc, af, "eigenaxis", data=data, crashed=crashed, landed=False,
                     steps=len(data["time"]) - 1)
     row = evaluate(flight)
-    row.update(start=start, companion=comp_err)
+    row.update(start=start, companion=comp_err, plant=plant_err, landed_disarmed=landed)
     return row
 
 
