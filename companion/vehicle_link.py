@@ -124,6 +124,9 @@ class LinkMixin:
                         reset_parser(t.parser)
         except KeyboardInterrupt:
             self.exit_code = 130
+        except Exception as exc:  # a fatal error: stop streaming, say how the vehicle was left
+            self.report(f"fatal error, stopping: {exc!r}\n{traceback.format_exc()}")
+            self.exit_code = 1
         finally:
             self._close()
         if self.stop_signal is not None and self.exit_code is None:
@@ -141,8 +144,17 @@ class LinkMixin:
                     f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
                     f"({rtf} real time)")
         if not self.px4:
-            self.report(self.quality.summary())
+            quality = self.quality.summary()
+            self.report(quality)
             self.report(self.vehicle_state())
+            if self.tlog is not None:  # the link's quality in the log too (STATUSTEXT, 191)
+                loss = f"link loss {100.0 * self.quality.loss:.2f} %"
+                if self.quality.rtts:
+                    r = sorted(self.quality.rtts)
+                    loss += f", rtt {1e3 * r[len(r) // 2]:.1f} ms"
+                self.tlog.write_bytes(self.log_time, link.pack(
+                    self.mav, mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO,
+                                                                 loss.encode()[:50])))
         if self.tlog is not None:
             try:
                 self.tlog.close()

@@ -53,6 +53,7 @@ LAYERS = {
     "eigenquad.bench_control": 3,
     "eigenquad.bench_fixes": 3,
     "eigenquad.bench_sitl": 3,
+    "eigenquad.bench_output": 3,
     "eigenquad.startup_bound": 3,
     "eigenquad.transport_bound": 3,
     "eigenquad.bench_recovery": 3,
