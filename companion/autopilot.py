@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from eigenquad.link import mavlink
+from eigenquad_core.link import mavlink
 
 PX4 = "px4"
 ARDUPILOT = "ardupilot"

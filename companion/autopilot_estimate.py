@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import math
 
-from eigenquad import quaternion as quat
-from eigenquad.link import mavlink
+from eigenquad_core import quaternion as quat
+from eigenquad_core.link import mavlink
 
 _BODY_FRAMES = (mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_BODY_NED,
                 mavlink.MAV_FRAME_BODY_OFFSET_NED)

@@ -35,8 +35,8 @@ from companion import autopilot as ap
 from companion.offboard import ACTIVE, REFUSED, TAKEN, OffboardMode
 from companion.rate_output import IGNORE_ATTITUDE, RateOutput
 from companion.vehicle_link import _ARM, VEHICLE_COMPONENT, VEHICLE_SYSTEM
-from eigenquad import commands, link
-from eigenquad.streams import interval_request
+from eigenquad_core import commands, link
+from eigenquad_core.streams import interval_request
 from mixer.allocation import normalized_wrench
 
 mavlink = link.mavlink
@@ -180,7 +180,7 @@ class AutopilotMixin:
 
     def _ap_euler(self, m) -> None:
         """ATTITUDE (ZYX Euler) as an attitude, for autopilots that send no quaternion."""
-        from eigenquad import quaternion as quat
+        from eigenquad_core import quaternion as quat
 
         values = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
         if not all(math.isfinite(v) for v in values):

@@ -17,9 +17,9 @@ from __future__ import annotations
 import math
 
 from companion import autopilot as ap
-from eigenquad import commands
-from eigenquad.link import mavlink
-from eigenquad.transport import param_name
+from eigenquad_core import commands
+from eigenquad_core.link import mavlink
+from eigenquad_core.transport import param_name
 
 RETRY = 0.5  # s wall between repeated requests
 TIMEOUT = 3.0  # s wall after the first heartbeat: what is not answered is absent

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 
-from eigenquad.link import mavlink
+from eigenquad_core.link import mavlink
 
 SILENCE_RESET = 1.0  # s wall without packets from a sender: its next sequence starts afresh
 

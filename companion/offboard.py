@@ -114,7 +114,7 @@ class OffboardMode:
         result : int
             MAV_RESULT.
         """
-        from eigenquad.link import mavlink
+        from eigenquad_core.link import mavlink
 
         if self.state != ASKING:
             return None

@@ -63,8 +63,8 @@ def fly_emulated(scenario: str, output: str, emulate: str = "px4", seed: int = 1
         stderr) and ``landed_disarmed`` (the plant's, at its end).
     """
     from eigenquad.metrics import evaluate
-    from eigenquad.scenario import load_scenario
     from eigenquad.sim import Flight
+    from eigenquad_core.scenario import load_scenario
     from mixer.airframe import load_airframe
 
     port = free_udp_port()

@@ -16,7 +16,7 @@ from companion.controller import FlightController, Target  # noqa: E402
 from companion.estimator import Estimate  # noqa: E402
 from companion.link_quality import LinkQuality  # noqa: E402
 from companion.rate_output import RateOutput  # noqa: E402
-from eigenquad import quaternion as quat  # noqa: E402
+from eigenquad_core import quaternion as quat  # noqa: E402
 from mixer.airframe import load_airframe  # noqa: E402
 from mixer.allocation import Allocation, normalized_wrench, wrench_from_normalized  # noqa: E402
 
