@@ -6,6 +6,7 @@ REQUEST_MESSAGE).
 from __future__ import annotations
 
 from eigenquad_core import commands, link
+from sitl_plant.emulation import data_stream_messages
 
 M = link.mavlink
 
@@ -65,13 +66,13 @@ class CommandsMixin:
         return commands.ACCEPTED, lambda: self._reply(self._encoders[mid](self._usec()), addr)
 
     def _on_capabilities(self, m, addr):
-        if not self._finite(m) or m.param1 != 1.0:
+        if m.param1 != 1.0:
             return commands.DENIED, None
         return commands.ACCEPTED, lambda: self._reply(self._autopilot_version(self._usec()), addr)
 
     def _on_do_set_mode(self, m, addr):
-        if not self._finite(m):
-            return commands.DENIED, None
+        # param1 base mode, param2 custom (main) mode, param3 PX4's sub mode; NaN in param1 or
+        # param2: DENIED by set_mode
         return self.emulation.set_mode(m.param1, m.param2, m.param3), None
 
     def _on_set_mode(self, m, addr) -> None:
@@ -86,3 +87,13 @@ class CommandsMixin:
         command = M.MAV_CMD_DO_SET_MODE if px4 else M.MAVLINK_MSG_ID_SET_MODE
         self._reply(M.MAVLink_command_ack_message(command, result, 0, 0, m.get_srcSystem(),
                                                   m.get_srcComponent()), addr)
+
+    def _on_data_stream(self, m, addr) -> None:
+        """REQUEST_DATA_STREAM (66, ArduPilot emulation): a group of streams at a rate, or off."""
+        if not self._for_us(m):
+            return
+        on = m.start_stop and m.req_message_rate > 0
+        interval = 1e6 / m.req_message_rate if on else -1
+        for mid in data_stream_messages(m.req_stream_id):
+            self.streams.set_interval(mid, interval, self._usec())
+        self._next_any = 0

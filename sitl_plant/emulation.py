@@ -17,7 +17,8 @@ Identity
   - ArduPilot Copter: the mode number: STABILIZE 0, ACRO 1, ALT_HOLD 2, AUTO 3, GUIDED 4,
     LOITER 5, RTL 6, LAND 9, POSHOLD 16, BRAKE 17, GUIDED_NOGPS 20.  Boots in STABILIZE.
 
-* AUTOPILOT_VERSION (on MAV_CMD_REQUEST_MESSAGE 148 or MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES):
+* AUTOPILOT_VERSION (on MAV_CMD_REQUEST_MESSAGE with param1 148, or on
+  MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES with param1 1; the generic plant answers both too):
   flight_sw_version PX4 v1.13.3 (the last PX4 that takes SET_ACTUATOR_CONTROL_TARGET) or
   ArduCopter 4.5.7, encoded ``major << 24 | minor << 16 | patch << 8 | 255`` (official release);
   capabilities MAVLINK2, PARAM_FLOAT, COMMAND_INT, SET_ATTITUDE_TARGET (and, PX4,
@@ -26,7 +27,9 @@ Identity
   ``vendor_id`` 0x4551 ("EQ"), ``product_id`` 0x5349 ("SI") and ``os_custom_version`` the
   ASCII bytes ``eqsim`` padded with zeros (:data:`SIM_VENDOR_ID`, :data:`SIM_PRODUCT_ID`,
   :data:`SIM_MARK`); and the parameter ``SIM_EMULATE`` (0 none, 1 px4, 2 ardupilot) is always in
-  its parameter list, beside the other ``SIM_*``.  A real PX4 or ArduPilot has neither.
+  its parameter list, beside the other ``SIM_*``.  A PX4 or ArduPilot on a vehicle has neither
+  (their own SITL builds have SIM_* parameters too, and are simulators as well); SIM_EMULATE and
+  the vendor/product ids name this plant.
 
 Parameters (besides the SIM_* ones)
 -----------------------------------
@@ -80,13 +83,20 @@ Set-points
   time and the emulated autopilot keeps flying (its motors are not cut: the autopilot, not the
   companion, flies them), until answers come back.
 
+Telemetry
+---------
+Both stream what the generic plant streams and take MAV_CMD_SET_MESSAGE_INTERVAL.  ArduPilot also
+takes REQUEST_DATA_STREAM (66), as older ArduPilot versions need: ``req_message_rate`` Hz for
+every message of ``req_stream_id`` that the plant has (:data:`ARDUPILOT_DATA_STREAMS`; HIGHRES_IMU
+stands in for RAW_IMU), ``start_stop`` 0 stops them; MAV_DATA_STREAM_ALL (0) sets them all.
+
 Failsafes (sim time; each announced in a STATUSTEXT, CRITICAL)
 ---------------------------------------------------------------
 * PX4: in OFFBOARD, no set-point for COM_OF_LOSS_T (1 s): the mode COM_OBL_RC_ACT names
   (default 0, Position: POSCTL holding where it is), text "Failsafe: offboard lost, Position mode".
   The vehicle stays in that mode when set-points come back: the companion must ask for OFFBOARD
-  again (what PX4 1.14's failsafe state machine does with a user take-over; the emulation never
-  hands control back on its own).
+  again (a choice: the emulation never hands control back on its own, whatever a PX4 version's
+  failsafe state machine might do when the signal returns).
 * ArduPilot: in GUIDED flying set-points, none for GUID_TIMEOUT (3 s): level attitude at the
   present heading and climb rate 0, still GUIDED (mode_guided's angle-control timeout; emulated
   as holding the height where the timeout hit), text
@@ -99,7 +109,8 @@ AUTO, and GUIDED before its first set-point hold the position and heading where 
 MANUAL, STABILIZED, ACRO, ALTCTL, STABILIZE and ALT_HOLD hold the height level (the horizontal
 velocity is not held); LAND and RTL (no return flight is emulated) descend where they are at 0.7
 m/s (PX4 MPC_LAND_SPEED) / 0.5 m/s (ArduPilot LAND_SPEED) and disarm on touch-down.  On the
-ground, armed in a hold mode, the motors idle at zero.  The loops are those of
+ground, armed in a hold mode, the motors idle at zero.  The loops run at 250 Hz (PX4 SITL's gyro
+rate; the motor commands hold between), the failsafe checks at every physics step; they are those of
 :mod:`sitl_plant.hold` and :mod:`sitl_plant.rate_loop`; the estimate is the true state.
 """
 
@@ -131,6 +142,7 @@ POSITION = "position"  # hold position and heading
 ALTITUDE = "altitude"  # hold height, level
 LAND = "land"  # descend where it is, disarm on touch-down
 
+LOOP_RATE = 250.0  # Hz, the emulated rate, attitude and hold loops (PX4 SITL's gyro rate)
 STREAM_GAP = 0.5  # s: set-points further apart than this are not a > 2 Hz stream
 OFFBOARD = (6, 0)  # PX4 (main, sub)
 PX4_LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED default
@@ -169,6 +181,35 @@ ARDUPILOT_MODES = {n: Mode(name, n, flies) for n, name, flies in (
     (20, "GUIDED_NOGPS", GUIDED))}
 # Copter mode numbers that exist but are not emulated (FAILED "Mode N not emulated").
 ARDUPILOT_OTHER = (7, 11, 13, 14, 15, 18, 19, 21, 22, 23, 24, 25, 26, 27, 28, 29)
+
+
+# REQUEST_DATA_STREAM groups (ArduPilot's GCS_MAVLink stream tables, the messages we have).
+ARDUPILOT_DATA_STREAMS = {
+    M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_HIGHRES_IMU,),
+    M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS,),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
+    M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                 M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
+    M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+}
+
+
+def data_stream_messages(stream_id: int) -> tuple[int, ...]:
+    """The message ids a REQUEST_DATA_STREAM group sets (ArduPilot emulation).
+
+    Parameters
+    ----------
+    stream_id : int
+        MAV_DATA_STREAM; MAV_DATA_STREAM_ALL (0) is every group.
+
+    Returns
+    -------
+    tuple of int
+        Message ids (empty for a group with none of ours).
+    """
+    if stream_id == M.MAV_DATA_STREAM_ALL:
+        return tuple(mid for group in ARDUPILOT_DATA_STREAMS.values() for mid in group)
+    return ARDUPILOT_DATA_STREAMS.get(stream_id, ())
 
 
 def _version(major: int, minor: int, patch: int) -> int:
@@ -228,7 +269,9 @@ class Emulation:
         self.mixer = Mixer(airframe)
         self.rates = RateLoop(airframe.inertia)
         self.hold_gains = hold.HoldGains()
-        self.dt = server.plant.dt
+        # The loops run at LOOP_RATE (every `every` physics steps; the motors hold between).
+        self.every = max(1, round(server.plant.rate / LOOP_RATE))
+        self.dt = self.every * server.plant.dt
         self.commands = [0.0] * server.n
         # parameters
         self.loss_timeout = 1.0  # s, COM_OF_LOSS_T
@@ -317,7 +360,8 @@ class Emulation:
         custom : float
             param2: PX4 main mode, ArduPilot mode number.
         sub : float
-            param3: PX4 sub mode (ArduPilot ignores it); a non-finite value counts as 0.
+            param3: PX4 sub mode, used with AUTO only (NaN there: DENIED; elsewhere ignored, NaN
+            allowed); ArduPilot ignores it.
 
         Returns
         -------
@@ -331,7 +375,9 @@ class Emulation:
             if not custom_enabled:
                 return commands.DENIED
             main = int(custom)
-            sub = int(sub) if math.isfinite(sub) and main == 4 else 0
+            if main == 4 and not math.isfinite(sub):
+                return commands.DENIED  # AUTO uses the sub mode: NaN there is refused
+            sub = int(sub) if main == 4 else 0  # the others do not use param3 (NaN allowed)
             if main == 4 and sub == 0:
                 sub = 4  # AUTO without a sub mode: MISSION
             mode = self.modes.get((main, sub))
@@ -486,6 +532,8 @@ class Emulation:
         if not s.armed:
             self.rates.reset()
             return
+        if p.steps % self.every:
+            return  # the loops run at LOOP_RATE; the motors hold their commands in between
         if p.on_ground and (flies == LAND or (flies in (POSITION, ALTITUDE) or
                                               (flies == GUIDED and not self.guided_flying))):
             self.rates.reset()
