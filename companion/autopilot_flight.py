@@ -411,7 +411,7 @@ class AutopilotMixin:
         armed = "armed" if self.vehicle_armed else "disarmed"
         mode = self.offboard.mode if self.offboard is not None else "-"
         est = self.flight.est
-        where = f", {-est.position[2]:.1f} m up" if est is not None else ""
+        where = f", {-est.position[2]:.1f} m up (scenario frame)" if est is not None else ""
         after = ""
         if self.offboard is not None and self.offboard.state == ACTIVE and self.vehicle_armed:
             after = " (set-points stopped: the autopilot's offboard-loss failsafe takes over)"
