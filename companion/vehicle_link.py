@@ -46,6 +46,12 @@ _ID_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
 _ID_PARAM_REQUEST_LIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
 _ID_PARAM_REQUEST_READ = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
 _ID_PARAM_SET = mavlink.MAVLINK_MSG_ID_PARAM_SET
+# What the autopilot side reads (companion.autopilot_flight): estimate, handshake, TIMESYNC.
+_AUTOPILOT_IDS = frozenset((
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_TIMESYNC,
+    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE))
 _BAD_IDS = (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN)
 _ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 _ARMED_BASE_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -104,7 +110,7 @@ class LinkMixin:
     def run(self) -> int:
         self.report(f"link {self.vehicle.url} (local {self.vehicle.local}), protocol "
                     f"{self.protocol}, control {self.args.control_rate:g} Hz, scenario "
-                    f"{self.scenario.name}, estimator {self.args.estimator}")
+                    f"{self.scenario.name}, estimator {self.args.estimator or 'by the vehicle'}")
         try:
             while self.exit_code is None and self.stop_signal is None:
                 self.now = time.monotonic()
@@ -138,6 +144,9 @@ class LinkMixin:
                         reset_parser(t.parser)
         except KeyboardInterrupt:
             self.exit_code = 130
+        except Exception as exc:  # a fatal error: stop streaming, say how the vehicle was left
+            self.report(f"fatal error, stopping: {exc!r}\n{traceback.format_exc()}")
+            self.exit_code = 1
         finally:
             self._close()
         if self.stop_signal is not None and self.exit_code is None:
@@ -155,6 +164,18 @@ class LinkMixin:
                     f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
                     f"({rtf} real time)")
         self.report(self.link_stats())
+        if not self.px4:
+            quality = self.quality.summary()
+            self.report(quality)
+            self.report(self.vehicle_state())
+            if self.tlog is not None:  # the link's quality in the log too (STATUSTEXT, 191)
+                loss = f"link loss {100.0 * self.quality.loss:.2f} %"
+                if self.quality.rtts:
+                    r = sorted(self.quality.rtts)
+                    loss += f", rtt {1e3 * r[len(r) // 2]:.1f} ms"
+                self.tlog.write_bytes(self.log_time, link.pack(
+                    self.mav, mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO,
+                                                                 loss.encode()[:50])))
         if self.tlog is not None:
             try:
                 self.tlog.close()
@@ -202,6 +223,17 @@ class LinkMixin:
             if now - self.last_hb_sent >= interval:
                 self._heartbeat()
         self._retry_command(now)
+        hs = self.handshake
+        if hs is not None and not hs.done:
+            self._handshake_send(hs.poll(now))
+            if hs.done:
+                self._handshake_finished()
+        if hs is not None and hs.started is not None and now - self.last_timesync >= 1.0:
+            self.last_timesync = now
+            self._send(self.quality.request())
+        o = self.offboard
+        if o is not None and o.state == "asking" and o.should_ask(0.0, now):
+            self._ask_mode()
         f = self.flight
         if (self.px4 and f.finished and f.finish_wall is not None
                 and now - f.finish_wall > PX4_END_WALL):
@@ -299,6 +331,7 @@ class LinkMixin:
         if not from_vehicle:  # only the autopilot belongs on the vehicle link
             self._ignore(self.vehicle_counts, FROM_OTHERS)
             return
+        self.quality.packet(m, self.now)  # every packet of the autopilot's, for its sequence
         target = target_of(m)[0]
         station = self.station.system if self.gcs is not None else None
         if target not in (0, COMPANION_SYSTEM) and (station is None or target != station):
@@ -308,6 +341,9 @@ class LinkMixin:
             self._to_station(m)
             if target != 0 and target == station:
                 return  # the station's answer, routed there: not ours
+        if mid in _AUTOPILOT_IDS:
+            self._ap_message(m)
+            return
         if mid == _ID_HIL_SENSOR:
             if m.id == 0:  # the primary IMU (PX4 keys lockstep on it too)
                 self._sensor(m)
@@ -320,6 +356,8 @@ class LinkMixin:
         elif mid == _ID_HEARTBEAT:
             self._vehicle_heartbeat(m)
         elif mid == _ID_COMMAND_ACK:
+            if from_vehicle and self.handshake is not None and not self.handshake.done:
+                self._ap_message(m)
             self._command_ack(m)
         else:
             self._addressed(m, self.vehicle)
@@ -335,6 +373,7 @@ class LinkMixin:
         target = target_of(m)
         if target != (COMPANION_SYSTEM, COMPANION_COMPONENT):
             self.vehicle.send(m.get_msgbuf())  # for the vehicle (or everybody)
+            self._station_command(m)
         if target[1] in (0, COMPANION_COMPONENT):
             self._addressed(m, self.gcs)
 
@@ -361,6 +400,8 @@ class LinkMixin:
     def _vehicle_heartbeat(self, m) -> None:
         self.vehicle_hb_wall = self.now
         self.vehicle_armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if not self.px4:
+            self._ap_heartbeat(m)
         if self.hb_lost:
             self.hb_lost = False
             self.report("link restored: vehicle heartbeat")
