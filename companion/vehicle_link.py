@@ -340,6 +340,8 @@ class LinkMixin:
         if self.gcs is not None:
             self._to_station(m)
             if target != 0 and target == station:
+                if mid == _ID_COMMAND_ACK:
+                    self._mode_ack(m)  # a station's mode change accepted: a take-over, at once
                 return  # the station's answer, routed there: not ours
         if mid in _AUTOPILOT_IDS:
             self._ap_message(m)
