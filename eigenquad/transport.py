@@ -16,8 +16,12 @@ One URL names the link, as pymavlink spells them:
     while it waits.
 ``tcpin:HOST:PORT``
     A TCP server with one client at a time.
-a serial device path
-    Through pyserial (pymavlink's serial connection).
+a serial device path (``/dev/ttyACM0``, optionally ``/dev/ttyACM0,921600``)
+    Through pyserial.  A device that is not there yet is waited for: :meth:`StreamLink.poll`
+    looks for it every :data:`SERIAL_POLL` s (reported once); a device that vanishes or hangs up
+    (a USB autopilot unplugged or rebooting) is reported once, closed, and opened again when it
+    returns (:attr:`StreamLink.generation` bumps).  A serial line never pushes back: what does
+    not fit in the port's output buffer within :data:`SERIAL_WRITE_WAIT` s is dropped, counted.
 
 ``read()`` returns every chunk available now as ``(bytes, address)`` without waiting; datagram
 links carry whole packets per chunk, stream links (TCP, serial) do not, and a stream that closed
@@ -42,6 +46,8 @@ PEER_EXPIRY = 5.0  # s (wall): a UDP peer silent this long stops receiving (one 
 RECONNECT = 0.5  # s (wall) between TCP client connection attempts
 SEND_TIMEOUT = 2.0  # s (wall) a stream write waits for room before the peer is dropped
 RCVBUF = 4 << 20  # bytes asked for a UDP socket's receive buffer (the kernel caps it)
+SERIAL_POLL = 0.5  # s (wall) between looks for a serial device that is absent
+SERIAL_WRITE_WAIT = 0.05  # s (wall) a serial write waits for room before the rest is dropped
 
 _SCHEMES = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcpin": "tcpin", "tcp": "tcp"}
 _DONTWAIT = socket.MSG_DONTWAIT
@@ -72,9 +78,11 @@ def parse_url(url: str, option: str = "--connect"):
     scheme, sep, rest = url.partition(":")
     kind = _SCHEMES.get(scheme) if sep else None
     if kind is None:
-        device = url.split(",")[0]
+        device, _ = serial_device(url, option)
         try:
             is_serial = stat.S_ISCHR(os.stat(device).st_mode)
+        except FileNotFoundError:  # not plugged in yet: waited for, if its folder exists
+            is_serial = device.startswith("/") and os.path.isdir(os.path.dirname(device))
         except OSError:
             is_serial = False
         if not is_serial:
@@ -87,6 +95,36 @@ def parse_url(url: str, option: str = "--connect"):
     return kind, (host, int(port))
 
 
+def serial_device(url: str, option: str = "--connect") -> tuple[str, int | None]:
+    """Split pymavlink's ``DEVICE[,BAUD]`` serial form.
+
+    Parameters
+    ----------
+    url : str
+        A device path, optionally followed by ``,BAUD``.
+    option : str
+        The command-line option that gave it, for the error message.
+
+    Returns
+    -------
+    device : str
+        The path.
+    baud : int or None
+        The baud rate written after the comma; None when there is none.
+
+    Raises
+    ------
+    UsageError
+        When the part after the comma is not a positive whole number.
+    """
+    device, sep, rate = url.partition(",")
+    if not sep:
+        return device, None
+    if not rate.isdigit() or int(rate) <= 0:
+        raise UsageError(f"{option} {url}: expected DEVICE or DEVICE,BAUD")
+    return device, int(rate)
+
+
 def open_link(url: str, *, baud: int = 57600, peers: str = "heartbeat", blocking_send=False,
               connect_tries: int = 0, report=None, option: str = "--connect"):
     """Open the link a URL names.
@@ -96,7 +134,7 @@ def open_link(url: str, *, baud: int = 57600, peers: str = "heartbeat", blocking
     url : str
         See :func:`parse_url`.
     baud : int
-        Serial baud rate.
+        Serial baud rate (a ``DEVICE,BAUD`` URL's own rate wins).
     peers : {"heartbeat", "last"}
         Whom a ``udpin:`` link sends to: every address :meth:`DatagramLink.heard` a HEARTBEAT
         from (with expiry), or the one address in :attr:`DatagramLink.peer`.
@@ -129,7 +167,7 @@ def open_link(url: str, *, baud: int = 57600, peers: str = "heartbeat", blocking
             return DatagramLink(url, kind, address, learn=peers == "heartbeat",
                                 blocking_send=blocking_send, report=report)
         if kind == "serial":
-            return StreamLink(url, kind, None, baud=baud, report=report)
+            return StreamLink(url, kind, None, baud=serial_device(url)[1] or baud, report=report)
         link = StreamLink(url, kind, address, report=report)
     except OSError as exc:  # unknown host, address in use, permission
         raise UsageError(f"{option} {url}: {exc.strerror or exc}") from None
@@ -443,11 +481,16 @@ class StreamLink(Link):
     Attributes
     ----------
     lost : bool
-        Set when a connection closed: the caller resets its parser and clears it.
+        Set when a connection closed (or a serial device vanished): the caller resets its parser
+        and clears it.
     generation : int
         Bumps on every (re)connection.
     connect_error : str
         Why the last connection attempt failed.
+    device, baud : str, int
+        Serial links: the device path and its baud rate.
+    dropped_bytes : int
+        Serial links: bytes dropped because the port's output buffer stayed full.
     """
 
     datagram = False
@@ -460,13 +503,14 @@ class StreamLink(Link):
         self.waiting_reported = False
         self.connect_error = ""
         if kind == "serial":
-            from pymavlink import mavutil
-
-            self.serial = mavutil.mavlink_connection(url, baud=baud, dialect="common")
-            port = getattr(self.serial, "port", None)
-            if port is not None and hasattr(port, "timeout"):
-                port.timeout = 0
-            self.port = port
+            self.device, self.baud = serial_device(url)[0], baud
+            self.port = None
+            self.fd = -1
+            self.dropped_bytes = 0  # what a full output buffer made us drop
+            if os.path.exists(self.device):  # there now: it must open (permissions, a busy port)
+                self._open_serial(time.monotonic(), first=True)
+            else:
+                self._open_serial(time.monotonic())
             return
         if kind == "tcp":
             self.address = _resolve(address)
@@ -482,6 +526,52 @@ class StreamLink(Link):
             s.close()
             raise
         self.listener = s
+
+    def _open_serial(self, now: float, first: bool = False) -> bool:
+        """Open the serial device if it is there (``first``: failing to open one that is there
+        raises); report the wait once and each (re)connection."""
+        self.next_connect = now + SERIAL_POLL
+        if not os.path.exists(self.device):
+            why = "not there"
+        else:
+            import serial  # pyserial (a pymavlink dependency), only for serial links
+
+            try:
+                port = serial.Serial(self.device, self.baud, timeout=0)
+            except (OSError, ValueError, serial.SerialException) as exc:
+                if first:
+                    raise
+                why = str(getattr(exc, "strerror", None) or exc)
+            else:
+                self.port = self.serial = port
+                self.fd = port.fileno()
+                os.set_blocking(self.fd, False)
+                _min_one(self.fd)
+                self.generation += 1
+                if self.report is not None and (self.generation > 1 or self.waiting_reported):
+                    self.report(f"{self.device}: connected at {self.baud} baud")
+                self.waiting_reported = False
+                return True
+        self.connect_error = why
+        if not self.waiting_reported:
+            self.waiting_reported = True
+            if self.report is not None:
+                self.report(f"waiting for {self.device} ({why})")
+        return False
+
+    def _lose_serial(self, why: str) -> None:
+        """The device hung up or vanished: close it, say so once, look for it again."""
+        try:
+            self.port.close()
+        except Exception:  # a vanished device may fail to close cleanly; it is gone either way
+            pass
+        self.port = self.serial = None
+        self.fd = -1
+        self.lost = True
+        self.waiting_reported = True  # the loss is the report; the wait is not said again
+        self.next_connect = time.monotonic() + SERIAL_POLL
+        if self.report is not None:
+            self.report(f"{self.device}: device lost ({why}); waiting for it to return")
 
     def _attach(self, sock, addr) -> None:
         sock.setblocking(False)
@@ -511,8 +601,9 @@ class StreamLink(Link):
         return True
 
     def poll(self, now: float) -> None:
-        """Connect a TCP client link that is down, every :data:`RECONNECT` s; report the wait
-        once and each connection.
+        """Connect a TCP client link that is down, every :data:`RECONNECT` s (a serial device
+        that is absent: look for it every :data:`SERIAL_POLL` s); report the wait once and each
+        connection.
 
         Parameters
         ----------
@@ -523,6 +614,10 @@ class StreamLink(Link):
         -------
         None
         """
+        if self.kind == "serial":
+            if self.port is None and now >= self.next_connect:
+                self._open_serial(now)
+            return
         if self.kind != "tcp" or self.sock is not None or now < self.next_connect:
             return
         self.next_connect = now + RECONNECT
@@ -543,12 +638,13 @@ class StreamLink(Link):
         -------
         int or None
             The serial port's, the connection's or (no client yet) the listening socket's file
-            descriptor; None for a TCP client that is not connected.
+            descriptor; None for a TCP client that is not connected or a serial device that is
+            not there.
         """
         if self.sock is not None:
             return self.sock.fileno()
-        if self.serial is not None:
-            return self.port.fileno()
+        if self.kind == "serial":
+            return self.fd if self.port is not None else None
         if self.listener is not None:
             return self.listener.fileno()
         return None
@@ -580,12 +676,8 @@ class StreamLink(Link):
         """
         sock = self.sock
         if sock is None:
-            if self.serial is not None:
-                try:
-                    data = self.port.read(65536)
-                except Exception:  # a vanished device: nothing to read
-                    return []
-                return [(data, None)] if data else []
+            if self.kind == "serial":
+                return self._read_serial()
             if self.listener is None or not self._accept():
                 return []
             sock = self.sock
@@ -605,6 +697,44 @@ class StreamLink(Link):
                 break
             out.append((data, peer))
         return out
+
+    def _read_serial(self) -> list:
+        if self.port is None:
+            return []
+        try:
+            data = os.read(self.fd, 65536)
+        except (BlockingIOError, InterruptedError):
+            return []
+        except OSError as exc:  # EIO: the far end hung up (a pty's master closed, USB gone)
+            self._lose_serial(exc.strerror or str(exc))
+            return []
+        if not data:
+            self._lose_serial("hung up")
+            return []
+        return [(data, None)]
+
+    def _send_serial(self, buf) -> bool:
+        if self.port is None:
+            return False
+        fd, view, deadline = self.fd, memoryview(buf), None
+        while view:
+            try:
+                view = view[os.write(fd, view):]
+                continue
+            except (BlockingIOError, InterruptedError):
+                pass
+            except OSError as exc:
+                self.send_errors += 1
+                self._lose_serial(exc.strerror or str(exc))
+                return False
+            now = time.monotonic()
+            deadline = deadline or now + SERIAL_WRITE_WAIT
+            if now >= deadline:  # the line is slower than what we send: drop, never block
+                self.dropped_bytes += len(view)
+                self.send_errors += 1
+                return False
+            select.select([], [fd], [], deadline - now)
+        return True
 
     def _drop(self, why: str) -> None:
         try:
@@ -632,14 +762,7 @@ class StreamLink(Link):
         """
         sock = self.sock
         if sock is None:
-            if self.serial is None:
-                return False
-            try:
-                self.serial.write(buf)
-            except OSError:
-                self.send_errors += 1
-                return False
-            return True
+            return self._send_serial(buf) if self.kind == "serial" else False
         try:
             try:
                 n = sock.send(buf)
@@ -662,6 +785,19 @@ class StreamLink(Link):
             As :meth:`send`.
         """
         return self.send(buf)
+
+
+def _min_one(fd: int) -> None:
+    """VMIN 1 on a tty: with O_NONBLOCK a read with nothing waiting fails with EAGAIN, so that
+    an empty read means a hang-up (pyserial's VMIN 0 makes an idle read return empty too)."""
+    import termios
+
+    try:
+        attrs = termios.tcgetattr(fd)
+        attrs[6][termios.VMIN], attrs[6][termios.VTIME] = 1, 0
+        termios.tcsetattr(fd, termios.TCSANOW, attrs)
+    except termios.error:  # not a tty (a test's pipe): reads behave so already
+        pass
 
 
 def _send_rest(sock, buf, sent: int, timeout: float = SEND_TIMEOUT) -> None:

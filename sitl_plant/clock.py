@@ -23,7 +23,8 @@ class ClockMixin:
 
     def _wait_io(self, timeout: float) -> None:
         """Block until input, a signal or ``timeout`` s; handle whatever arrived."""
-        fd = self.link.fileno()  # None: a TCP client link that lost its connection
+        self.link.poll(time.monotonic())  # a serial device that vanished: look for it again
+        fd = self.link.fileno()  # None: a TCP client link down, a serial device not there
         try:
             if fd is None:
                 raise ValueError("not connected")

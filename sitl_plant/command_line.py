@@ -61,7 +61,8 @@ def add_parser(sub) -> None:
                         "px4-sim: the IMU rate)")
     p.add_argument("--actuator-timeout", type=float, default=0.5, metavar="S",
                    help="failsafe after this long without a motor command (default 0.5 s)")
-    p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
+    p.add_argument("--baud", type=int, default=921600,
+                   help="serial baud rate (default 921600)")
     p.add_argument("--home", metavar="LAT,LON,ALT",
                    help="home position, deg, deg, m MSL; the magnetometer measures the world "
                         "magnetic model's field there (default: the scenario's home, else "
