@@ -40,7 +40,13 @@ def add_parser(subparsers) -> None:
     p.add_argument("--gcs", metavar="URL",
                    help="ground-station link: vehicle messages forwarded there, its messages "
                         "forwarded to the vehicle (the companion's own handled here)")
-    p.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600)")
+    p.add_argument("--baud", type=int, default=921600,
+                   help="serial baud rate (default 921600); a link too slow for the command "
+                        "stream lowers the control rate, and says so")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing on the vehicle link: FILE holds the 32-byte key as 64 "
+                        "hex digits, or a passphrase (SHA-256, as MAVProxy's signing setup); sign "
+                        "what is sent, refuse (and count) what is unsigned or wrongly signed")
     p.set_defaults(func=run_companion)
 
 
@@ -51,6 +57,11 @@ def run_companion(args) -> int:
     from eigenquad.scenario import load_scenario
     from mixer.airframe import load_airframe
 
+    from eigenquad.signing import load_key
+
+    args.signing_key = load_key(args.signing_key) if args.signing_key else None
+    if args.baud <= 0:
+        raise UsageError(f"--baud {args.baud}: must be a positive number of bits per second")
     scenario = load_scenario(args.scenario)
     airframe = load_airframe(args.airframe)
     args.connect = args.connect or DEFAULT_CONNECT[args.protocol]

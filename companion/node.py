@@ -96,7 +96,7 @@ from companion.flight import Flight, FlightMixin
 from companion.settings import ParamsMixin
 from companion.truth import RateCheck
 from companion.vehicle_link import COMPANION_COMPONENT, COMPANION_SYSTEM, LinkMixin
-from eigenquad import link
+from eigenquad import link, signing
 from eigenquad.environment import DeclinationCache
 from eigenquad.samples import PositionSample
 from eigenquad.transport import open_link
@@ -124,6 +124,10 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
         self.mav = link.make_mav(COMPANION_SYSTEM, COMPANION_COMPONENT)
         self.vehicle = open_link(args.connect, baud=args.baud, peers="last", report=self.report)
         self.vehicle.parser = link.make_mav(255, 0)
+        self.signed = args.signing_key is not None
+        if self.signed:  # the vehicle link signs and verifies (a ground station's is its own)
+            signing.enable(self.mav, args.signing_key)
+            signing.enable(self.vehicle.parser, args.signing_key)
         self.gcs = None
         if args.gcs:
             self.gcs = open_link(args.gcs, baud=args.baud, peers="last", report=self.report,
@@ -161,6 +165,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
         self.exit_code: int | None = None
         self.stop_signal: int | None = None
         self.reported: set[str] = set()
+        self.signing_refused_wall: float | None = None  # the first refused vehicle message
         # The magnetic model at the fixes (HIL_GPS), or the scenario's declination if it sets one.
         self.declination = DeclinationCache(scenario.declination)
         self.rate_check = RateCheck()  # truth mode: state message rates against the gyro

@@ -12,7 +12,7 @@ import select
 import time
 import traceback
 
-from eigenquad import link
+from eigenquad import link, signing
 from eigenquad.transport import Link, reset_parser
 
 mavlink = link.mavlink
@@ -28,6 +28,7 @@ DISCOVERY_HEARTBEAT = 0.05  # s wall between heartbeats until the vehicle answer
 # link loss): a plant that starts listening a moment after us starts streaming at once
 LOG_STAMP_AHEAD = 0.01  # s a logged state's own time may be ahead of the last sensor's
 PX4_END_WALL = 1.0  # s wall after a px4-sim disarm, at most, before the companion exits
+SIGNING_TIMEOUT = 5.0  # s wall of refused vehicle messages, none verified, before giving up
 
 _ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
 _ID_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
@@ -132,7 +133,7 @@ class LinkMixin:
         self.report(f"summary: {self.ticks} ticks, {self.safe} safe commands, {self.bad_packets} "
                     f"bad packets, {self.bad_values} bad values, {self.stale} stale samples, "
                     f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
-                    f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
+                    f"losses, {self.restarts} restarts{self._rejected()}; sim {sim:.2f} s in {wall:.2f} s wall "
                     f"({rtf} real time)")
         if self.tlog is not None:
             try:
@@ -142,6 +143,12 @@ class LinkMixin:
         for t in (self.vehicle, self.gcs):
             if t is not None:
                 t.close()
+
+    def _rejected(self) -> str:
+        if not self.signed:
+            return ""
+        unsigned, bad = signing.rejected(self.vehicle.parser)
+        return f", rejected {unsigned} unsigned, {bad} bad signature"
 
     def _wall_duties(self) -> None:
         now = self.now
@@ -167,16 +174,36 @@ class LinkMixin:
             if now - self.last_hb_sent >= interval:
                 self._heartbeat()
         self._retry_command(now)
+        if self.signed and self.vehicle_hb_wall is None:
+            self._check_signing(now)
         f = self.flight
         if (self.px4 and f.finished and f.finish_wall is not None
                 and now - f.finish_wall > PX4_END_WALL):
             self.exit_code = 0
 
+    def _check_signing(self, now: float) -> None:
+        """Before the first verified vehicle heartbeat: say once that the vehicle's messages are
+        refused (the key differs, or the vehicle does not sign), and give up after
+        SIGNING_TIMEOUT s of that."""
+        unsigned, bad = signing.rejected(self.vehicle.parser)
+        if not unsigned + bad:
+            return
+        if self.signing_refused_wall is None:
+            self.signing_refused_wall = now
+            why = ("signed with another key" if bad >= unsigned else
+                   "unsigned (the vehicle does not sign)")
+            self.report(f"vehicle messages refused: {why}; check --signing-key")
+        elif now - self.signing_refused_wall > SIGNING_TIMEOUT:
+            self.report(f"no verified vehicle heartbeat in {SIGNING_TIMEOUT:g} s: {bad} messages "
+                        f"with another key's signature, {unsigned} unsigned: wrong --signing-key")
+            self.exit_code = 1
+
     def _chunk(self, t: Link, data: bytes, addr) -> None:
         parser = t.parser
         if t.datagram:
             n = len(data)
-            if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0:
+            if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0 \
+                    and not self.signed:
                 if t is self.vehicle and self.log_only and \
                         data[7] | data[8] << 8 | data[9] << 16 in self.log_only:
                     # The true state asked for the log alone: logged as it came, not decoded
@@ -241,7 +268,8 @@ class LinkMixin:
     def _intake(self, m) -> bool:
         """Count a bad packet, or log a good one; True for a message to handle."""
         if m.get_msgId() in _BAD_IDS:
-            self.bad_packets += 1
+            if not signing.is_rejection(getattr(m, "reason", "")):  # refusals: signing counts
+                self.bad_packets += 1
             return False
         if self.tlog is not None:
             self.tlog.write_bytes(self.log_time, m.get_msgbuf())

@@ -12,6 +12,7 @@ import numpy as np
 
 from eigenquad.config import UsageError
 from eigenquad.environment import DEFAULT_HOME
+from eigenquad.signing import load_key
 from eigenquad.transport import open_link
 from sitl_plant.clock import DEFAULT_CONTROL_RATE
 
@@ -68,6 +69,10 @@ def add_parser(sub) -> None:
                         "magnetic model's field there (default: the scenario's home, else "
                         "{:g},{:g},{:g})".format(*DEFAULT_HOME))
     p.add_argument("--result", metavar="FILE.npz", help="write the true state (100 Hz) at exit")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: FILE holds the 32-byte key as 64 hex digits, or a "
+                        "passphrase (SHA-256, as MAVProxy's signing setup); sign what is sent, "
+                        "refuse (and count) what is unsigned or wrongly signed")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop after S s of simulated time (default: run until signalled)")
@@ -119,6 +124,7 @@ def run_plant(args) -> int:
         folder = os.path.dirname(os.path.abspath(args.result))
         if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
             raise UsageError(f"--result {args.result}: folder {folder} is not writable")
+    key = load_key(args.signing_key) if args.signing_key else None
     airframe = load_airframe(args.airframe)
     scenario = load_scenario(args.scenario)
     home = _parse_home(args.home, scenario.home)
@@ -137,7 +143,7 @@ def run_plant(args) -> int:
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,
                          armed=scenario.initial.motors == "hover", noise_scale=args.noise,
-                         seed=args.seed, state_rates=args.state_rates)
+                         seed=args.seed, state_rates=args.state_rates, signing_key=key)
     return serve(server, url, args.result)
 
 

@@ -64,7 +64,7 @@ import time
 
 import numpy as np
 
-from eigenquad import link
+from eigenquad import link, signing
 from eigenquad.config import UsageError
 from eigenquad.streams import Streams
 from eigenquad.transport import reset_parser
@@ -85,9 +85,11 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                  lockstep: bool = True, control_rate: float | None = None,
                  actuator_timeout: float = 0.5, home=None, duration: float | None = None,
                  armed: bool = False, noise_scale: float = 1.0, seed: int = 0,
-                 state_rates: str = "frd", out=sys.stderr):
+                 state_rates: str = "frd", signing_key: bytes | None = None, out=sys.stderr):
         self.plant, self.link = plant, transport
         self.mav = link.make_mav(sysid, 1)
+        if signing_key is not None:  # sign what we send, refuse what is not signed with it
+            signing.enable(self.mav, signing_key)
         self.sysid, self.protocol, self.lockstep = sysid, protocol, lockstep
         self.px4 = protocol == "px4-sim"
         self.home = tuple(home or plant.home)  # lat deg, lon deg, alt m MSL of the NED origin
@@ -272,7 +274,8 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         return ok
 
     def _on_bad_data(self, m, addr) -> None:
-        self.bad_packets += 1
+        if not signing.is_rejection(m.reason):  # refusals are signing's count
+            self.bad_packets += 1
 
     def _on_unknown(self, m, addr) -> None:
         self.unknown += 1
@@ -309,6 +312,8 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             "failsafe_events": np.int64(self.failsafe_events),
             "unknown_messages": np.int64(self.unknown), "stale_commands": np.int64(self.stale),
             "bad_commands": np.int64(self.plant.bad_commands),
+            "rejected_unsigned": np.int64(signing.rejected(self.mav)[0]),
+            "rejected_bad_signature": np.int64(signing.rejected(self.mav)[1]),
             "ticks": np.int64(self.ticks), "steps": np.int64(self.plant.steps),
             "latency": np.array(self.latency), "imu_sent": np.array(self.imu_sent),
             "wall_time": np.float64((self.wall_end or time.perf_counter()) - self.wall_start
@@ -329,7 +334,9 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                 f"{self.sent} sent; bad packets {self.bad_packets}, bad values {self.bad_values}, "
                 f"unknown {self.unknown}, stale {self.stale}, other targets {self.other_targets}, "
                 f"failsafe events {self.failsafe_events}, send errors {self.link.send_errors}, "
-                f"handler errors {self.handler_errors}; "
+                f"handler errors {self.handler_errors}"
+                + (", rejected {} unsigned, {} bad signature".format(*signing.rejected(self.mav))
+                   if self.mav.signing.secret_key is not None else "") + "; "
                 f"{'crashed' if self.plant.crashed else 'no crash'}, "
                 f"{'armed' if self.armed else 'disarmed'}, "
                 f"{'on the ground' if self.plant.on_ground else 'in the air'}")
