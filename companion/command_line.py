@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import signal
+import sys
 
 from eigenquad.config import UsageError
 
@@ -50,14 +51,34 @@ def add_parser(subparsers) -> None:
     p.set_defaults(func=run_companion)
 
 
+def _fit_serial_link(args, imu_rate: float, n_motors: int) -> None:
+    """On a serial link, lower ``args.control_rate`` to what the baud rate carries; say so."""
+    from companion.link_budget import BITS_PER_BYTE, COMMAND_SHARE, command_bytes, command_rate
+    from eigenquad.transport import parse_url, serial_device
+
+    if parse_url(args.connect)[0] != "serial":
+        return
+    baud = serial_device(args.connect)[1] or args.baud
+    message = ("set_attitude_target" if getattr(args, "output", None) == "rates"
+               else args.actuator_message)
+    nbytes = command_bytes(message, n_motors, args.signing_key is not None)
+    rate = command_rate(baud, args.control_rate, imu_rate, nbytes)
+    if rate < args.control_rate:
+        print(f"companion: {baud} baud carries {baud // BITS_PER_BYTE} bytes/s; "
+              f"{message.upper()} is {nbytes} bytes, so {args.control_rate:g} Hz needs "
+              f"{nbytes * args.control_rate * BITS_PER_BYTE / 1000:.1f} kbit/s of the "
+              f"{COMMAND_SHARE * baud / 1000:.1f} the commands may use: control rate lowered to "
+              f"{rate:.4g} Hz", file=sys.stderr, flush=True)
+        args.control_rate = rate
+
+
 def run_companion(args) -> int:
     """Run the companion node from parsed arguments; its exit status."""
     from companion.controller import ControllerConfig
     from companion.node import Node
     from eigenquad.scenario import load_scenario
-    from mixer.airframe import load_airframe
-
     from eigenquad.signing import load_key
+    from mixer.airframe import load_airframe
 
     args.signing_key = load_key(args.signing_key) if args.signing_key else None
     if args.baud <= 0:
@@ -73,6 +94,7 @@ def run_companion(args) -> int:
     if abs(period_us - round(period_us)) > 1e-6 or round(period_us) % imu_us:
         raise UsageError(f"--control-rate {rate:g} Hz: the period must be a whole number of IMU "
                         f"periods ({imu_us} µs)")
+    _fit_serial_link(args, imu_rate, len(airframe.rotors))
     if len(airframe.rotors) > (8 if args.actuator_message == "set_actuator_control_target"
                                else 16):
         raise UsageError(f"{args.actuator_message} cannot carry {len(airframe.rotors)} motors")

@@ -63,6 +63,9 @@ def add_parser(subparsers) -> None:
     p.add_argument("--gcs", metavar="URL",
                    help="forward the vehicle's telemetry to a ground station "
                         "(e.g. udpout:127.0.0.1:14550)")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing between plant and companion (FILE: 64 hex digits or a "
+                        "passphrase, as MAVProxy's signing setup)")
     p.add_argument("--cpu", default="auto", metavar="auto|none|N",
                    help="CPU both processes run on (default auto: one CPU in lockstep, where "
                         "they take turns and a wake-up on another CPU costs more than it "
@@ -182,6 +185,13 @@ def run_fly(args) -> int:
         companion_argv += ["--log", args.log]
     if args.gcs:
         companion_argv += ["--gcs", args.gcs]
+    if args.signing_key:
+        from eigenquad.signing import load_key
+
+        load_key(args.signing_key)  # a bad file is one line here, not one from each child
+        key = ["--signing-key", os.path.abspath(args.signing_key)]
+        plant_argv += key
+        companion_argv += key
 
     plant = companion = None
     stopping = []
