@@ -133,8 +133,14 @@ class LinkMixin:
         self.report(f"summary: {self.ticks} ticks, {self.safe} safe commands, {self.bad_packets} "
                     f"bad packets, {self.bad_values} bad values, {self.stale} stale samples, "
                     f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
-                    f"losses, {self.restarts} restarts{self._rejected()}; sim {sim:.2f} s in {wall:.2f} s wall "
-                    f"({rtf} real time)")
+                    f"losses, {self.restarts} restarts{self._rejected()}; sim {sim:.2f} s in "
+                    f"{wall:.2f} s wall ({rtf} real time)")
+        if self.stop_signal is not None or self.exit_code == 130:
+            how = f"signal {self.stop_signal}" if self.stop_signal is not None else "Ctrl-C"
+            state = {None: "in an unknown state (no vehicle heartbeat)", True: "armed",
+                     False: "disarmed"}[self.vehicle_armed]
+            self.report(f"stopped by {how}: no more commands (the vehicle's own failsafe takes "
+                        f"over); vehicle {state} at its last heartbeat; {self.vehicle.url} closed")
         if self.tlog is not None:
             try:
                 self.tlog.close()

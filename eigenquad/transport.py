@@ -46,7 +46,7 @@ PEER_EXPIRY = 5.0  # s (wall): a UDP peer silent this long stops receiving (one 
 RECONNECT = 0.5  # s (wall) between TCP client connection attempts
 SEND_TIMEOUT = 2.0  # s (wall) a stream write waits for room before the peer is dropped
 RCVBUF = 4 << 20  # bytes asked for a UDP socket's receive buffer (the kernel caps it)
-SERIAL_POLL = 0.5  # s (wall) between looks for a serial device that is absent
+SERIAL_POLL = 0.25  # s (wall) between looks for a serial device that is absent
 SERIAL_WRITE_WAIT = 0.05  # s (wall) a serial write waits for room before the rest is dropped
 
 _SCHEMES = {"udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcpin": "tcpin", "tcp": "tcp"}

@@ -38,6 +38,7 @@ LAYERS = {
     "eigenquad.params": 0,
     "eigenquad.commands": 0,
     "eigenquad.streams": 0,
+    "eigenquad.signing": 0,
     "eigenquad.tlog_frames": 0,
     "eigenquad.flightlog": 0,
     "eigenquad.flightlog_tlog": 0,
