@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -103,6 +104,11 @@ def _parse_home(text: str | None, default):
     return lat, lon, alt
 
 
+def _link_report(text: str) -> None:
+    """Link events (a serial device waited for, lost, back) on stderr."""
+    print(f"eigenquad plant: {text}", file=sys.stderr, flush=True)
+
+
 def run_plant(args) -> int:
     """Run the plant from parsed arguments; its exit status."""
     from eigenquad.scenario import load_scenario
@@ -137,8 +143,10 @@ def run_plant(args) -> int:
             raise UsageError(f"--control-rate {args.control_rate:g}: px4-sim answers every "
                              f"HIL_SENSOR ({imu_rate:g} Hz)")
     url = args.connect or DEFAULT_CONNECT[args.protocol]
+    if args.baud <= 0:
+        raise UsageError(f"--baud {args.baud}: must be a positive number of bits per second")
     transport = open_link(url, baud=args.baud, peers="heartbeat", blocking_send=True,
-                          connect_tries=3)
+                          connect_tries=3, report=_link_report)
     server = PlantServer(plant, transport, sysid=args.sysid, protocol=args.protocol,
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,

@@ -147,6 +147,7 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.latency: list[float] = []
         self._tick_sent: dict[int, float] = {}
         self.other_targets = 0
+        self.refusal_reported = False  # the first message signing refused was said
         self.handler_errors = 0  # exceptions in a handler other than LinkError (bugs): reported
         self.failsafe_events = 0
         self.commands_in = 0
@@ -274,8 +275,14 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         return ok
 
     def _on_bad_data(self, m, addr) -> None:
-        if not signing.is_rejection(m.reason):  # refusals are signing's count
+        if not signing.is_rejection(m.reason):
             self.bad_packets += 1
+        elif not self.refusal_reported:  # refusals are signing's count; said once
+            self.refusal_reported = True
+            unsigned, bad = signing.rejected(self.mav)
+            why = "signed with another key" if bad else "unsigned"
+            print(f"eigenquad plant: t={self.plant.time:.3f} s: refusing messages {why} "
+                  "(--signing-key); counted in the summary", file=self.out, flush=True)
 
     def _on_unknown(self, m, addr) -> None:
         self.unknown += 1

@@ -283,7 +283,9 @@ def test_wrong_key_fails_the_handshake_with_one_line(cable, tmp_path):
     finally:
         companion.stop()
         plant.stop()
-    assert "rejected 0 unsigned" in plant.text() and "commands 0" not in plant.text()
+    text = plant.text()
+    assert "refusing messages signed with another key" in text, text
+    assert re.search(r"rejected 0 unsigned, [1-9]\d* bad signature", text), text
 
 
 def test_sigterm_on_a_serial_link_stops_streaming_and_closes_the_port(cable, tmp_path):
