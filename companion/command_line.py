@@ -7,14 +7,14 @@ import math
 import signal
 import sys
 
-from eigenquad.config import UsageError
+from eigenquad_core.config import UsageError
 
 DEFAULT_CONNECT = {"mavlink": "udpout:127.0.0.1:14560", "px4-sim": "tcp:127.0.0.1:4560"}
 
 
 def add_parser(subparsers) -> None:
     """Add the ``companion`` subcommand."""
-    from eigenquad.options import add_flight_options
+    from eigenquad_core.options import add_flight_options
 
     p = subparsers.add_parser(
         "companion", help="run the controller against a MAVLink vehicle (plant or PX4 simulator)",
@@ -54,7 +54,7 @@ def add_parser(subparsers) -> None:
 def _fit_serial_link(args, imu_rate: float, n_motors: int) -> None:
     """On a serial link, lower ``args.control_rate`` to what the baud rate carries; say so."""
     from companion.link_budget import BITS_PER_BYTE, COMMAND_SHARE, command_bytes, command_rate
-    from eigenquad.transport import parse_url, serial_device
+    from eigenquad_core.transport import parse_url, serial_device
 
     if parse_url(args.connect)[0] != "serial":
         return
@@ -76,8 +76,8 @@ def run_companion(args) -> int:
     """Run the companion node from parsed arguments; its exit status."""
     from companion.controller import ControllerConfig
     from companion.node import Node
-    from eigenquad.scenario import load_scenario
-    from eigenquad.signing import load_key
+    from eigenquad_core.scenario import load_scenario
+    from eigenquad_core.signing import load_key
     from mixer.airframe import load_airframe
 
     args.signing_key = load_key(args.signing_key) if args.signing_key else None

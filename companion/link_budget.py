@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 
-from eigenquad import link, signing
+from eigenquad_core import link, signing
 
 COMMAND_SHARE = 0.8  # of the link's bytes/s the command stream may take
 BITS_PER_BYTE = 10  # a UART frame: start bit, 8 data bits, stop bit

@@ -28,8 +28,8 @@ from pathlib import Path
 
 import numpy as np
 
-from eigenquad import quaternion as quat
-from eigenquad.config import UsageError
+from eigenquad_core import quaternion as quat
+from eigenquad_core.config import UsageError
 
 ROOT = Path(__file__).resolve().parent.parent
 PLANT_STOP_TIMEOUT = 10.0  # s for the plant to write its result after SIGTERM
@@ -38,7 +38,7 @@ PLANT_STOP_TIMEOUT = 10.0  # s for the plant to write its result after SIGTERM
 
 def add_parser(subparsers) -> None:
     """Add the ``fly`` subcommand."""
-    from eigenquad.options import add_flight_options
+    from eigenquad_core.options import add_flight_options
 
     p = subparsers.add_parser(
         "fly", help="fly a scenario with plant and companion as two MAVLink processes",
@@ -156,7 +156,7 @@ class Child:
 
 def run_fly(args) -> int:
     """Fly plant and companion as two processes from parsed arguments; the exit status."""
-    from eigenquad.scenario import load_scenario
+    from eigenquad_core.scenario import load_scenario
     from mixer.airframe import load_airframe
 
     scenario = load_scenario(args.scenario)
@@ -186,7 +186,7 @@ def run_fly(args) -> int:
     if args.gcs:
         companion_argv += ["--gcs", args.gcs]
     if args.signing_key:
-        from eigenquad.signing import load_key
+        from eigenquad_core.signing import load_key
 
         load_key(args.signing_key)  # a bad file is one line here, not one from each child
         key = ["--signing-key", os.path.abspath(args.signing_key)]

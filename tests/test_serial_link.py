@@ -91,7 +91,7 @@ def cable(tmp_path, request):
 
 def short_scenario(tmp_path: Path, name: str, duration: float) -> str:
     path = tmp_path / f"{name}.toml"
-    text = (ROOT / "eigenquad" / "scenarios" / f"{name}.toml").read_text()
+    text = (ROOT / "eigenquad_core" / "scenarios" / f"{name}.toml").read_text()
     path.write_text(re.sub(r"(?m)^duration = [0-9.]+", f"duration = {duration}", text))
     return str(path)
 
@@ -198,8 +198,8 @@ INTRUDER = textwrap.dedent("""
     import os, sys, time, struct
     os.environ["MAVLINK20"] = "1"
     sys.path.insert(0, sys.argv[3])
-    from eigenquad import link, signing
-    from eigenquad.transport import open_link
+    from eigenquad_core import link, signing
+    from eigenquad_core.transport import open_link
     m = link.mavlink
     port = open_link(sys.argv[1])
     wrong = link.make_mav(1, 191)            # as the companion, with another key

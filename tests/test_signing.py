@@ -19,8 +19,8 @@ from companion.link_budget import (  # noqa: E402
     command_bytes,
     command_rate,
 )
-from eigenquad import link, signing  # noqa: E402
-from eigenquad.config import UsageError  # noqa: E402
+from eigenquad_core import link, signing  # noqa: E402
+from eigenquad_core.config import UsageError  # noqa: E402
 
 KEY = hashlib.sha256(b"correct horse battery staple").digest()
 DAY = 8_640_000_000  # 10 µs units

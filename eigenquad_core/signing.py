@@ -21,7 +21,7 @@ import struct
 import time
 import types
 
-from eigenquad.config import UsageError
+from eigenquad_core.config import UsageError
 
 EPOCH_2015 = 1420070400  # s, Unix time of 2015-01-01 00:00 UTC: MAVLink's signing epoch
 NEW_STREAM_WINDOW = 6_000_000  # 10 µs units (60 s): a new stream may lag our clock this much
