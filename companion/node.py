@@ -62,6 +62,18 @@ and at 50 Hz the companion's estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) 
 (ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED) from component 191, written to the log only (and to
 the ground station when one is attached, never to the vehicle).
 
+Serial links (``--connect /dev/ttyACM0 --baud 921600``, the default baud): a device that is not
+there yet is waited for (looked for every 0.25 s, said once); one that vanishes is reported once,
+commands stop (the autopilot's own failsafe holds the vehicle), and the port is opened again when
+it returns, the flight resuming.  A line too slow for the command stream lowers the control rate
+(:mod:`companion.link_budget`), said at start.  SIGTERM or Ctrl-C stops the stream, says in what
+state the vehicle was left and closes the port.
+
+Signing (``--signing-key FILE``, :mod:`eigenquad_core.signing`): everything sent on the vehicle link
+is signed, and vehicle messages not signed with the key are refused and counted (summary line).
+With no verified vehicle heartbeat after 5 s of refused ones the companion says why (another key,
+or an unsigned vehicle) and exits 1.
+
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
 from the vehicle's address.  Bad packets (CRC, framing, unknown ids) and bad values (non-finite

@@ -34,6 +34,11 @@ carry), and before ``first_fix`` s of simulated time fix_type 1 (no fix) with ze
 eph/epv unknown (65535), as a receiver without a fix reports.  The parameters SIM_GPS_RATE (Hz),
 SIM_GPS_DELAY (s) and SIM_GPS_FIRSTFIX (s) override them at run time.
 
+Serial links and signing: a serial device that is absent or vanishes is waited for and opened
+again (:mod:`eigenquad_core.transport`); with ``--signing-key FILE`` every packet sent is signed and
+every one received that is not signed with the key is refused, counted (``rejected_unsigned``,
+``rejected_bad_signature`` in the result and the summary) and said once.
+
 Real time (``--realtime``): physics follows ``time.perf_counter`` (catching up when late), the
 latest command applies, and with no motor command for ``--actuator-timeout`` s while armed the
 failsafe applies until commands return.
