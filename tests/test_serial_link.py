@@ -152,7 +152,7 @@ def test_framing_faults_crash_neither_side_and_the_hover_holds(cable, tmp_path):
     scenario = short_scenario(tmp_path, "hover", 6.0)
     plant, companion, r = fly(cable, tmp_path, scenario, plant_duration=30.0)
     assert cable.corrupted > 1000 and cable.inserted > 100  # the line really was noisy
-    assert not r["crashed"]
+    assert not r["crashed"], companion.text() + "\n" + plant.text()
     assert int(r["bad_packets"]) > 50, plant.text()  # seen, counted, survived
     bad = int(re.search(r"(\d+) bad packets", companion.text()).group(1))
     assert bad > 50, companion.text()
