@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import signal
+import sys
 
 from eigenquad_core.config import UsageError
 
@@ -47,8 +48,36 @@ def add_parser(subparsers) -> None:
     p.add_argument("--gcs", metavar="URL",
                    help="ground-station link: vehicle messages forwarded there, its messages "
                         "forwarded to the vehicle (the companion's own handled here)")
-    p.add_argument("--baud", type=int, default=57600, help="serial baud rate (default 57600)")
+    p.add_argument("--baud", type=int, default=921600,
+                   help="serial baud rate (default 921600); a link too slow for the command "
+                        "stream lowers the control rate, and says so")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing on the vehicle link: FILE holds the 32-byte key as 64 "
+                        "hex digits, or a passphrase (SHA-256, as MAVProxy's signing setup); sign "
+                        "what is sent, refuse (and count) what is unsigned or wrongly signed")
     p.set_defaults(func=run_companion)
+
+
+def _fit_serial_link(args, imu_rate: float, n_motors: int) -> None:
+    """On a serial link, lower ``args.control_rate`` to what the baud rate carries; say so."""
+    from companion.link_budget import BITS_PER_BYTE, COMMAND_SHARE, command_bytes, command_rate
+    from eigenquad_core.transport import parse_url, serial_device
+
+    if parse_url(args.connect)[0] != "serial":
+        return
+    baud = serial_device(args.connect)[1] or args.baud
+    # motors: HIL_ACTUATOR_CONTROLS or, on PX4, SET_ACTUATOR_CONTROL_TARGET (known only after
+    # the handshake): budget for the longer one
+    message = "set_attitude_target" if args.output == "rates" else "hil_actuator_controls"
+    nbytes = command_bytes(message, n_motors, args.signing_key is not None)
+    rate = command_rate(baud, args.control_rate, imu_rate, nbytes)
+    if rate < args.control_rate:
+        print(f"companion: {baud} baud carries {baud // BITS_PER_BYTE} bytes/s; "
+              f"{message.upper()} is {nbytes} bytes, so {args.control_rate:g} Hz needs "
+              f"{nbytes * args.control_rate * BITS_PER_BYTE / 1000:.1f} kbit/s of the "
+              f"{COMMAND_SHARE * baud / 1000:.1f} the commands may use: control rate lowered to "
+              f"{rate:.4g} Hz", file=sys.stderr, flush=True)
+        args.control_rate = rate
 
 
 def run_companion(args) -> int:
@@ -56,8 +85,12 @@ def run_companion(args) -> int:
     from companion.controller import ControllerConfig
     from companion.node import Node
     from eigenquad_core.scenario import load_scenario
+    from eigenquad_core.signing import load_key
     from mixer.airframe import load_airframe
 
+    args.signing_key = load_key(args.signing_key) if args.signing_key else None
+    if args.baud <= 0:
+        raise UsageError(f"--baud {args.baud}: must be a positive number of bits per second")
     scenario = load_scenario(args.scenario)
     airframe = load_airframe(args.airframe)
     args.connect = args.connect or DEFAULT_CONNECT[args.protocol]
@@ -69,6 +102,7 @@ def run_companion(args) -> int:
     if abs(period_us - round(period_us)) > 1e-6 or round(period_us) % imu_us:
         raise UsageError(f"--control-rate {rate:g} Hz: the period must be a whole number of IMU "
                         f"periods ({imu_us} µs)")
+    _fit_serial_link(args, imu_rate, len(airframe.rotors))
     if len(airframe.rotors) > 16:
         raise UsageError(f"HIL_ACTUATOR_CONTROLS cannot carry {len(airframe.rotors)} motors")
     if args.protocol == "px4-sim" and (args.output == "rates" or args.estimator == "autopilot"):

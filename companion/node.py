@@ -65,6 +65,18 @@ and at 50 Hz the companion's estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) 
 (ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED) from component 191, written to the log only (and to
 the ground station when one is attached, never to the vehicle).
 
+Serial links (``--connect /dev/ttyACM0 --baud 921600``, the default baud): a device that is not
+there yet is waited for (looked for every 0.25 s, said once); one that vanishes is reported once,
+commands stop (the autopilot's own failsafe holds the vehicle), and the port is opened again when
+it returns, the flight resuming.  A line too slow for the command stream lowers the control rate
+(:mod:`companion.link_budget`), said at start.  SIGTERM or Ctrl-C stops the stream, says in what
+state the vehicle was left and closes the port.
+
+Signing (``--signing-key FILE``, :mod:`eigenquad_core.signing`): everything sent on the vehicle link
+is signed, and vehicle messages not signed with the key are refused and counted (summary line).
+With no verified vehicle heartbeat after 5 s of refused ones the companion says why (another key,
+or an unsigned vehicle) and exits 1.
+
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
 from the vehicle's address.  Bad packets (CRC, framing, unknown ids) and bad values (non-finite
@@ -116,7 +128,7 @@ from companion.vehicle_link import (
     VEHICLE_SYSTEM,
     LinkMixin,
 )
-from eigenquad_core import link
+from eigenquad_core import link, signing
 from eigenquad_core.environment import DeclinationCache
 from eigenquad_core.samples import PositionSample
 from eigenquad_core.transport import open_link
@@ -162,6 +174,10 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.mav = link.make_mav(COMPANION_SYSTEM, COMPANION_COMPONENT)
         self.vehicle = open_link(args.connect, baud=args.baud, peers="last", report=self.report)
         self.vehicle.parser = link.make_mav(255, 0)
+        self.signed = args.signing_key is not None
+        if self.signed:  # the vehicle link signs and verifies (a ground station's is its own)
+            signing.enable(self.mav, args.signing_key)
+            signing.enable(self.vehicle.parser, args.signing_key)
         self.gcs = None
         self.station = Station(COMPANION_SYSTEM, COMPANION_COMPONENT, VEHICLE_SYSTEM)
         self.vehicle_counts = LinkCounts()
@@ -201,6 +217,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.exit_code: int | None = None
         self.stop_signal: int | None = None
         self.reported: set[str] = set()
+        self.signing_refused_wall: float | None = None  # the first refused vehicle message
         # The magnetic model at the fixes (HIL_GPS), or the scenario's declination if it sets one.
         self.declination = DeclinationCache(scenario.declination)
         self.rate_check = RateCheck()  # truth mode: state message rates against the gyro

@@ -19,7 +19,7 @@ import time
 import traceback
 
 from companion.station import FOR_OTHERS, FROM_OTHERS, target_of
-from eigenquad_core import link
+from eigenquad_core import link, signing
 from eigenquad_core.transport import Link, reset_parser
 
 mavlink = link.mavlink
@@ -35,6 +35,7 @@ DISCOVERY_HEARTBEAT = 0.05  # s wall between heartbeats until the vehicle answer
 # link loss): a plant that starts listening a moment after us starts streaming at once
 LOG_STAMP_AHEAD = 0.01  # s a logged state's own time may be ahead of the last sensor's
 PX4_END_WALL = 1.0  # s wall after a px4-sim disarm, at most, before the companion exits
+SIGNING_TIMEOUT = 5.0  # s wall of refused vehicle messages, none verified, before giving up
 
 _ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
 _ID_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
@@ -161,8 +162,8 @@ class LinkMixin:
         self.report(f"summary: {self.ticks} ticks, {self.safe} safe commands, {self.bad_packets} "
                     f"bad packets, {self.bad_values} bad values, {self.stale} stale samples, "
                     f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
-                    f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
-                    f"({rtf} real time)")
+                    f"losses, {self.restarts} restarts{self._rejected()}; sim {sim:.2f} s in "
+                    f"{wall:.2f} s wall ({rtf} real time)")
         self.report(self.link_stats())
         if not self.px4:
             quality = self.quality.summary()
@@ -176,6 +177,12 @@ class LinkMixin:
                 self.tlog.write_bytes(self.log_time, link.pack(
                     self.mav, mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO,
                                                                  loss.encode()[:50])))
+        if self.stop_signal is not None or self.exit_code == 130:
+            how = f"signal {self.stop_signal}" if self.stop_signal is not None else "Ctrl-C"
+            state = {None: "in an unknown state (no vehicle heartbeat)", True: "armed",
+                     False: "disarmed"}[self.vehicle_armed]
+            self.report(f"stopped by {how}: no more commands (the vehicle's own failsafe takes "
+                        f"over); vehicle {state} at its last heartbeat; {self.vehicle.url} closed")
         if self.tlog is not None:
             try:
                 self.tlog.close()
@@ -198,6 +205,12 @@ class LinkMixin:
     def _ignore(self, counts, why: int) -> None:
         counts.count(why)
         self.ignored += 1
+
+    def _rejected(self) -> str:
+        if not self.signed:
+            return ""
+        unsigned, bad = signing.rejected(self.vehicle.parser)
+        return f", rejected {unsigned} unsigned, {bad} bad signature"
 
     def _wall_duties(self) -> None:
         now = self.now
@@ -234,16 +247,36 @@ class LinkMixin:
         o = self.offboard
         if o is not None and o.state == "asking" and o.should_ask(0.0, now):
             self._ask_mode()
+        if self.signed and self.vehicle_hb_wall is None:
+            self._check_signing(now)
         f = self.flight
         if (self.px4 and f.finished and f.finish_wall is not None
                 and now - f.finish_wall > PX4_END_WALL):
             self.exit_code = 0
 
+    def _check_signing(self, now: float) -> None:
+        """Before the first verified vehicle heartbeat: say once that the vehicle's messages are
+        refused (the key differs, or the vehicle does not sign), and give up after
+        SIGNING_TIMEOUT s of that."""
+        unsigned, bad = signing.rejected(self.vehicle.parser)
+        if not unsigned + bad:
+            return
+        if self.signing_refused_wall is None:
+            self.signing_refused_wall = now
+            why = ("signed with another key" if bad >= unsigned else
+                   "unsigned (the vehicle does not sign)")
+            self.report(f"vehicle messages refused: {why}; check --signing-key")
+        elif now - self.signing_refused_wall > SIGNING_TIMEOUT:
+            self.report(f"no verified vehicle heartbeat in {SIGNING_TIMEOUT:g} s: {bad} messages "
+                        f"with another key's signature, {unsigned} unsigned: wrong --signing-key")
+            self.exit_code = 1
+
     def _chunk(self, t: Link, data: bytes, addr) -> None:
         parser = t.parser
         if t.datagram:
             n = len(data)
-            if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0:
+            if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0 \
+                    and not self.signed:
                 if t is self.vehicle and self.log_only and \
                         data[7] | data[8] << 8 | data[9] << 16 in self.log_only:
                     # The true state asked for the log alone: logged as it came, not decoded
@@ -308,7 +341,8 @@ class LinkMixin:
     def _intake(self, m) -> bool:
         """Count a bad packet, or log a good one; True for a message to handle."""
         if m.get_msgId() in _BAD_IDS:
-            self.bad_packets += 1
+            if not signing.is_rejection(getattr(m, "reason", "")):  # refusals: signing counts
+                self.bad_packets += 1
             return False
         if self.tlog is not None:
             self.tlog.write_bytes(self.log_time, m.get_msgbuf())

@@ -6,12 +6,14 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from eigenquad_core.config import UsageError
 from eigenquad_core.environment import DEFAULT_HOME
+from eigenquad_core.signing import load_key
 from eigenquad_core.transport import open_link
 from sitl_plant.clock import DEFAULT_CONTROL_RATE
 
@@ -61,12 +63,17 @@ def add_parser(sub) -> None:
                         "px4-sim: the IMU rate)")
     p.add_argument("--actuator-timeout", type=float, default=0.5, metavar="S",
                    help="failsafe after this long without a motor command (default 0.5 s)")
-    p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
+    p.add_argument("--baud", type=int, default=921600,
+                   help="serial baud rate (default 921600)")
     p.add_argument("--home", metavar="LAT,LON,ALT",
                    help="home position, deg, deg, m MSL; the magnetometer measures the world "
                         "magnetic model's field there (default: the scenario's home, else "
                         "{:g},{:g},{:g})".format(*DEFAULT_HOME))
     p.add_argument("--result", metavar="FILE.npz", help="write the true state (100 Hz) at exit")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: FILE holds the 32-byte key as 64 hex digits, or a "
+                        "passphrase (SHA-256, as MAVProxy's signing setup); sign what is sent, "
+                        "refuse (and count) what is unsigned or wrongly signed")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop after S s of simulated time (default: run until signalled)")
@@ -102,6 +109,11 @@ def _parse_home(text: str | None, default):
     return lat, lon, alt
 
 
+def _link_report(text: str) -> None:
+    """Link events (a serial device waited for, lost, back) on stderr."""
+    print(f"eigenquad plant: {text}", file=sys.stderr, flush=True)
+
+
 def run_plant(args) -> int:
     """Run the plant from parsed arguments; its exit status."""
     from eigenquad_core.scenario import load_scenario
@@ -126,6 +138,7 @@ def run_plant(args) -> int:
         folder = os.path.dirname(os.path.abspath(args.result))
         if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
             raise UsageError(f"--result {args.result}: folder {folder} is not writable")
+    key = load_key(args.signing_key) if args.signing_key else None
     airframe = load_airframe(args.airframe)
     scenario = load_scenario(args.scenario)
     home = _parse_home(args.home, scenario.home)
@@ -144,13 +157,16 @@ def run_plant(args) -> int:
             raise UsageError(f"--control-rate {args.control_rate:g}: px4-sim answers every "
                              f"HIL_SENSOR ({imu_rate:g} Hz)")
     url = args.connect or DEFAULT_CONNECT[args.protocol]
+    if args.baud <= 0:
+        raise UsageError(f"--baud {args.baud}: must be a positive number of bits per second")
     transport = open_link(url, baud=args.baud, peers="heartbeat", blocking_send=True,
-                          connect_tries=3)
+                          connect_tries=3, report=_link_report)
     server = PlantServer(plant, transport, sysid=args.sysid, protocol=args.protocol,
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,
                          armed=scenario.initial.motors == "hover", noise_scale=args.noise,
                          seed=args.seed, state_rates=args.state_rates, emulate=args.emulate,
+                         signing_key=key,
                          events_at_fix=scenario.events if waits and scenario.events else None)
     return serve(server, url, args.result)
 

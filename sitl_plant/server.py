@@ -40,6 +40,11 @@ heartbeat), or, for a ground start that waits for a late first fix, from the fir
 (stderr and STATUSTEXT).  Link events shape this server's
 own packets: :mod:`sitl_plant.link_faults`.
 
+Serial links and signing: a serial device that is absent or vanishes is waited for and opened
+again (:mod:`eigenquad_core.transport`); with ``--signing-key FILE`` every packet sent is signed and
+every one received that is not signed with the key is refused, counted (``rejected_unsigned``,
+``rejected_bad_signature`` in the result and the summary) and said once.
+
 Real time (``--realtime``): physics follows ``time.perf_counter`` (catching up when late), the
 latest command applies, and with no motor command for ``--actuator-timeout`` s while armed the
 failsafe applies until commands return.
@@ -73,7 +78,7 @@ import time
 
 import numpy as np
 
-from eigenquad_core import link
+from eigenquad_core import link, signing
 from eigenquad_core.config import UsageError
 from eigenquad_core.streams import Streams
 from eigenquad_core.transport import reset_parser
@@ -96,10 +101,12 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                  lockstep: bool = True, control_rate: float | None = None,
                  actuator_timeout: float = 0.5, home=None, duration: float | None = None,
                  armed: bool = False, noise_scale: float = 1.0, seed: int = 0,
-                 state_rates: str = "frd", emulate: str = "none", out=sys.stderr,
-                 events_at_fix=None):
+                 state_rates: str = "frd", emulate: str = "none",
+                 signing_key: bytes | None = None, out=sys.stderr, events_at_fix=None):
         self.plant, self.link = plant, transport
         self.mav = link.make_mav(sysid, 1)
+        if signing_key is not None:  # sign what we send, refuse what is not signed with it
+            signing.enable(self.mav, signing_key)
         self.sysid, self.protocol, self.lockstep = sysid, protocol, lockstep
         self.px4 = protocol == "px4-sim"
         self.home = tuple(home or plant.home)  # lat deg, lon deg, alt m MSL of the NED origin
@@ -163,6 +170,7 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.latency: list[float] = []
         self._tick_sent: dict[int, float] = {}
         self.other_targets = 0
+        self.refusal_reported = False  # the first message signing refused was said
         self.handler_errors = 0  # exceptions in a handler other than LinkError (bugs): reported
         self.failsafe_events = 0
         self.commands_in = 0
@@ -328,7 +336,14 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         return ok
 
     def _on_bad_data(self, m, addr) -> None:
-        self.bad_packets += 1
+        if not signing.is_rejection(m.reason):
+            self.bad_packets += 1
+        elif not self.refusal_reported:  # refusals are signing's count; said once
+            self.refusal_reported = True
+            unsigned, bad = signing.rejected(self.mav)
+            why = "signed with another key" if bad else "unsigned"
+            print(f"eigenquad plant: t={self.plant.time:.3f} s: refusing messages {why} "
+                  "(--signing-key); counted in the summary", file=self.out, flush=True)
 
     def _on_unknown(self, m, addr) -> None:
         self.unknown += 1
@@ -367,6 +382,8 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             "failsafe_events": np.int64(self.failsafe_events),
             "unknown_messages": np.int64(self.unknown), "stale_commands": np.int64(self.stale),
             "bad_commands": np.int64(self.plant.bad_commands),
+            "rejected_unsigned": np.int64(signing.rejected(self.mav)[0]),
+            "rejected_bad_signature": np.int64(signing.rejected(self.mav)[1]),
             "ticks": np.int64(self.ticks), "steps": np.int64(self.plant.steps),
             "latency": np.array(self.latency), "imu_sent": np.array(self.imu_sent),
             "wall_time": np.float64((self.wall_end or time.perf_counter()) - self.wall_start
@@ -387,7 +404,9 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                 f"{self.sent} sent; bad packets {self.bad_packets}, bad values {self.bad_values}, "
                 f"unknown {self.unknown}, stale {self.stale}, other targets {self.other_targets}, "
                 f"failsafe events {self.failsafe_events}, send errors {self.link.send_errors}, "
-                f"handler errors {self.handler_errors}; "
+                f"handler errors {self.handler_errors}"
+                + (", rejected {} unsigned, {} bad signature".format(*signing.rejected(self.mav))
+                   if self.mav.signing.secret_key is not None else "") + "; "
                 + (f"link events: dropped {self.shaper.dropped['down']} down, "
                    f"{self.shaper.dropped['up']} up, delayed {self.shaper.delayed['down']} down, "
                    f"{self.shaper.delayed['up']} up; " if self.shaper is not None else "")
