@@ -168,7 +168,6 @@ class LinkMixin:
         if not self.px4:
             quality = self.quality.summary()
             self.report(quality)
-            self.report(self.vehicle_state())
             if self.tlog is not None:  # the link's quality in the log too (STATUSTEXT, 191)
                 loss = f"link loss {100.0 * self.quality.loss:.2f} %"
                 if self.quality.rtts:
@@ -177,12 +176,14 @@ class LinkMixin:
                 self.tlog.write_bytes(self.log_time, link.pack(
                     self.mav, mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO,
                                                                  loss.encode()[:50])))
-        if self.stop_signal is not None or self.exit_code == 130:
+        stopped = self.stop_signal is not None or self.exit_code == 130
+        state = self.vehicle_state()  # the last line says how the vehicle was left
+        if stopped:
             how = f"signal {self.stop_signal}" if self.stop_signal is not None else "Ctrl-C"
-            state = {None: "in an unknown state (no vehicle heartbeat)", True: "armed",
-                     False: "disarmed"}[self.vehicle_armed]
-            self.report(f"stopped by {how}: no more commands (the vehicle's own failsafe takes "
-                        f"over); vehicle {state} at its last heartbeat; {self.vehicle.url} closed")
+            state = (f"stopped by {how}: no more commands (the vehicle's own failsafe takes "
+                     f"over); {self.vehicle.url} closed; {state}")
+        if stopped or not self.px4:
+            self.report(state)
         if self.tlog is not None:
             try:
                 self.tlog.close()
