@@ -17,8 +17,23 @@ For the paper's "+" layout (1 front, 2 right, 3 back, 4 left, 1 and 3 counter-cl
 Saturation (:meth:`Allocation.thrusts`): roll and pitch are kept first, then collective thrust,
 then yaw.  When roll and pitch alone cannot fit inside ``0..T_max`` per rotor they are scaled down
 together (direction kept); the collective is then moved as little as possible to fit them; yaw gets
-what room is left, scaled down (never reversed).  A request that fits is met exactly.  The result
+what room is left: the moment nearest the request.  A request that fits is met exactly.  The result
 is always finite and inside the limits.
+
+Collective before yaw means what it says: when the collective asked for lies outside what the
+roll/pitch moment allows with no yaw moment, a yaw moment is given up to bring it closer.  With the
+yaw held at zero the rotors of each spin direction must carry equal shares of the drag torque, so a
+moment made by one rotor drags its partner of the other spin along: on the "+" frame a full roll
+moment from zero collective (``T4 = T_max``, ``T2 = 0``) keeps rotors 1 and 3 at ``T_max/2`` each,
+twice the thrust the moment itself needs.  Upside down that thrust pushes toward the ground (the
+thrust gate of :mod:`companion.eigenaxis` asks for none there), so the vehicle falls at up to 2 g
+while it turns; giving the yaw way, rotor 4 alone makes the moment and the fall is 1.5 g.  The yaw
+moment this costs is what one rotor's drag makes (the recovery law damps the spin it leaves, and
+the braking half of a flip, at full collective, gives the opposite one back).  Right side up the
+same rule gives more collective when an arrest asks for all of it.  The X frame's roll and pitch
+use rotors of both spins alike, so a flip about x or y needs no yaw there; its mixed axes do.
+Within the yaw-free range of the collective (every normal flight) nothing changes: the yaw is
+reduced toward zero as far as needed, never reversed.
 """
 
 from __future__ import annotations
@@ -80,6 +95,12 @@ class Allocation:
                                                 for k in range(4)))
         object.__setattr__(self, "_rows", tuple(tuple(float(v) for v in row)
                                                 for row in self.matrix))
+        d, cz = inv[:, 0], inv[:, 3]
+        scale = float(np.max(np.abs(d)) * np.max(np.abs(cz))) or 1.0
+        object.__setattr__(self, "_vertex_pairs", tuple(
+            (i, j, float(d[i] * cz[j] - d[j] * cz[i]))
+            for i in range(len(d)) for j in range(i + 1, len(d))
+            if abs(d[i] * cz[j] - d[j] * cz[i]) > 1e-9 * scale))
 
     @property
     def n(self) -> int:
@@ -126,20 +147,53 @@ class Allocation:
                     room = tmax[j] / d[j] / spread
                     if room < scale:
                         scale = room
-        lo = max(-scale * ratio[i] for i in range(n))
-        hi = min((tmax[i] - scale * rp[i]) / d[i] for i in range(n))
-        collective = min(max(thrust, lo), max(lo, hi))
-        base = [collective * d[i] + scale * rp[i] for i in range(n)]
-        # Yaw: the largest fraction in 0..1 that keeps every rotor inside its limits.
-        yaw = [cz[i] * mz for i in range(n)]
-        fraction = 1.0
+        rp = [scale * v for v in rp]
+        lo = max(-rp[i] / d[i] for i in range(n))
+        hi = min((tmax[i] - rp[i]) / d[i] for i in range(n))
+        if lo <= thrust <= hi:
+            collective = min(max(thrust, lo), max(lo, hi))
+        else:  # only a yaw moment lets the collective come closer: yaw gives way
+            least, most = self._collective_range(rp)
+            # The yaw-free range is inside the polygon: it bounds the search if none is found.
+            least, most = min(least, lo), max(most, hi, lo)
+            collective = min(max(thrust, least), most)
+        base = [collective * d[i] + rp[i] for i in range(n)]
+        # Yaw: the moment closest to the request that keeps every rotor inside its limits (with
+        # the collective inside lo..hi, zero is among them: the request is reduced, not reversed).
+        ylo, yhi = -_LARGEST, _LARGEST
         for i in range(n):
-            if yaw[i] > 0.0:
-                fraction = min(fraction, (tmax[i] - base[i]) / yaw[i])
-            elif yaw[i] < 0.0:
-                fraction = min(fraction, -base[i] / yaw[i])
-        fraction = max(fraction, 0.0)
-        return [min(max(base[i] + fraction * yaw[i], 0.0), tmax[i]) for i in range(n)]
+            if cz[i] > 0.0:
+                ylo, yhi = max(ylo, -base[i] / cz[i]), min(yhi, (tmax[i] - base[i]) / cz[i])
+            elif cz[i] < 0.0:
+                ylo, yhi = max(ylo, (tmax[i] - base[i]) / cz[i]), min(yhi, -base[i] / cz[i])
+        yaw = min(max(mz, ylo), yhi) if ylo <= yhi else 0.5 * (ylo + yhi)
+        return [min(max(base[i] + yaw * cz[i], 0.0), tmax[i]) for i in range(n)]
+
+    def _collective_range(self, rp) -> tuple[float, float]:
+        """Least and most collective (N) any yaw moment allows beside roll/pitch thrusts rp (N).
+
+        The rotors' thrusts ``d_i T + rp_i + z_i M_z`` inside ``0..T_max`` bound a convex polygon
+        in ``(T, M_z)``; its extreme collectives lie on vertices, where two rotors of different
+        yaw effect sit at a limit each.
+        """
+        d, _, _, cz = self._cols
+        tmax = self.max_thrust
+        n = len(d)
+        least, most = _LARGEST, -_LARGEST
+        for i, j, det in self._vertex_pairs:
+            for bi in (-rp[i], tmax[i] - rp[i]):
+                for bj in (-rp[j], tmax[j] - rp[j]):
+                    c = (bi * cz[j] - bj * cz[i]) / det
+                    y = (d[i] * bj - d[j] * bi) / det
+                    if c >= least and c <= most:
+                        continue  # inside the range found so far: no need to check it
+                    for k in range(n):
+                        t = d[k] * c + rp[k] + cz[k] * y
+                        if t < -1e-9 or t > tmax[k] + 1e-9:
+                            break
+                    else:
+                        least, most = min(least, c), max(most, c)
+        return least, most
 
 
 def _sane(v: float) -> float:

@@ -194,7 +194,61 @@ def test_saturated_roll_pitch_keeps_direction(name):
         assert norm < size
         if abs(my) > 1e-3 * size:
             assert amx / amy == pytest.approx(mx / my, rel=1e-6)
-        assert abs(achieved[3]) < 1e-9  # no yaw was asked for, none is made
+        # No yaw was asked for: none is made unless the collective asked for lies beyond what
+        # roll/pitch allow without a yaw moment; then the collective is the nearest any allows.
+        least, most = collective_range(alloc, achieved[1], achieved[2])
+        lo, hi = yaw_free_range(alloc, achieved[1], achieved[2])
+        if lo + 1e-9 < thrust < hi - 1e-9:
+            assert abs(achieved[3]) < 1e-9
+            assert achieved[0] == pytest.approx(thrust, abs=1e-9)
+        else:
+            assert achieved[0] == pytest.approx(min(max(thrust, least), most), abs=1e-6)
+
+
+def yaw_free_range(alloc, mx, my):
+    """Least and most collective (N) with roll/pitch (mx, my) and no yaw moment."""
+    rp = alloc.inverse[:, 1] * mx + alloc.inverse[:, 2] * my
+    d, tmax = alloc.inverse[:, 0], np.array(alloc.max_thrust)
+    return float(np.max(-rp / d)), float(np.min((tmax - rp) / d))
+
+
+def collective_range(alloc, mx, my):
+    """Least and most collective (N) with roll/pitch (mx, my) and any yaw: two linear programs."""
+    from scipy.optimize import linprog
+
+    tmax = np.array(alloc.max_thrust)
+    # Variables: the rotor thrusts; Mx, My fixed, Mz free.
+    eq = alloc.matrix[1:3]
+    out = []
+    for sign in (1.0, -1.0):
+        res = linprog(sign * alloc.matrix[0], A_eq=eq, b_eq=[mx, my],
+                      bounds=list(zip(np.zeros_like(tmax), tmax)))
+        assert res.success
+        out.append(float(alloc.matrix[0] @ res.x))
+    return out[0], out[1]
+
+
+@pytest.mark.parametrize("name", ["default", "quad-x", "heavy-x"])
+def test_inverted_flip_moment_takes_the_least_collective(name):
+    """Collective before yaw: asked for no thrust (upside down, any thrust pushes toward the
+    ground) and the largest roll moment, the rotors give the moment with the least thrust: on the
+    "+" frame one rotor alone (a yaw moment accepted), on the X frame the two on one side."""
+    airframe = load_airframe(name)
+    alloc = Allocation.from_airframe(airframe)
+    for mx, my in ((100.0, 0.0), (0.0, -100.0), (70.0, 70.0), (-30.0, 80.0)):
+        out = np.array(alloc.thrusts(0.0, mx, my, 0.0))
+        achieved = alloc.forward(out)
+        least, _ = collective_range(alloc, achieved[1], achieved[2])
+        assert achieved[0] == pytest.approx(least, abs=1e-6)
+        assert achieved[1] * my == pytest.approx(achieved[2] * mx, abs=1e-6)  # direction kept
+    out = alloc.thrusts(0.0, 100.0, 0.0, 0.0)
+    tmax = alloc.max_thrust[0]
+    arm = max(abs(r.position[1]) for r in airframe.rotors)
+    if name == "default":  # the "+": the left rotor alone, Mx = la T4
+        assert sorted(out) == pytest.approx([0.0, 0.0, 0.0, tmax], abs=1e-9)
+        assert alloc.forward(out)[1] == pytest.approx(arm * tmax)
+    else:  # the X: both left rotors, no yaw moment needed
+        assert sorted(out) == pytest.approx([0.0, 0.0, tmax, tmax], abs=1e-9)
 
 
 @pytest.mark.parametrize("name", AIRFRAMES)
@@ -216,10 +270,16 @@ def test_yaw_gives_way_before_roll_pitch_and_thrust(name):
             # ... and reduced only as far as needed: some rotor sits at a limit.
             at_limit = np.minimum(out, tmax - out)
             assert np.min(at_limit) < 1e-9
-    # With roll/pitch saturated too, roll/pitch keep their direction and yaw is not reversed.
+    # With roll/pitch saturated too, roll/pitch keep their direction; yaw is not reversed unless
+    # the collective needs it (then the collective is the nearest any yaw allows).
     achieved = alloc.forward(alloc.thrusts(hover, 50.0, -30.0, 10.0))
     assert achieved[1] / achieved[2] == pytest.approx(50.0 / -30.0, rel=1e-6)
-    assert achieved[3] >= -1e-12
+    lo, hi = yaw_free_range(alloc, achieved[1], achieved[2])
+    if lo <= hover <= hi:
+        assert achieved[3] >= -1e-12
+    else:
+        least, most = collective_range(alloc, achieved[1], achieved[2])
+        assert achieved[0] == pytest.approx(min(max(hover, least), most), abs=1e-6)
 
 
 def line_airframe(direction) -> Airframe:
