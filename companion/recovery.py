@@ -19,13 +19,15 @@ with the motors' lag τ (the slower, spin-down one): turning it from ``a_k`` to 
 
 (``θ`` is taken one tick ahead; λ the linear end near 0).  In a spinning body the
 axis ``k`` turns at ``−r`` about ``e3`` (it is fixed in NED, the body turns under it), so holding
-``ω_c`` takes the angular acceleration ``−r e3 × ω_c``: fed forward here, as the controller feeds
-forward the gyroscopic ``ω × (Iω + h)`` of (12), so that the tilt rate points the same way in NED
-while the body spins.  Together the two are the precession of the spin's angular momentum
-``H_z = I_z r + h`` (h: the rotors'): tipping it at ``ω_c`` takes the moment ``|H_z| ω_c``
-across ``k``, on top of the braking moment ``I_k a_b`` along ``k``.  Both come out of one budget,
-the share ``μ`` of the moment authority ``I_k A_k`` about ``k``: the precession may take up to
-``sin φ`` of it (``φ = 45°``, an even split at most), the braking what the present rate leaves::
+``ω_c`` takes the angular acceleration ``−r e3 × ω_c``: fed forward here (beside the slope of
+the curve itself along the present motion, ``−ω_c'(θ) · closing``, continuous in the state), as
+the controller feeds forward the gyroscopic ``ω × (Iω + h)`` of (12), so that the tilt rate points
+the same way in NED while the body spins.  Together the two are the precession of the spin's
+angular momentum ``H_z = I_z r + h`` (h: the rotors'): tipping it at ``ω_c`` takes the moment
+``|H_z| ω_c`` across ``k``, on top of the braking moment ``I_k a_b`` along ``k``.  Both come out of
+one budget, the share ``μ`` of the moment authority ``I_k A_k`` about ``k``: the precession may
+take up to ``sin φ`` of it (``φ = 45°``, an even split at most), the braking what the present rate
+leaves::
 
     ω_c ≤ μ I_k A_k sin φ / |H_z|,        a_b = √((μ A_k)² − (|H_z| ω_k / I_k)²)
 
@@ -162,6 +164,30 @@ class Recovery:
             self.axis = (c * kx + s_ * ky, -s_ * kx + c * ky, 0.0)
         return self.axis
 
+    def _slope(self, speed, top, curve, linear, root, brake, closing) -> float:
+        """d/dt of the commanded closing rate along the present motion, rad/s² (the feed-forward).
+
+        The command is a function of the angle, ``ω_c(θ)``, and ``θ̇ = −closing``; so
+        ``dω_c/dt = −ω_c'(θ) closing``: ``−a_b closing / √(2 a_b θ)`` on the braking curve,
+        ``−λ closing`` on its linear end, 0 at the rate limit (and at 0).  On the curve itself
+        (closing = ω_c) this is ``−a_b``.  A feed-forward that jumped from ``−a_b`` to 0 whenever
+        the closing rate dipped under the curve (a switch on ``closing > ω_c``) is a step the
+        lagging rotors cannot follow: the LQR's actuator gain ``k₁`` (1.26 on heavy-x) turned each
+        such step into a command of the opposite sign (+50 rad/s² against −85 on heavy-x's flip,
+        every 3-4 ticks), and the rotors, averaging the chatter, braked at about half the
+        authority with the collective the full moment leaves.  The slope is continuous in the
+        state, and bounded by the braking the budget gives.
+        """
+        if speed <= 0.0 or speed >= top:
+            return 0.0
+        if speed == linear:
+            slope = -self.limits.bandwidth * closing
+        elif root > 1e-9:
+            slope = -brake * closing / root
+        else:
+            return 0.0
+        return min(max(slope, -brake), brake)
+
     def update(self, attitude: quat.Quat, direction, rates, accel_state,
                spin_momentum: float) -> quat.Vec3:
         """Angular acceleration command (rad/s², body FRD) for one tick.
@@ -191,11 +217,12 @@ class Recovery:
         brake = math.sqrt(max(budget**2 - precession**2, 0.0))
         ahead = max(angle - max(closing, 0.0) * self.dt, 0.0)
         turning = max(accel_state[0] * k[0] + accel_state[1] * k[1] + brake, 0.0) * self.lag
-        speed = max(min(top, math.sqrt(2.0 * brake * ahead) - turning, lim.bandwidth * angle),
-                    0.0)
+        root = math.sqrt(2.0 * brake * ahead)
+        curve = root - turning
+        linear = lim.bandwidth * angle
+        speed = max(min(top, curve, linear), 0.0)
         r = rates[2]
-        # On the curve the closing rate falls at the braking rate; the spin turns k at −r.
-        slowing = -brake if speed < closing and speed < top else 0.0
+        slowing = self._slope(speed, top, curve, linear, root, brake, closing)
         ref_accel = (slowing * k[0] + r * speed * k[1], slowing * k[1] - r * speed * k[0])
         step = min(abs(self.yaw_rate), self._yaw_accel * self.dt)
         yaw_accel = -math.copysign(step, self.yaw_rate) / self.dt
