@@ -134,20 +134,14 @@ def test_twenty_sweep_starts_upright_within_1_s_without_touching_the_ground(airf
     assert not any(r["touched"] for r in rows)
 
 
-HEAVY_LOSS = pytest.mark.xfail(strict=True, reason=(
-    "measured on heavy-x: 3 starts in 20 lose 7.6-11.1 m (seeds 14, 19, 6), second worst 8.7 m: "
-    "spinning at 3-6 rad/s about yaw, the thrust axis tips at the precession rate the moment "
-    "allows while the collective that moment takes pushes the inverted vehicle down; upright at "
-    "0.5-0.6 s falling at 8-9 m/s.  The 200-start sweep (bench recovery) has p95 7.82 m, worst "
-    "13.5 m (seed 105): two of these 20 seeds (19, 6) lie above that p95"))
-
-
-@pytest.mark.parametrize("airframe", ("default", "quad-x",
-                                      pytest.param("heavy-x", marks=HEAVY_LOSS)))
+@pytest.mark.parametrize("airframe", AIRFRAMES)
 def test_twenty_sweep_starts_lose_at_most_8_m_at_p95(airframe):
     af = load_airframe(airframe)
     losses = sorted(fly_start(af, "eigenaxis", seed, duration=4.0)["loss"] for seed in range(20))
-    assert losses[-2] <= 8.0  # p95 of 20: the second worst
+    # p95 of 20: the second worst.  Measured (seed 1..20 of the sweep, 4 s): 5.90 m default,
+    # 5.08 m quad-x, 6.81 m heavy-x (was 8.69 m before the mixer gave collective priority over
+    # yaw and the recovery fed forward its braking curve's slope).
+    assert losses[-2] <= 8.0
 
 
 def _flip(axis: str, airframe: str):
@@ -168,20 +162,38 @@ def test_flip_upright_within_0_6_s(axis, airframe):
     assert upright_time(t, tilt) <= 0.6
 
 
-@pytest.mark.xfail(strict=True, reason="measured: upright at 0.31-0.35 s, but level (5°, then "
-                   "within 10°) only at 0.94-1.13 s, loss 2.4-3.1 m: the collective the flip's "
-                   "moment takes, and the thrust while the axis swings through 90°..0°, leave "
-                   "~1 m/s sideways, which the position loop then corrects with ~18° of tilt")
-@pytest.mark.parametrize("airframe", AIRFRAMES)
-@pytest.mark.parametrize("axis", ("roll", "pitch"))
-def test_flip_level_by_0_8_s_losing_at_most_3_m(axis, airframe):
-    flight, t, tilt = _flip(axis, airframe)
-    m = evaluate(flight)
+def _level_time(t, tilt) -> float:
+    """First time within 5° after which the tilt never again exceeds 10° (s; inf if never)."""
     out = np.nonzero(tilt > 10.0 * DEG)[0]
     start = out[-1] + 1 if len(out) else 0
     level = start + np.nonzero(tilt[start:] <= 5.0 * DEG)[0]
-    assert len(level) and t[level[0]] <= 0.8  # within 5°, and within 10° from then on
-    assert m["altitude_loss"] <= 3.0
+    return float(t[level[0]]) if len(level) else math.inf
+
+
+@pytest.mark.parametrize("airframe", AIRFRAMES)
+@pytest.mark.parametrize("axis", ("roll", "pitch"))
+def test_flip_loses_at_most_3_m(axis, airframe):
+    flight, _, _ = _flip(axis, airframe)
+    # Measured (roll / pitch): default 2.33 / 2.34 m, quad-x 2.25 / 2.25 m, heavy-x 2.82 / 2.83 m
+    # (3.10, 2.38, 3.01 m before collective came before yaw in the mixer and the recovery law's
+    # braking feed-forward stopped chattering).
+    assert evaluate(flight)["altitude_loss"] <= 3.0
+
+
+@pytest.mark.xfail(strict=True, reason=(
+    "measured: the flip itself is done by 0.41-0.45 s (tilt 0.1-0.4° then, handover to the "
+    "eigenaxis loop at 4-6° and 0.44-0.49 s, no overshoot), but the position loop then tilts to "
+    "12-15° (above 10° from 0.51-0.55 s to 0.74-0.94 s): the flip leaves 0.8-1.0 m/s of sideways "
+    "speed at upright (every thrust of a one-axis flip pushes the same way sideways), the LQR asks "
+    "for its 5 m/s² limit to kill it (15° at full arrest thrust), then returns from 0.4-0.5 m off; "
+    "level (5°, then within 10°) at 1.07 / 0.96-0.98 / 0.99 s (default / quad-x / heavy-x).  "
+    "Capping the position loop's tilt at 9° puts level at 0.39-0.44 s, at 12° at 0.98-1.17 s: "
+    "a threshold on this test's own 10°, not a design"))
+@pytest.mark.parametrize("airframe", AIRFRAMES)
+@pytest.mark.parametrize("axis", ("roll", "pitch"))
+def test_flip_level_by_0_8_s(axis, airframe):
+    _, t, tilt = _flip(axis, airframe)
+    assert _level_time(t, tilt) <= 0.8  # within 5°, and within 10° from then on
 
 
 def test_large_turn_step_on_heavy_x_only_closes_on_the_goal():
