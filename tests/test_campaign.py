@@ -31,7 +31,7 @@ from mixer.airframe import load_airframe
 ROOT = Path(__file__).resolve().parent.parent
 SMOKE = (ROOT / "eigenquad" / "campaigns" / "smoke.toml").read_text()
 SHORT = {"duration = 2.0": "duration = 1.0", "attitude_by = 1.0": "attitude_by = 0.5",
-         "attitude_deg = 10.0": "attitude_deg = 5.0"}  # level by 0.5 s: most upsets fail it
+         "attitude_deg = 7.0": "attitude_deg = 5.0"}  # level by 0.5 s: most upsets fail it
 WAIT = 600.0  # s: generous bound on any event waited for (a 3x slower, loaded machine)
 
 
