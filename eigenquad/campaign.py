@@ -28,9 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from eigenquad import quaternion
-from eigenquad.config import ConfigError, Table, read_toml, resolve
-from eigenquad.scenario import Scenario, load_scenario
+from eigenquad_core import quaternion
+from eigenquad_core.config import ConfigError, Table, read_toml, resolve
+from eigenquad_core.scenario import Scenario, load_scenario
 from mixer.airframe import Airframe, load_airframe
 from sitl_plant.plant import CRASH_SPEED
 
@@ -368,7 +368,7 @@ def sample_flight(spec: CampaignSpec, index: int) -> Sample:
 
 def uniform_rotation(rng: np.random.Generator) -> quaternion.Quat:
     """A rotation uniform on SO(3): a normalized 4-D gaussian, normalized until it is a fixed
-    point of :func:`eigenquad.quaternion.normalize` (so a file holding it loads back exactly).
+    point of :func:`eigenquad_core.quaternion.normalize` (so a file holding it loads back exactly).
 
     Parameters
     ----------
@@ -536,14 +536,17 @@ def fly_batch(spec: CampaignSpec, b: int) -> list[dict]:
     b : int
         Batch id.
     """
+    from companion import gain_cache
+
     rows = []
-    for index in spec.batch_indices(b):
-        sample = sample_flight(spec, index)
-        for controller in spec.controllers:
-            metrics = fly_flight(sample.scenario, sample.airframe, controller, sample.seed,
-                                 spec.settings)
-            rows.append({"batch": b, "index": index, "seed": sample.seed,
-                         "controller": controller, **sample.params, **metrics})
+    with gain_cache.not_stored():  # each sampled airframe has designs of its own
+        for index in spec.batch_indices(b):
+            sample = sample_flight(spec, index)
+            for controller in spec.controllers:
+                metrics = fly_flight(sample.scenario, sample.airframe, controller, sample.seed,
+                                     spec.settings)
+                rows.append({"batch": b, "index": index, "seed": sample.seed,
+                             "controller": controller, **sample.params, **metrics})
     return rows
 
 
