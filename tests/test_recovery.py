@@ -138,7 +138,7 @@ def test_twenty_sweep_starts_upright_within_1_s_without_touching_the_ground(airf
 def test_twenty_sweep_starts_lose_at_most_8_m_at_p95(airframe):
     af = load_airframe(airframe)
     losses = sorted(fly_start(af, "eigenaxis", seed, duration=4.0)["loss"] for seed in range(20))
-    # p95 of 20: the second worst.  Measured (seed 1..20 of the sweep, 4 s): 5.90 m default,
+    # p95 of 20: the second worst.  Measured (the sweep's seeds 0-19, 4 s): 5.90 m default,
     # 5.08 m quad-x, 6.81 m heavy-x (was 8.69 m before the mixer gave collective priority over
     # yaw and the recovery fed forward its braking curve's slope).
     assert losses[-2] <= 8.0
