@@ -7,7 +7,10 @@ PX4 or ArduPilot, for the hover-thrust parameter (MPC_THR_HOVER / MOT_THST_HOVER
 GUID_OPTIONS.  Requests are repeated every :data:`RETRY` s (wall) until answered; what has not been
 answered after :data:`TIMEOUT` s is taken as absent (a parameter that does not exist is never
 answered, by the parameter protocol; an autopilot that does not know REQUEST_MESSAGE answers it
-UNSUPPORTED).  The handshake is then done and :attr:`Handshake.autopilot` says who it is.
+UNSUPPORTED).  A ``SIM_*`` parameter that answers settles "simulator" on its own, so the
+handshake does not wait on AUTOPILOT_VERSION then: on a lossy line that long message may need
+many tries while a plant in the air gets no command.  The handshake is then done and
+:attr:`Handshake.autopilot` says who it is.
 
 The class only decides what to send and when; the node sends it (one place owns the link).
 """
@@ -21,7 +24,7 @@ from eigenquad_core import commands
 from eigenquad_core.link import mavlink
 from eigenquad_core.transport import param_name
 
-RETRY = 0.5  # s wall between repeated requests
+RETRY = 0.25  # s wall between repeated requests (an autopilot answers in milliseconds)
 TIMEOUT = 3.0  # s wall after the first heartbeat: what is not answered is absent
 AUTOPILOT_COMPONENT = mavlink.MAV_COMP_ID_AUTOPILOT1
 
@@ -139,7 +142,8 @@ class Handshake:
         return []
 
     def _finish_if_complete(self, timed_out: bool) -> None:
-        if not timed_out and (not self.version_done or self._missing()):
+        have_sim = any(n.startswith("SIM_") for n in self.params)
+        if not timed_out and (not (self.version_done or have_sim) or self._missing()):
             return
         sim = next((n for n in self.params if n.startswith("SIM_")), None)
         self.autopilot = ap.identify(self.heartbeat_autopilot, self.version, sim)

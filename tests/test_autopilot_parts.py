@@ -7,6 +7,8 @@ from __future__ import annotations
 import math
 import os
 
+import pytest
+
 os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
@@ -146,3 +148,30 @@ def test_simulator_or_real():
     assert ap.in_offboard(ap.PX4, 6 << 16) and not ap.in_offboard(ap.PX4, 3 << 16)
     assert ap.mode_name(ap.PX4, 3 << 16) == "POSCTL" and ap.mode_name(ap.ARDUPILOT, 5) == "LOITER"
     assert ap.set_mode_params(ap.ARDUPILOT) == (1.0, 4.0, 0.0)
+
+
+def test_handshake_settles_a_simulator_without_waiting_for_autopilot_version():
+    """On a lossy line AUTOPILOT_VERSION may need many tries: a SIM_* parameter that answers
+    settles "simulator" at once, and the hover parameter is still waited for on PX4."""
+    from companion.handshake import Handshake
+    from eigenquad_core.link import mavlink
+
+    def param(name, value):
+        return mavlink.MAVLink_param_value_message(name.encode(), value,
+                                                   mavlink.MAV_PARAM_TYPE_REAL32, 1, 0)
+
+    def heartbeat(autopilot):
+        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_QUADROTOR, autopilot, 0, 0, 0, 3)
+
+    generic = Handshake()
+    sent = generic.heartbeat(heartbeat(mavlink.MAV_AUTOPILOT_GENERIC), now=0.0)
+    assert any(m.get_type() == "COMMAND_LONG" for m in sent)  # AUTOPILOT_VERSION asked for
+    generic.message(param("SIM_EMULATE", 0.0))
+    assert generic.done and generic.autopilot.sitl  # 0 s, not the 3 s timeout
+
+    px4 = Handshake()
+    px4.heartbeat(heartbeat(mavlink.MAV_AUTOPILOT_PX4), now=0.0)
+    px4.message(param("SIM_EMULATE", 1.0))
+    assert not px4.done  # MPC_THR_HOVER still to come
+    px4.message(param("MPC_THR_HOVER", 0.52))
+    assert px4.done and px4.hover_thrust() == pytest.approx(0.52)

@@ -148,10 +148,6 @@ def test_default_mission_flies_in_real_time_over_a_tty(cable, tmp_path):
 
 
 @pytest.mark.parametrize("cable", [{"corrupt": 0.01, "insert": 0.05, "seed": 3}], indirect=True)
-@pytest.mark.xfail(reason="open (issue 7): since the companion's handshake, on this line the first "
-                   "motor command can come 3 s late and the plant's record then starts on the "
-                   "ground (z = 0) before climbing back; neither side crashes or raises (the "
-                   "counts below hold) but the hover bound does not", strict=False)
 def test_framing_faults_crash_neither_side_and_the_hover_holds(cable, tmp_path):
     scenario = short_scenario(tmp_path, "hover", 6.0)
     plant, companion, r = fly(cable, tmp_path, scenario, plant_duration=30.0)
