@@ -147,6 +147,24 @@ def test_default_mission_flies_in_real_time_over_a_tty(cable, tmp_path):
     assert "end of the mission" in companion.text() or "landed" in companion.text()
 
 
+@pytest.mark.parametrize("emulate,output,mode,message", [
+    ("px4", "rates", "OFFBOARD", "SET_ATTITUDE_TARGET"),
+    ("ardupilot", "rates", "GUIDED", "SET_ATTITUDE_TARGET"),
+    ("px4", "motors", "OFFBOARD", "SET_ACTUATOR_CONTROL_TARGET"),
+])
+def test_default_mission_flies_an_emulated_autopilot_over_a_tty(cable, tmp_path, emulate, output,
+                                                                mode, message):
+    """The rates path against PX4 OFFBOARD and ArduPilot GUIDED, and PX4 <= 1.13's group-0
+    moments, in real time over a real tty: the autopilot's own loop and mixer fly the motors."""
+    plant, companion, r = fly(cable, tmp_path, "mission", plant_extra=("--emulate", emulate),
+                              companion_extra=("--output", output), plant_duration=60.0)
+    text = companion.text()
+    assert not r["crashed"] and r["landed_disarmed"], text + plant.text()
+    assert int(r["bad_packets"]) == 0, plant.text()
+    assert f"in {mode}" in text and message in text, text
+    assert "end of the mission" in text or "landed" in text, text
+
+
 @pytest.mark.parametrize("cable", [{"corrupt": 0.01, "insert": 0.05, "seed": 3}], indirect=True)
 def test_framing_faults_crash_neither_side_and_the_hover_holds(cable, tmp_path):
     scenario = short_scenario(tmp_path, "hover", 6.0)
