@@ -516,7 +516,7 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     first.proc.kill()
     line = plant.wait_for(r"failsafe on", 60)
     second = procs(*companion_args(port, str(high)))
-    plant.wait_for(r"failsafe off", 120)
+    back = plant.wait_for(r"failsafe off", 120)
     assert second.wait(120) == 0, second.text
     assert plant.terminate() == 0, plant.text
     r = load_result(result)
@@ -529,10 +529,16 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     before = np.nonzero(t < t_fs - 1e-9)[0]
     changed = before[1:][np.any(commands[before[1:]] != commands[before[:-1]], axis=1)]
     assert 0.45 <= t_fs - t[changed[-1]] <= 0.6, (t_fs, t[changed[-1]])
-    # Under control again: the fall arrested within a few metres, and over the last 2 s the
+    # Under control again: the fall arrested as physics allows, and over the last 2 s the
     # vehicle hovers still (the new companion holds the point where it took over, which it takes
-    # for the scenario's start).
-    assert np.min(-z) > 300.0 - 15.0
+    # for the scenario's start).  The gap is the new process's start-up, wall time (longer on a
+    # slower machine): at most free fall through it, ½ g gap², then the arrest from g·gap at no
+    # less than half of g upward (the default frame has 0.9 g of margin), g gap², and 3 m of
+    # rotor lag and slack.
+    gap = float(re.search(r"t=([0-9.]+) s: failsafe off", back).group(1)) - t_fs
+    g = 9.81
+    bound = 0.5 * g * gap ** 2 + g * gap ** 2 + 3.0
+    assert 300.0 - np.min(-z) < bound, (gap, 300.0 - np.min(-z), bound)
     flying = np.nonzero(commands.max(axis=1) > 0.1)[0]
     end = t[flying[-1]]  # the second companion's disarm at its scenario's end
     last = (t > end - 2.0) & (t < end - 0.05)
