@@ -38,6 +38,7 @@ from dataclasses import dataclass
 
 from eigenquad_core import quaternion as quat
 from mixer.airframe import Airframe
+from mixer.allocation import Allocation
 
 
 @dataclass(frozen=True)
@@ -145,7 +146,9 @@ class Normalization:
 
     @classmethod
     def from_airframe(cls, airframe: Airframe) -> Normalization:
-        """The scales of ``airframe``: sums over its rotors' full thrust.
+        """The scales of ``airframe``: its full collective and
+        :meth:`mixer.allocation.Allocation.max_moments`, the one home of that sum (the companion
+        normalizes its group-0 commands with the same).
 
         Parameters
         ----------
@@ -157,16 +160,8 @@ class Normalization:
         Normalization
             Its collective and moment scales.
         """
-        total, mx, my, mz = 0.0, 0.0, 0.0, 0.0
-        for rotor in airframe.rotors:
-            tmax = rotor.motor.max_thrust
-            x, y, _ = rotor.position
-            c = rotor.motor.drag_coefficient / rotor.motor.thrust_coefficient
-            total += tmax
-            mx += max(-y, 0.0) * tmax
-            my += max(x, 0.0) * tmax
-            mz += max(-rotor.spin * c, 0.0) * tmax
-        return cls(total, (mx, my, mz))
+        allocation = Allocation.from_airframe(airframe)
+        return cls(float(sum(allocation.max_thrust)), allocation.max_moments())
 
     def hover_thrust(self, airframe: Airframe) -> float:
         """Normalized thrust that balances the weight (MPC_THR_HOVER, MOT_THST_HOVER).
