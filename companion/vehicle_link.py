@@ -168,11 +168,9 @@ class LinkMixin:
         if not self.px4:
             quality = self.quality.summary()
             self.report(quality)
-            if self.tlog is not None:  # the link's quality in the log too (STATUSTEXT, 191)
+            if self.tlog is not None:  # the link's loss in the log too (STATUSTEXT, 191); not
+                # the round trip, a wall-clock figure: a lockstep log is the same for one seed
                 loss = f"link loss {100.0 * self.quality.loss:.2f} %"
-                if self.quality.rtts:
-                    r = sorted(self.quality.rtts)
-                    loss += f", rtt {1e3 * r[len(r) // 2]:.1f} ms"
                 self.tlog.write_bytes(self.log_time, link.pack(
                     self.mav, mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO,
                                                                  loss.encode()[:50])))
