@@ -39,8 +39,21 @@ class LinkQuality:
         now : float
             Wall clock, s (time.monotonic).
         """
-        key = (m.get_srcSystem(), m.get_srcComponent())
-        seq = m.get_seq()
+        self.sequence(m.get_srcSystem(), m.get_srcComponent(), m.get_seq(), now)
+
+    def sequence(self, system: int, component: int, seq: int, now: float) -> None:
+        """Count one received packet from its header alone (a packet logged undecoded).
+
+        Parameters
+        ----------
+        system, component : int
+            Its sender.
+        seq : int
+            Its sequence number, 0..255.
+        now : float
+            Wall clock, s (time.monotonic).
+        """
+        key = (system, component)
         self.received += 1
         last = self._last.get(key)
         self._last[key] = (seq, now)

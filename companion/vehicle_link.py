@@ -282,6 +282,7 @@ class LinkMixin:
                     # (the log's reader checks its CRC).
                     self.log_time = self._stamp(data)  # what follows is of that step too
                     self.tlog.write_bytes(self.log_time, data)
+                    self.quality.sequence(data[5], data[6], data[4], self.now)  # not lost
                     return
                 # One unsigned MAVLink 2 packet, the whole datagram (what a vehicle sends):
                 # decode it without the byte-wise framing.
