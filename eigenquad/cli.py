@@ -104,7 +104,8 @@ def _run_replay(args) -> int:
     return run(args)
 
 
-BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay")  # eigenquad.bench_<name>
+# eigenquad.bench_<name>
+BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay", "kernel")
 
 
 def _bench_parser(sub) -> None:

@@ -17,6 +17,7 @@ from eigenquad_core import environment
 from eigenquad_core import quaternion as quat
 from eigenquad_core.samples import ImuSample, PositionSample
 from mixer.airframe import Airframe
+from sitl_plant import kernel
 from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, initial_state
 from sitl_plant.sensors import GaussianStream, Imu, PositionSensor
 
@@ -80,12 +81,16 @@ class Plant:
         self._fixes: deque[tuple[int, PositionSample | None]] = deque()
         self.set_position_timing(ps.rate, ps.delay, ps.first_fix)
         self.steps = 0
-        self.commands = [0.0] * self.n
+        self._commands = np.zeros(self.n)  # applied, 0..1: what the compiled step reads
         self.bad_commands = 0  # non-finite motor commands received (applied as 0)
         self.touchdowns: list[Touchdown] = []
         self.on_ground = False
-        self.state = initial_state((0, 0, ground), (0, 0, 0), quat.IDENTITY, (0, 0, 0),
-                                   [0.0] * self.n)
+        # The state (rigid_body's layout) as a float64 array: the compiled step's own form.
+        self.state = np.array(initial_state((0, 0, ground), (0, 0, 0), quat.IDENTITY, (0, 0, 0),
+                                            [0.0] * self.n))
+        self._next = np.empty_like(self.state)
+        self._work = np.empty((5, self.state.size))  # the compiled step's scratch space
+        self._accel = np.empty(3)
         self.on_ground = True
         self._measure_position()
 
@@ -113,7 +118,7 @@ class Plant:
         else:
             speeds = [0.0] * self.n
             self.commands = [0.0] * self.n
-        self.state = initial_state(position, velocity, attitude, body_rates, speeds)
+        self.state = np.array(initial_state(position, velocity, attitude, body_rates, speeds))
         self.on_ground = position[2] >= self.ground - 1e-9 and motors != "hover"
         self.steps = 0
         self._fixes.clear()
@@ -130,76 +135,64 @@ class Plant:
     def crashed(self) -> bool:
         return any(t.crash for t in self.touchdowns)
 
+    @property
+    def commands(self) -> list[float]:
+        """The motor commands applied, 0..1."""
+        return self._commands.tolist()
+
+    @commands.setter
+    def commands(self, commands) -> None:
+        self._commands = np.array(commands, dtype=float)
+
     def set_commands(self, commands) -> None:
         """Apply motor commands (0..1, clipped); a non-finite command counts and applies as 0."""
-        out = []
-        for u in commands[: self.n]:
-            u = float(u)
-            if not math.isfinite(u):
-                self.bad_commands += 1
-                u = 0.0
-            out.append(min(max(u, 0.0), 1.0))
-        out += [0.0] * (self.n - len(out))
-        self.commands = out
+        raw = np.zeros(self.n)
+        given = [float(u) for u in commands[: self.n]]
+        raw[: len(given)] = given
+        self.bad_commands += kernel.clip_commands(raw, self._commands)
 
     def step(self) -> None:
-        """Advance one physics step, with ground contact."""
-        s = self.dynamics.step(self.state, self.commands, self.dt)
+        """Advance one physics step, with ground contact (:func:`sitl_plant.kernel.plant_step`)."""
+        d = self.dynamics
+        self.on_ground, touchdown = kernel.plant_step(
+            self.state, self._commands, self.dt, d.rotor_table, d.body, self.ground,
+            self.on_ground, self._next, self._work)
+        # A fresh array for the next step: a state someone kept (plant.state) never changes.
+        self.state, self._next = self._next, np.empty_like(self._next)
         self.steps += 1
-        if self.on_ground:
-            if self._lifting(s):
-                self.on_ground = False
-            else:
-                self._rest(s)
-        elif s[2] > self.ground:
-            speed = s[5]
-            self.touchdowns.append(Touchdown(self.time, speed, speed > CRASH_SPEED))
-            self.on_ground = True
-            self._rest(s)
-        self.state = s
+        if not math.isnan(touchdown):
+            self.touchdowns.append(Touchdown(self.time, touchdown, touchdown > CRASH_SPEED))
         self._measure_position()
-
-    def _lifting(self, s) -> bool:
-        """On the ground, does the net vertical force point up?"""
-        return self.dynamics.derivative(s, self.commands)[5] < 0.0
-
-    def _rest(self, s) -> None:
-        """Hold the body on the ground: no motion, attitude levelled to its heading."""
-        s[2] = self.ground
-        s[0:2] = self.state[0:2] if self.on_ground else s[0:2]
-        s[3:6] = [0.0, 0.0, 0.0]
-        s[10:13] = [0.0, 0.0, 0.0]
-        _, _, yaw = quat.as_euler((s[6], s[7], s[8], s[9]))
-        s[6:10] = list(quat.from_yaw(yaw))
 
     # -- what the vehicle knows about itself ----------------------------------------------------
 
     @property
     def attitude(self) -> quat.Quat:
-        s = self.state
-        return (s[6], s[7], s[8], s[9])
+        return tuple(self.state[6:10].tolist())
 
     @property
     def position(self) -> tuple[float, float, float]:
-        return tuple(self.state[0:3])
+        return tuple(self.state[0:3].tolist())
 
     @property
     def velocity(self) -> tuple[float, float, float]:
-        return tuple(self.state[3:6])
+        return tuple(self.state[3:6].tolist())
 
     @property
     def body_rates(self) -> tuple[float, float, float]:
-        return tuple(self.state[10:13])
+        return tuple(self.state[10:13].tolist())
 
     @property
     def rotor_speeds(self) -> list[float]:
-        return self.state[N_BODY:]
+        return self.state[N_BODY:].tolist()
 
     def acceleration(self) -> tuple[float, float, float]:
         """True NED acceleration now, m/s² (zero while resting on the ground)."""
         if self.on_ground:
             return (0.0, 0.0, 0.0)
-        return self.dynamics.acceleration(self.state)
+        d = self.dynamics
+        kernel.acceleration(self.state, d.rotor_table, d.body, self._accel)
+        return tuple(self._accel.tolist())
 
     # -- sensors --------------------------------------------------------------------------------
 
@@ -258,7 +251,7 @@ class Plant:
 
     def sample_imu(self) -> ImuSample:
         return self.imu.sample(self.time, self.attitude, self.body_rates, self.acceleration(),
-                               self.dynamics.gravity, -self.state[2])
+                               self.dynamics.gravity, -float(self.state[2]))
 
     def sample_position(self) -> PositionSample | None:
         """The fix delivered now, None for "no fix yet".

@@ -30,18 +30,22 @@ velocity, which is equivalent to (4) and needs no ``Ω × V`` term::
     v̇ = q ⊗ (0, 0, −T/m) ⊗ q* + (0, 0, g)
 
 Quaternion kinematics (28)-(29): ``q̇ = ½ q ⊗ (0, ω)``, renormalized after every step.
+
+The equations are computed by the numba-compiled :mod:`sitl_plant.kernel` (their one home, shared
+with the batched many-vehicle path); :class:`Dynamics` holds an airframe's constants for it.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from eigenquad_core import quaternion as quat
 from mixer.airframe import Airframe
-from mixer.motor import DUTY, SPEED, MotorModel
-
-N_BODY = 13  # states before the rotor speeds
+from mixer.motor import DUTY, MotorModel
+from sitl_plant import kernel
+from sitl_plant.kernel import N_BODY
 
 
 @dataclass(frozen=True)
@@ -66,6 +70,11 @@ class Dynamics:
         self.gravity = airframe.gravity if options.gravity else 0.0
         self._rotors = tuple(self._rotor_constants(r, m)
                              for r, m in zip(airframe.rotors, self.motors))
+        # The compiled kernel's constants (sitl_plant.kernel): one row per rotor, and the body.
+        self.rotor_table = np.array(self._rotors, dtype=float).reshape(self.n, kernel.ROTOR_COLUMNS)
+        ix, iy, iz = self.inertia
+        self.body = np.array([self.mass, ix, iy, iz, self.gravity,
+                              float(options.aerodynamic_torques), float(options.thrust)])
 
     @staticmethod
     def _rotor_constants(rotor, motor: MotorModel) -> tuple:
@@ -79,76 +88,28 @@ class Dynamics:
         return (x, y, float(rotor.spin), p.thrust_coefficient, p.drag_coefficient,
                 p.rotor_inertia, motor.kind) + law
 
-    def derivative(self, s: list[float], u: list[float]) -> list[float]:
-        """Time derivative of the state s for motor commands u (each in 0..1)."""
-        aero, use_thrust = self.options.aerodynamic_torques, self.options.thrust
-        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        p, q, r = s[10], s[11], s[12]
-        thrust = mx = my = mz = h = 0.0
-        speeds_dot = []
-        for j, (x, y, spin, kt, kq, ir, kind, a, b, c, d) in enumerate(self._rotors):
-            w = s[N_BODY + j]
-            if kind == DUTY:
-                err = u[j] - (a * w + b * w * w)
-                wd = (c if err >= 0.0 else d) * err
-            else:
-                target = a * (u[j] if kind == SPEED else math.sqrt(u[j]))
-                wd = (target - w) * (b if target >= w else c)
-            t = kt * w * w
-            thrust += t
-            if aero:
-                mx -= y * t
-                my += x * t
-                mz -= spin * kq * w * w
-            mz -= spin * ir * wd
-            h += spin * ir * w
-            speeds_dot.append(wd)
-        ix, iy, iz = self.inertia
-        hx, hy, hz = ix * p, iy * q, iz * r + h
-        pd = (mx - (q * hz - r * hy)) / ix
-        qd = (my - (r * hx - p * hz)) / iy
-        rd = (mz - (p * hy - q * hx)) / iz
-        f = -thrust / self.mass if use_thrust else 0.0
-        # q ⊗ (0, 0, f) ⊗ q*: the third column of R times f.
-        ax = 2.0 * (qx * qz + qw * qy) * f
-        ay = 2.0 * (qy * qz - qw * qx) * f
-        az = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + self.gravity
-        return [s[3], s[4], s[5], ax, ay, az,
-                0.5 * (-qx * p - qy * q - qz * r), 0.5 * (qw * p + qy * r - qz * q),
-                0.5 * (qw * q + qz * p - qx * r), 0.5 * (qw * r + qx * q - qy * p),
-                pd, qd, rd] + speeds_dot
+    def derivative(self, s, u) -> list[float]:
+        """Time derivative of the state s for motor commands u (each in 0..1), by the compiled
+        :func:`sitl_plant.kernel.derivative`."""
+        out = np.empty(len(s))
+        kernel.derivative(np.asarray(s, dtype=float), np.asarray(u, dtype=float), self.rotor_table,
+                          self.body, out)
+        return out.tolist()
 
-    def acceleration(self, s: list[float]) -> tuple[float, float, float]:
+    def acceleration(self, s) -> tuple[float, float, float]:
         """NED acceleration (m/s²) of state s: the translational part of :meth:`derivative`,
         which depends on the rotor speeds, not on the commands."""
-        if not self.options.thrust:
-            return (0.0, 0.0, self.gravity)
-        thrust = sum(c[3] * s[N_BODY + j] ** 2 for j, c in enumerate(self._rotors))
-        f = -thrust / self.mass
-        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        return (2.0 * (qx * qz + qw * qy) * f, 2.0 * (qy * qz - qw * qx) * f,
-                (1.0 - 2.0 * (qx * qx + qy * qy)) * f + self.gravity)
+        out = np.empty(3)
+        kernel.acceleration(np.asarray(s, dtype=float), self.rotor_table, self.body, out)
+        return (float(out[0]), float(out[1]), float(out[2]))
 
-    def step(self, s: list[float], u: list[float], dt: float) -> list[float]:
-        """One classical RK4 step of length dt (s) with commands held; q renormalized."""
-        f = self.derivative
-        h2 = 0.5 * dt
-        k1 = f(s, u)
-        k2 = f([a + h2 * b for a, b in zip(s, k1)], u)
-        k3 = f([a + h2 * b for a, b in zip(s, k2)], u)
-        k4 = f([a + dt * b for a, b in zip(s, k3)], u)
-        h6 = dt / 6.0
-        out = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-               for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
-        n = math.sqrt(out[6] ** 2 + out[7] ** 2 + out[8] ** 2 + out[9] ** 2)
-        out[6] /= n
-        out[7] /= n
-        out[8] /= n
-        out[9] /= n
-        for j in range(N_BODY, len(out)):
-            if out[j] < 0.0:
-                out[j] = 0.0
-        return out
+    def step(self, s, u, dt: float) -> list[float]:
+        """One classical RK4 step of length dt (s) with commands held; q renormalized (the
+        compiled :func:`sitl_plant.kernel.rk4_step`)."""
+        out = np.empty(len(s))
+        kernel.rk4_step(np.asarray(s, dtype=float), np.asarray(u, dtype=float), dt,
+                        self.rotor_table, self.body, out, np.empty((5, len(s))))
+        return out.tolist()
 
     # -- invariants -----------------------------------------------------------------------------
 

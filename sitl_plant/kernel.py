@@ -1,0 +1,354 @@
+"""The compiled physics step: the one home of the rigid-body + rotor equations and ground contact.
+
+Both the single-flight :class:`sitl_plant.plant.Plant` (so ``eigenquad sim``, the MAVLink plant and
+campaigns) and the batched driver :func:`step_batch` (N vehicles, state as an (N, 13 + n) array)
+call the same numba-compiled functions here, so one seed gives one flight in both: the batch is a
+loop over vehicles around the scalar kernel, not numpy over a vehicle axis (which rounds
+differently, by ulps that a tumble amplifies).
+
+The arithmetic is written in the order of the pure-Python step it replaced, operation for
+operation (numba compiles without fast-math, so no re-association and no fused multiply-add):
+flights are bit-for-bit those of the pure-Python plant.  The equations and their derivation are
+documented in :mod:`sitl_plant.rigid_body`.
+
+Constants are plain float64 arrays so that a batch can carry one airframe per vehicle:
+
+``rotors`` (n, 11), one row per rotor
+    x, y (m, body FRD), spin (+1 cw seen from above), kT (N/(rad/s)²), kQ (N m/(rad/s)²),
+    I_r (kg m²), kind (0 duty, 1 speed, 2 thrust: :mod:`mixer.motor`), then the motor law's
+    constants a, b, c, d (duty: K, kQ/G1, G1/I_r, G2/I_r; speed and thrust: ω_max, 1/τ_up,
+    1/τ_down, 0).
+``body`` (7,)
+    mass (kg), I_x, I_y, I_z (kg m²), gravity (m/s², 0 when switched off), aerodynamic torques
+    on (1.0) or off (0.0), thrust on (1.0) or off (0.0).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import math
+
+import numba
+import numpy as np
+from llvmlite import binding, ir
+from numba import types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from eigenquad_core import quaternion as quat
+
+N_BODY = 13  # states before the rotor speeds
+ROTOR_COLUMNS = 11
+BODY_COLUMNS = 7
+DUTY, SPEED = 0.0, 1.0  # kinds as stored in ``rotors`` (mixer.motor's DUTY, SPEED)
+
+# The quaternion algebra stays in its one home: the same Python functions, compiled here.
+_as_euler = numba.njit(cache=True)(quat.as_euler)
+_from_yaw = numba.njit(cache=True)(quat.from_yaw)
+
+# The C library's pow, which CPython's float ``**`` calls.  Compiled, ``x ** 2`` becomes x * x
+# (LLVM folds pow(x, 2.0) even when called by name), which differs from the C library's pow(x, 2.0)
+# by an ulp about once in a thousand.  Called under a name LLVM does not know, the kernel squares
+# as the pure-Python step did, and flights stay bit-for-bit those from before the kernel.  (A
+# ctypes pointer would do the same but keep numba from caching the compiled code.)
+_libm = ctypes.CDLL(ctypes.util.find_library("m"))
+binding.add_symbol("eigenquad_libm_pow", ctypes.cast(_libm.pow, ctypes.c_void_p).value)
+
+
+@intrinsic
+def _pow(typingctx, x, y):
+    """The C library's pow(x, y) for two float64, as CPython's ``x ** y``."""
+    sig = types.float64(types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType(), ir.DoubleType()])
+        fn = cgutils.get_or_insert_function(builder.module, fnty, "eigenquad_libm_pow")
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@numba.njit(cache=True)
+def derivative(s, u, rotors, body, out):
+    """Time derivative of the state for held motor commands, written into ``out``.
+
+    Parameters
+    ----------
+    s : ndarray, shape (13 + n,)
+        State (position m, velocity m/s NED, q, body rates rad/s, rotor speeds rad/s).
+    u : ndarray, shape (n,)
+        Motor commands, 0..1.
+    rotors : ndarray, shape (n, 11)
+        Rotor constants (module docstring).
+    body : ndarray, shape (7,)
+        Body constants (module docstring).
+    out : ndarray, shape (13 + n,)
+        Receives ds/dt.
+    """
+    aero, use_thrust = body[5] != 0.0, body[6] != 0.0
+    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+    p, q, r = s[10], s[11], s[12]
+    thrust = mx = my = mz = h = 0.0
+    for j in range(rotors.shape[0]):
+        x, y, spin, kt, kq, ir = (rotors[j, 0], rotors[j, 1], rotors[j, 2], rotors[j, 3],
+                                  rotors[j, 4], rotors[j, 5])
+        kind, a, b, c, d = rotors[j, 6], rotors[j, 7], rotors[j, 8], rotors[j, 9], rotors[j, 10]
+        w = s[N_BODY + j]
+        if kind == DUTY:
+            err = u[j] - (a * w + b * w * w)
+            wd = (c if err >= 0.0 else d) * err
+        else:
+            target = a * (u[j] if kind == SPEED else math.sqrt(u[j]))
+            wd = (target - w) * (b if target >= w else c)
+        t = kt * w * w
+        thrust += t
+        if aero:
+            mx -= y * t
+            my += x * t
+            mz -= spin * kq * w * w
+        mz -= spin * ir * wd
+        h += spin * ir * w
+        out[N_BODY + j] = wd
+    ix, iy, iz = body[1], body[2], body[3]
+    hx, hy, hz = ix * p, iy * q, iz * r + h
+    f = -thrust / body[0] if use_thrust else 0.0
+    out[0], out[1], out[2] = s[3], s[4], s[5]
+    # q ⊗ (0, 0, f) ⊗ q*: the third column of R times f.
+    out[3] = 2.0 * (qx * qz + qw * qy) * f
+    out[4] = 2.0 * (qy * qz - qw * qx) * f
+    out[5] = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + body[4]
+    out[6] = 0.5 * (-qx * p - qy * q - qz * r)
+    out[7] = 0.5 * (qw * p + qy * r - qz * q)
+    out[8] = 0.5 * (qw * q + qz * p - qx * r)
+    out[9] = 0.5 * (qw * r + qx * q - qy * p)
+    out[10] = (mx - (q * hz - r * hy)) / ix
+    out[11] = (my - (r * hx - p * hz)) / iy
+    out[12] = (mz - (p * hy - q * hx)) / iz
+
+
+@numba.njit(cache=True)
+def acceleration(s, rotors, body, out):
+    """NED acceleration (m/s²) of state ``s`` into ``out`` (shape (3,)): the translational part
+    of :func:`derivative`, which depends on the rotor speeds, not on the commands.
+
+    Parameters
+    ----------
+    s : ndarray, shape (13 + n,)
+        State.
+    rotors : ndarray, shape (n, 11)
+        Rotor constants.
+    body : ndarray, shape (7,)
+        Body constants.
+    out : ndarray, shape (3,)
+        Receives the acceleration.
+    """
+    if body[6] == 0.0:
+        out[0], out[1], out[2] = 0.0, 0.0, body[4]
+        return
+    # kT pow(ω, 2), summed from 0: the IMU's figures before compilation, kept so that flights
+    # stay bit-identical (derivative's (kT ω) ω differs by an ulp).
+    thrust = 0.0
+    for j in range(rotors.shape[0]):
+        thrust += rotors[j, 3] * _pow(s[N_BODY + j], 2.0)
+    f = -thrust / body[0]
+    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+    out[0] = 2.0 * (qx * qz + qw * qy) * f
+    out[1] = 2.0 * (qy * qz - qw * qx) * f
+    out[2] = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + body[4]
+
+
+@numba.njit(cache=True)
+def rk4_step(s, u, dt, rotors, body, out, work):
+    """One classical RK4 step of length dt (s), commands held; q renormalized, rotor speeds ≥ 0.
+
+    Parameters
+    ----------
+    s : ndarray, shape (13 + n,)
+        State now.
+    u : ndarray, shape (n,)
+        Motor commands, 0..1.
+    dt : float
+        Step, s.
+    rotors : ndarray, shape (n, 11)
+        Rotor constants.
+    body : ndarray, shape (7,)
+        Body constants.
+    out : ndarray, shape (13 + n,)
+        Receives the state after dt (may not be ``s``).
+    work : ndarray, shape (5, 13 + n)
+        Scratch space (the four slopes and an intermediate state): no allocation in the step.
+    """
+    k = s.shape[0]
+    k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
+    h2 = 0.5 * dt
+    derivative(s, u, rotors, body, k1)
+    for i in range(k):
+        tmp[i] = s[i] + h2 * k1[i]
+    derivative(tmp, u, rotors, body, k2)
+    for i in range(k):
+        tmp[i] = s[i] + h2 * k2[i]
+    derivative(tmp, u, rotors, body, k3)
+    for i in range(k):
+        tmp[i] = s[i] + dt * k3[i]
+    derivative(tmp, u, rotors, body, k4)
+    h6 = dt / 6.0
+    for i in range(k):
+        out[i] = s[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
+    n = math.sqrt(_pow(out[6], 2.0) + _pow(out[7], 2.0) + _pow(out[8], 2.0)
+                  + _pow(out[9], 2.0))
+    for i in range(6, 10):
+        out[i] /= n
+    for i in range(N_BODY, k):
+        if out[i] < 0.0:
+            out[i] = 0.0
+
+
+@numba.njit(cache=True)
+def plant_step(s, u, dt, rotors, body, ground, on_ground, out, work):
+    """One physics step with ground contact (the plane NED z = ``ground``).
+
+    On the ground the body rests (no motion, levelled to its heading, where it stood) until the
+    net vertical force points up; in the air, crossing the plane is a touchdown.
+
+    Parameters
+    ----------
+    s : ndarray, shape (13 + n,)
+        State now.
+    u : ndarray, shape (n,)
+        Motor commands, 0..1.
+    dt : float
+        Step, s.
+    rotors : ndarray, shape (n, 11)
+        Rotor constants.
+    body : ndarray, shape (7,)
+        Body constants.
+    ground : float
+        NED z of the ground plane, m.
+    on_ground : bool
+        Resting on the ground now.
+    out : ndarray, shape (13 + n,)
+        Receives the state after the step (may not be ``s``).
+    work : ndarray, shape (5, 13 + n)
+        Scratch space.
+
+    Returns
+    -------
+    on_ground : bool
+        Resting on the ground after the step.
+    touchdown : float
+        Vertical speed (m/s, down positive) of a touchdown in this step, NaN if none.
+    """
+    rk4_step(s, u, dt, rotors, body, out, work)
+    touchdown = math.nan
+    if on_ground:
+        derivative(out, u, rotors, body, work[0])
+        if work[0][5] < 0.0:
+            return False, touchdown
+    elif out[2] > ground:
+        touchdown = out[5]
+    else:
+        return False, touchdown
+    _rest(s, ground, out)
+    return True, touchdown
+
+
+@numba.njit(cache=True)
+def _rest(before, ground, out):
+    """Hold the body on the ground: no motion, levelled to its heading, where it stood."""
+    out[2] = ground
+    out[0], out[1] = before[0], before[1]
+    out[3] = out[4] = out[5] = 0.0
+    out[10] = out[11] = out[12] = 0.0
+    yaw = _as_euler((out[6], out[7], out[8], out[9]))[2]
+    out[6], out[7], out[8], out[9] = _from_yaw(yaw)
+
+
+@numba.njit(cache=True)
+def clip_commands(raw, out) -> int:
+    """Motor commands clipped to 0..1 into ``out``; a non-finite one applies as 0.
+
+    Parameters
+    ----------
+    raw : ndarray, shape (n,)
+        Commands as received.
+    out : ndarray, shape (n,)
+        Receives the commands applied.
+
+    Returns
+    -------
+    int
+        How many were not finite.
+    """
+    bad = 0
+    for j in range(raw.shape[0]):
+        v = raw[j]
+        if not math.isfinite(v):
+            bad += 1
+            v = 0.0
+        out[j] = min(max(v, 0.0), 1.0)
+    return bad
+
+
+@numba.njit(cache=True)
+def step_batch(states, commands, dt, rotors, body, ground, on_ground, touchdown, steps):
+    """Advance N vehicles by ``steps`` physics steps each, commands held, in place.
+
+    Each vehicle goes through :func:`plant_step`, the very function the single plant calls, so a
+    vehicle's trajectory is bit-identical to its single-flight one and independent of its batch.
+
+    Parameters
+    ----------
+    states : ndarray, shape (N, 13 + n)
+        States, advanced in place.
+    commands : ndarray, shape (N, n)
+        Motor commands 0..1 (already clipped: :func:`clip_commands`).
+    dt : float
+        Step, s.
+    rotors : ndarray, shape (N, n, 11)
+        Each vehicle's rotor constants.
+    body : ndarray, shape (N, 7)
+        Each vehicle's body constants.
+    ground : ndarray, shape (N,)
+        NED z of each vehicle's ground plane, m.
+    on_ground : ndarray of bool, shape (N,)
+        Resting on the ground, updated in place.
+    touchdown : ndarray, shape (N,)
+        Set to the vertical speed (m/s) of a vehicle's last touchdown in these steps; left
+        unchanged for a vehicle without one.
+    steps : int
+        Physics steps to take.
+    """
+    n_vehicles, k = states.shape
+    out, work = np.empty(k), np.empty((5, k))
+    for _ in range(steps):
+        for i in range(n_vehicles):
+            s = states[i]
+            on, touch = plant_step(s, commands[i], dt, rotors[i], body[i], ground[i],
+                                   on_ground[i], out, work)
+            on_ground[i] = on
+            if not math.isnan(touch):
+                touchdown[i] = touch
+            s[:] = out
+
+
+@numba.njit(cache=True)
+def clip_batch(raw, out):
+    """:func:`clip_commands` for N vehicles.
+
+    Parameters
+    ----------
+    raw : ndarray, shape (N, n)
+        Commands as received.
+    out : ndarray, shape (N, n)
+        Receives the commands applied.
+
+    Returns
+    -------
+    ndarray of int, shape (N,)
+        Non-finite commands per vehicle.
+    """
+    bad = np.zeros(raw.shape[0], dtype=np.int64)
+    for i in range(raw.shape[0]):
+        bad[i] = clip_commands(raw[i], out[i])
+    return bad

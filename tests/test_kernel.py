@@ -1,0 +1,124 @@
+"""One compiled physics step for the single plant and the batch: the same flight, bit for bit.
+
+Six vehicles (three airframes, the duty, speed and thrust motor laws, tumbling in the air, taking
+off from the ground, falling onto it) fly 3 s of seeded motor commands changing at 250 Hz,
+once each through :class:`Plant` and once together through :class:`PlantBatch`.  Their states
+must be equal (``==``, not close) at every step: a batch is the single-flight kernel looped over
+vehicles, so a vehicle's flight does not depend on its batch.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+
+import numpy as np
+import pytest
+
+from eigenquad_core import quaternion as quat
+from mixer.airframe import load_airframe
+from sitl_plant.batch import PlantBatch
+from sitl_plant.plant import Plant
+
+STEPS = 3000  # 3 s at 1 kHz
+EVERY = 4  # physics steps per command change (250 Hz)
+
+
+def variant(tmp_path, kind: str):
+    """The default airframe with another motor law ("speed" or "thrust")."""
+    text = open(load_airframe("default").source, encoding="utf-8").read()
+    text, count = re.subn(r'^command = "duty"', f'command = "{kind}"', text, flags=re.M)
+    assert count == 1
+    path = tmp_path / f"default-{kind}.toml"
+    path.write_text(text, encoding="utf-8")
+    return load_airframe(str(path))
+
+
+def vehicles(tmp_path):
+    """(plant placed at its start, commands of shape (STEPS // EVERY, n)) for six vehicles."""
+    rng = np.random.default_rng(7)
+    out = []
+    tumblers = [load_airframe("default"), load_airframe("quad-x"), load_airframe("heavy-x"),
+                variant(tmp_path, "speed")]
+    for airframe in tumblers:
+        p = Plant(airframe, noise=False)
+        q = quat.normalize(tuple(rng.normal(size=4)))
+        p.reset((0.0, 0.0, -100.0), tuple(rng.normal(size=3)), q, tuple(rng.uniform(-5, 5, 3)))
+        hover = np.array(p.commands)
+        out.append((p, hover + rng.uniform(-0.2, 0.2, (STEPS // EVERY, p.n))))
+    # On the ground with the motors stopped; the commands rise past hover: it takes off.
+    p = Plant(variant(tmp_path, "thrust"), noise=False)
+    p.reset((1.0, 2.0, 0.0), (0, 0, 0), quat.from_yaw(0.7), (0, 0, 0), "stopped")
+    ramp = np.linspace(0.0, 0.9, STEPS // EVERY)[:, None] * np.ones(p.n)
+    out.append((p, ramp))
+    # Dropped from 1.5 m with the motors stopped: a touchdown at the free-fall speed.
+    p = Plant(load_airframe("default"), noise=False)
+    p.reset((0.0, 0.0, -1.5), (0, 0, 0), quat.from_euler(0.1, -0.2, 0.3), (0.5, 0, 0),
+            "stopped")
+    stopped = np.zeros((STEPS // EVERY, p.n))
+    stopped[10, 0], stopped[11, 1] = math.nan, 1.7  # counted and applied as 0, clipped
+    out.append((p, stopped))
+    return out
+
+
+def fly_single(plant, commands) -> np.ndarray:
+    """States after each step, shape (STEPS, 13 + n)."""
+    states = np.empty((STEPS, plant.state.size))
+    for k in range(STEPS):
+        if k % EVERY == 0:
+            plant.set_commands(commands[k // EVERY].tolist())
+        plant.step()
+        states[k] = plant.state
+    return states
+
+
+def test_single_plant_and_batch_fly_bit_identical_trajectories(tmp_path):
+    fleet = vehicles(tmp_path)
+    batch = PlantBatch([p for p, _ in fleet])
+    commands = np.stack([u for _, u in fleet], axis=1)  # (ticks, N, n)
+    batched = np.empty((STEPS, len(fleet), batch.states.shape[1]))
+    for k in range(STEPS):
+        if k % EVERY == 0:
+            batch.set_commands(commands[k // EVERY])
+        batch.step()
+        batched[k] = batch.states
+    worst_rate = []
+    for i, (plant, u) in enumerate(fleet):
+        single = fly_single(plant, u)
+        assert np.array_equal(single, batched[:, i]), f"vehicle {i} ({plant.airframe.name})"
+        worst_rate.append(float(np.abs(single[:, 10:13]).max()))
+        assert plant.on_ground == batch.on_ground[i]
+        assert plant.bad_commands == batch.bad_commands[i]
+        assert plant.touchdowns == batch.touchdowns[i]
+    # The paths the test is about were flown: tumbles, a take-off, a crash, bad commands.
+    take_off, drop = fleet[4][0], fleet[5][0]
+    assert not take_off.on_ground and take_off.position[2] < -0.1
+    (touch,) = drop.touchdowns
+    assert touch.crash and touch.speed == pytest.approx(math.sqrt(2 * 9.80665 * 1.5), rel=0.02)
+    assert drop.on_ground and drop.bad_commands == 1
+    for i, (plant, _) in enumerate(fleet[:4]):
+        assert worst_rate[i] > 1.0 and not plant.touchdowns  # tumbled, in the air
+
+
+def test_a_vehicle_flies_the_same_alone_and_in_a_batch_stepped_several_steps_a_call(tmp_path):
+    """Alone (N = 1) or fourth of six, stepped 4 physics steps a call: the same states."""
+    fleet = vehicles(tmp_path)
+    alone = PlantBatch([fleet[3][0]])
+    together = PlantBatch([p for p, _ in fleet])
+    commands = np.stack([u for _, u in fleet], axis=1)
+    for tick in range(STEPS // EVERY):
+        alone.set_commands(commands[tick, 3:4])
+        together.set_commands(commands[tick])
+        alone.step(EVERY)
+        together.step(EVERY)
+        assert np.array_equal(alone.states[0], together.states[3])
+    assert alone.time == pytest.approx(STEPS / 1000.0)
+
+
+def test_a_batch_refuses_vehicles_it_cannot_step_together():
+    a = Plant(load_airframe("default"))
+    b = Plant(load_airframe("default"), rate=500.0)
+    with pytest.raises(ValueError, match="500 Hz"):
+        PlantBatch([a, b])
+    with pytest.raises(ValueError, match="shape"):
+        PlantBatch([a]).set_commands(np.zeros((2, 4)))
