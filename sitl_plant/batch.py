@@ -5,8 +5,11 @@ long as all have the same number of rotors.  A vehicle is stepped by
 :func:`sitl_plant.kernel.plant_step`, the function :class:`sitl_plant.plant.Plant` calls, so its
 trajectory is bit-for-bit its single-flight one and does not depend on the batch it is in.
 
-Sensors, estimator and controller are not batched here: this is the rigid body, rotors and
-ground contact (issue 9, stage A).
+The IMU and the position sensor are measured by the plant's compiled functions too, each vehicle
+drawing from its own stream: the batch takes over each plant's generator and unread deviates and
+refills a vehicle's row from that generator only, so its noise is the single plant's, deviate for
+deviate.  When fixes are delivered (rate, delay, first fix) stays with the caller here.  The
+estimator and the controller are not batched.
 """
 
 from __future__ import annotations
@@ -24,8 +27,8 @@ class PlantBatch:
     ----------
     plants : sequence of Plant
         The vehicles, each placed where it starts (state, commands, ground, contact); all with
-        the same number of rotors and the same physics rate.  Their state is copied: the batch
-        does not drive these objects.
+        the same number of rotors and the same physics rate.  Their state is copied and their
+        noise generators taken over: fly the batch, not these objects, from then on.
     """
 
     def __init__(self, plants: list[Plant]):
@@ -47,6 +50,60 @@ class PlantBatch:
         self.touchdowns: list[list[Touchdown]] = [[] for _ in plants]
         self.steps = 0
         self._touch = np.full(len(plants), np.nan)
+        self._sensors(plants)
+
+    def _sensors(self, plants) -> None:
+        """Take over each plant's sensor constants, biases and noise stream."""
+        self.imu_sigma = np.array([p.imu.sigma for p in plants])  # (N, 6)
+        self.imu_bias = np.array([p.imu.bias for p in plants])  # (N, 6), walked in place
+        self.field = np.array([p.imu.field for p in plants])  # (N, 3) gauss, NED
+        self.position_sigma = np.array([p.position_sensor.sigma for p in plants])  # (N, 5)
+        self.drift = np.array([p.position_sensor._drift for p in plants])  # (N, 3) m
+        streams = [p.imu.noise for p in plants]
+        for p, stream in zip(plants, streams):
+            if p.position_sensor.noise is not stream:
+                raise ValueError("a batch needs each vehicle's IMU and position sensor on one "
+                                 "noise stream, as a Plant has them")
+        self.noise = np.array([n is not None for n in streams])
+        self._rngs = [n.rng if n is not None else None for n in streams]
+        self.deviates = np.zeros((len(plants), self.BUFFER))  # (N, B): each vehicle's own
+        self.index = np.full(len(plants), self.BUFFER, dtype=np.int64)  # next unread, per row
+        for v, n in enumerate(streams):
+            if n is not None:
+                unread = n.buf[n.i:]
+                self.deviates[v, : unread.size] = unread
+                self.deviates[v, unread.size:] = n.rng.standard_normal(self.BUFFER - unread.size)
+                self.index[v] = 0
+        self.imu = np.empty((len(plants), kernel.IMU_COLUMNS))
+        self.positions = np.empty((len(plants), 6))
+
+    BUFFER = 4096  # deviates per vehicle row
+
+    def _reserve(self, count: int) -> None:
+        """At least ``count`` unread deviates in every noisy vehicle's row, each refilled from
+        its own generator only (the order of its stream kept)."""
+        for v in np.flatnonzero(self.noise & (self.index > self.BUFFER - count)):
+            k = int(self.index[v])
+            self.deviates[v] = np.concatenate((self.deviates[v, k:],
+                                               self._rngs[v].standard_normal(k)))
+            self.index[v] = 0
+
+    def sample_imu(self) -> np.ndarray:
+        """Measure every vehicle's IMU now: shape (N, 10), gyro (rad/s), specific force (m/s²),
+        magnetic field (gauss), body FRD, and pressure altitude (m); the array is reused."""
+        self._reserve(kernel.IMU_DRAWS)
+        kernel.imu_batch(self.states, self.on_ground, self.rotors, self.body, self.field,
+                         self.imu_sigma, self.imu_bias, self.noise, self.deviates, self.index,
+                         self.imu)
+        return self.imu
+
+    def measure_positions(self) -> np.ndarray:
+        """Measure every vehicle's position (m) and velocity (m/s), NED, now: shape (N, 6); the
+        array is reused.  Whether a fix is due or delivered is the caller's schedule."""
+        self._reserve(9)
+        kernel.position_batch(self.states, self.position_sigma, self.drift, self.noise,
+                              self.deviates, self.index, self.positions)
+        return self.positions
 
     def __len__(self) -> int:
         return self.states.shape[0]

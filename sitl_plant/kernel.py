@@ -11,6 +11,11 @@ operation (numba compiles without fast-math, so no re-association and no fused m
 flights are bit-for-bit those of the pure-Python plant.  The equations and their derivation are
 documented in :mod:`sitl_plant.rigid_body`.
 
+The sensors' measurement (:func:`imu_sample`, :func:`position_sample`) is compiled too, drawing its
+noise from a per-vehicle buffer of standard normal deviates (``buf`` from index ``i``) that the
+caller refills from the vehicle's own generator (:class:`sitl_plant.sensors.GaussianStream`): a
+vehicle's noise is its own seeded stream, whatever batch it flies in.
+
 Constants are plain float64 arrays so that a batch can carry one airframe per vehicle:
 
 ``rotors`` (n, 11), one row per rotor
@@ -34,7 +39,7 @@ import numpy as np
 from llvmlite import binding, ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic
+from numba.extending import intrinsic, register_jitable
 
 from eigenquad_core import quaternion as quat
 
@@ -43,9 +48,12 @@ ROTOR_COLUMNS = 11
 BODY_COLUMNS = 7
 DUTY, SPEED = 0.0, 1.0  # kinds as stored in ``rotors`` (mixer.motor's DUTY, SPEED)
 
-# The quaternion algebra stays in its one home: the same Python functions, compiled here.
+# The quaternion algebra stays in its one home: the same Python functions, compiled here
+# (rotate registered so that compiled code calling it, as rotate_inverse does, gets it compiled).
+register_jitable(quat.rotate)
 _as_euler = numba.njit(cache=True)(quat.as_euler)
 _from_yaw = numba.njit(cache=True)(quat.from_yaw)
+_rotate_inverse = numba.njit(cache=True)(quat.rotate_inverse)
 
 # The C library's pow, which CPython's float ``**`` calls.  Compiled, ``x ** 2`` becomes x * x
 # (LLVM folds pow(x, 2.0) even when called by name), which differs from the C library's pow(x, 2.0)
@@ -352,3 +360,176 @@ def clip_batch(raw, out):
     for i in range(raw.shape[0]):
         bad[i] = clip_commands(raw[i], out[i])
     return bad
+
+
+# -- sensors ----------------------------------------------------------------------------------
+
+IMU_DRAWS = 16  # deviates one noisy IMU sample takes: bias walks 3 + 3, white 3 + 3, mag 3, baro 1
+IMU_COLUMNS = 10  # gyro 3 (rad/s), accel 3 (m/s², specific force), mag 3 (gauss), baro alt (m)
+
+
+@numba.njit(cache=True)
+def imu_sample(s, accel, gravity, field, sigma, bias, noise, buf, i, out):
+    """One IMU measurement (body FRD) of state ``s``: see :mod:`sitl_plant.sensors`.
+
+    Parameters
+    ----------
+    s : ndarray, shape (13 + n,)
+        True state (z, attitude and body rates read).
+    accel : ndarray, shape (3,)
+        True NED acceleration, m/s² (zero while resting on the ground).
+    gravity : float
+        m/s², down.
+    field : ndarray, shape (3,)
+        Earth's magnetic field, gauss, NED.
+    sigma : ndarray, shape (6,)
+        Per-sample standard deviations: gyro white (rad/s), accel white (m/s²), gyro bias walk
+        (rad/s), accel bias walk (m/s²), mag (gauss), baro (m).
+    bias : ndarray, shape (6,)
+        Gyro (rad/s) and accel (m/s²) biases, walked in place.
+    noise : bool
+        False: the true values, no deviate drawn.
+    buf : ndarray
+        Standard normal deviates; at least :data:`IMU_DRAWS` unread from ``i``.
+    i : int
+        Index of the next unread deviate.
+    out : ndarray, shape (10,)
+        Receives gyro, accel, mag and pressure altitude.
+
+    Returns
+    -------
+    int
+        Index of the next unread deviate.
+    """
+    q = (s[6], s[7], s[8], s[9])
+    sp = _rotate_inverse(q, (accel[0], accel[1], accel[2] - gravity))
+    mg = _rotate_inverse(q, (field[0], field[1], field[2]))
+    alt = -s[2]
+    if not noise:
+        for k in range(3):
+            out[k], out[3 + k], out[6 + k] = s[10 + k], sp[k], mg[k]
+        out[9] = alt
+        return i
+    for k in range(3):  # the bias walks first, then the white noise: the order of the draws
+        bias[k] = bias[k] + sigma[2] * buf[i + k]
+    for k in range(3):
+        bias[3 + k] = bias[3 + k] + sigma[3] * buf[i + 3 + k]
+    for k in range(3):
+        out[k] = (s[10 + k] + bias[k]) + sigma[0] * buf[i + 6 + k]
+    for k in range(3):
+        out[3 + k] = (sp[k] + bias[3 + k]) + sigma[1] * buf[i + 9 + k]
+    for k in range(3):
+        out[6 + k] = mg[k] + sigma[4] * buf[i + 12 + k]
+    out[9] = alt + sigma[5] * buf[i + 15]
+    return i + IMU_DRAWS
+
+
+@numba.njit(cache=True)
+def position_sample(s, sigma, drift, noise, buf, i, out):
+    """One position and velocity measurement (NED) of state ``s``.
+
+    Parameters
+    ----------
+    s : ndarray, shape (6,) or (13 + n,)
+        True state (position and velocity read).
+    sigma : ndarray, shape (5,)
+        Position white noise (m), velocity white noise (m/s), drift innovation (m), drift decay
+        per fix, drift on (1.0; 0.0: no drift and no deviate drawn for it).
+    drift : ndarray, shape (3,)
+        The Gauss-Markov position wander, m, advanced in place.
+    noise : bool
+        False: the true values, no deviate drawn.
+    buf : ndarray
+        Standard normal deviates; at least 9 unread from ``i``.
+    i : int
+        Index of the next unread deviate.
+    out : ndarray, shape (6,)
+        Receives position (m) and velocity (m/s).
+
+    Returns
+    -------
+    int
+        Index of the next unread deviate.
+    """
+    if not noise:
+        for k in range(6):
+            out[k] = s[k]
+        return i
+    px, py, pz = s[0], s[1], s[2]
+    if sigma[4] != 0.0:
+        a = sigma[3]
+        for k in range(3):
+            drift[k] = a * drift[k] + sigma[2] * buf[i + k]
+        i += 3
+        px, py, pz = px + drift[0], py + drift[1], pz + drift[2]
+    out[0] = px + sigma[0] * buf[i]
+    out[1] = py + sigma[0] * buf[i + 1]
+    out[2] = pz + sigma[0] * buf[i + 2]
+    for k in range(3):
+        out[3 + k] = s[3 + k] + sigma[1] * buf[i + 3 + k]
+    return i + 6
+
+
+@numba.njit(cache=True)
+def imu_batch(states, on_ground, rotors, body, field, sigma, bias, noise, buf, index, out):
+    """:func:`imu_sample` for N vehicles, each from its own deviates.
+
+    Parameters
+    ----------
+    states : ndarray, shape (N, 13 + n)
+        True states.
+    on_ground : ndarray of bool, shape (N,)
+        Resting on the ground (no acceleration).
+    rotors : ndarray, shape (N, n, 11)
+        Rotor constants.
+    body : ndarray, shape (N, 7)
+        Body constants (gravity from them).
+    field : ndarray, shape (N, 3)
+        Magnetic field at each vehicle's home, gauss, NED.
+    sigma : ndarray, shape (N, 6)
+        Per-sample standard deviations (:func:`imu_sample`).
+    bias : ndarray, shape (N, 6)
+        Gyro and accel biases, walked in place.
+    noise : ndarray of bool, shape (N,)
+        Noise on per vehicle.
+    buf : ndarray, shape (N, B)
+        Each vehicle's deviates; :data:`IMU_DRAWS` unread from its index.
+    index : ndarray of int, shape (N,)
+        Each vehicle's next unread deviate, advanced in place.
+    out : ndarray, shape (N, 10)
+        Receives the samples.
+    """
+    accel = np.empty(3)
+    for v in range(states.shape[0]):
+        if on_ground[v]:
+            accel[0] = accel[1] = accel[2] = 0.0
+        else:
+            acceleration(states[v], rotors[v], body[v], accel)
+        index[v] = imu_sample(states[v], accel, body[v, 4], field[v], sigma[v], bias[v],
+                              noise[v], buf[v], index[v], out[v])
+
+
+@numba.njit(cache=True)
+def position_batch(states, sigma, drift, noise, buf, index, out):
+    """:func:`position_sample` for N vehicles, each from its own deviates.
+
+    Parameters
+    ----------
+    states : ndarray, shape (N, 13 + n)
+        True states.
+    sigma : ndarray, shape (N, 5)
+        Each vehicle's position sensor constants (:func:`position_sample`).
+    drift : ndarray, shape (N, 3)
+        Position wanders, m, advanced in place.
+    noise : ndarray of bool, shape (N,)
+        Noise on per vehicle.
+    buf : ndarray, shape (N, B)
+        Each vehicle's deviates; 9 unread from its index.
+    index : ndarray of int, shape (N,)
+        Each vehicle's next unread deviate, advanced in place.
+    out : ndarray, shape (N, 6)
+        Receives position (m) and velocity (m/s), NED.
+    """
+    for v in range(states.shape[0]):
+        index[v] = position_sample(states[v], sigma[v], drift[v], noise[v], buf[v], index[v],
+                                   out[v])

@@ -19,7 +19,7 @@ from eigenquad_core.samples import ImuSample, PositionSample
 from mixer.airframe import Airframe
 from sitl_plant import kernel
 from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, initial_state
-from sitl_plant.sensors import GaussianStream, Imu, PositionSensor
+from sitl_plant.sensors import NO_DEVIATES, GaussianStream, Imu, PositionSensor
 
 CRASH_SPEED = 2.0  # m/s: touching the ground faster than this is a crash
 
@@ -92,7 +92,22 @@ class Plant:
         self._work = np.empty((5, self.state.size))  # the compiled step's scratch space
         self._accel = np.empty(3)
         self.on_ground = True
+        self._warm_kernel()
         self._measure_position()
+
+    def _warm_kernel(self) -> None:
+        """Load (or compile) the kernel's code now, before any clock runs: its first call takes
+        0.5 s from numba's cache and seconds without, a stall a real-time plant must not have.
+        The calls write scratch arrays only and draw no noise."""
+        d, scratch = self.dynamics, np.empty_like(self.state)
+        kernel.plant_step(self.state, self._commands, self.dt, d.rotor_table, d.body, self.ground,
+                          True, scratch, self._work)
+        kernel.acceleration(self.state, d.rotor_table, d.body, self._accel)
+        kernel.clip_commands(self._commands, scratch[: self.n])
+        kernel.imu_sample(self.state, self._accel, d.gravity, self.imu.field, self.imu.sigma,
+                          np.zeros(6), False, NO_DEVIATES, 0, np.empty(kernel.IMU_COLUMNS))
+        kernel.position_sample(self.state, self.position_sensor.sigma, np.zeros(3), False,
+                               NO_DEVIATES, 0, np.empty(6))
 
     @classmethod
     def from_scenario(cls, scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
@@ -188,11 +203,16 @@ class Plant:
 
     def acceleration(self) -> tuple[float, float, float]:
         """True NED acceleration now, m/s² (zero while resting on the ground)."""
+        return tuple(self._acceleration().tolist())
+
+    def _acceleration(self) -> np.ndarray:
+        """:meth:`acceleration` as the kernel's array (reused: copy to keep)."""
         if self.on_ground:
-            return (0.0, 0.0, 0.0)
-        d = self.dynamics
-        kernel.acceleration(self.state, d.rotor_table, d.body, self._accel)
-        return tuple(self._accel.tolist())
+            self._accel[:] = 0.0
+        else:
+            d = self.dynamics
+            kernel.acceleration(self.state, d.rotor_table, d.body, self._accel)
+        return self._accel
 
     # -- sensors --------------------------------------------------------------------------------
 
@@ -238,7 +258,7 @@ class Plant:
         fixes = self._fixes
         while fixes and fixes[0][0] < k:
             fixes.popleft()  # never read: a stale fix is no fix
-        sample = (self.position_sensor.sample(self.time, self.position, self.velocity)
+        sample = (self.position_sensor.measure(self.time, self.state)
                   if k >= self.first_fix_steps else None)
         fixes.append((k + self.position_delay_steps, sample))
 
@@ -250,8 +270,8 @@ class Plant:
         return bool(self._fixes) and self._fixes[0][0] <= self.steps
 
     def sample_imu(self) -> ImuSample:
-        return self.imu.sample(self.time, self.attitude, self.body_rates, self.acceleration(),
-                               self.dynamics.gravity, -float(self.state[2]))
+        return self.imu.measure(self.time, self.state, self._acceleration(),
+                                self.dynamics.gravity)
 
     def sample_position(self) -> PositionSample | None:
         """The fix delivered now, None for "no fix yet".
@@ -262,7 +282,7 @@ class Plant:
         if self.position_delay_steps == 0:
             if self.steps < self.first_fix_steps:
                 return None
-            return self.position_sensor.sample(self.time, self.position, self.velocity)
+            return self.position_sensor.measure(self.time, self.state)
         if not self.position_due:
             return None
         return self._fixes.popleft()[1]

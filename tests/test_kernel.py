@@ -1,10 +1,11 @@
-"""One compiled physics step for the single plant and the batch: the same flight, bit for bit.
+"""One compiled plant (physics and sensors) for the single plant and the batch: the same flight.
 
 Six vehicles (three airframes, the duty, speed and thrust motor laws, tumbling in the air, taking
 off from the ground, falling onto it) fly 3 s of seeded motor commands changing at 250 Hz,
 once each through :class:`Plant` and once together through :class:`PlantBatch`.  Their states
 must be equal (``==``, not close) at every step: a batch is the single-flight kernel looped over
-vehicles, so a vehicle's flight does not depend on its batch.
+vehicles, so a vehicle's flight does not depend on its batch.  With noise on, every IMU sample and
+position fix must be equal too: each vehicle draws from its own seeded stream.
 """
 
 from __future__ import annotations
@@ -122,3 +123,76 @@ def test_a_batch_refuses_vehicles_it_cannot_step_together():
         PlantBatch([a, b])
     with pytest.raises(ValueError, match="shape"):
         PlantBatch([a]).set_commands(np.zeros((2, 4)))
+
+
+def noisy_fleet(tmp_path):
+    """Four seeded noisy vehicles (one with a wandering GNSS-like fix, one noise-free), tumbling."""
+    text = open(load_airframe("default").source, encoding="utf-8").read()
+    text, count = re.subn(r"^position_drift = 0\.0", "position_drift = 0.5", text, flags=re.M)
+    assert count == 1
+    path = tmp_path / "default-drift.toml"
+    path.write_text(text, encoding="utf-8")
+    drift = load_airframe(str(path))
+    assert drift.position_sensor.position_drift == 0.5
+    rng = np.random.default_rng(11)
+    out = []
+    for airframe, seed, noise in ((load_airframe("default"), 1, True),
+                                  (load_airframe("quad-x"), 2, True), (drift, 3, True),
+                                  (load_airframe("heavy-x"), 4, False)):
+        p = Plant(airframe, seed=seed, noise=noise)
+        p.reset((0.0, 0.0, -50.0), (1.0, 0.0, 0.0), quat.normalize(tuple(rng.normal(size=4))),
+                tuple(rng.uniform(-5, 5, 3)))
+        out.append((p, np.array(p.commands) + rng.uniform(-0.1, 0.1, (STEPS // EVERY, p.n))))
+    return out
+
+
+def test_sensors_of_a_vehicle_read_the_same_alone_and_in_a_batch(tmp_path):
+    """IMU every step, a fix every 20: the same numbers through Plant and PlantBatch."""
+    steps, fix_every = 2000, 20
+    fleet = noisy_fleet(tmp_path)
+    single = []
+    for plant, u in fleet:
+        imu, fixes = [], []
+        for k in range(steps):
+            if k % EVERY == 0:
+                plant.set_commands(u[k // EVERY].tolist())
+            m = plant.sample_imu()
+            imu.append(m.gyro + m.accel + m.mag + (m.pressure_alt,))
+            if k % fix_every == 0:
+                f = plant.position_sensor.measure(plant.time, plant.state)
+                fixes.append(f.position + f.velocity)
+            plant.step()
+        single.append((np.array(imu), np.array(fixes)))
+    fleet = noisy_fleet(tmp_path)  # the same vehicles and seeds, afresh
+    batch = PlantBatch([p for p, _ in fleet])
+    commands = np.stack([u for _, u in fleet], axis=1)
+    imu = np.empty((steps, len(fleet), 10))
+    truth = np.empty((steps, len(fleet), batch.states.shape[1]))
+    fixes = np.empty((steps // fix_every, len(fleet), 6))
+    for k in range(steps):
+        if k % EVERY == 0:
+            batch.set_commands(commands[k // EVERY])
+        truth[k] = batch.states
+        imu[k] = batch.sample_imu()
+        if k % fix_every == 0:
+            fixes[k // fix_every] = batch.measure_positions()
+        batch.step()
+    for v, (s_imu, s_fix) in enumerate(single):
+        assert np.array_equal(s_imu, imu[:, v]), f"IMU of vehicle {v}"
+        assert np.array_equal(s_fix, fixes[:, v]), f"fixes of vehicle {v}"
+    # The noise-free vehicle reads the truth; a noisy one scatters about it at its densities.
+    assert np.array_equal(imu[:, 3, 0:3], truth[:, 3, 10:13])
+    assert np.array_equal(imu[:, 3, 9], -truth[:, 3, 2])
+    assert np.array_equal(fixes[:, 3], truth[::fix_every, 3, 0:6])
+    params = fleet[0][0].airframe
+    gyro_error = imu[:, 0, 0:3] - truth[:, 0, 10:13]
+    gyro_error -= gyro_error.mean(axis=0)  # the turn-on bias (its walk is tiny over 2 s)
+    assert gyro_error.std(axis=0) == pytest.approx(
+        [params.imu.gyro_noise_density * math.sqrt(params.imu.rate)] * 3, rel=0.1)
+    fix_error = fixes[:, 0, 0:3] - truth[::fix_every, 0, 0:3]
+    assert fix_error.std(axis=0) == pytest.approx([params.position_sensor.position_noise] * 3,
+                                                  rel=0.3)
+    # Each vehicle its own stream: the two default-like vehicles' gyro noise is uncorrelated.
+    other = imu[:, 1, 0:3] - truth[:, 1, 10:13]
+    other -= other.mean(axis=0)
+    assert abs(np.corrcoef(gyro_error[:, 0], other[:, 0])[0, 1]) < 0.1
