@@ -8,12 +8,15 @@
   ground contact, called from Python once a step);
 - :class:`sitl_plant.batch.PlantBatch` at N = 1, 10, 100, 1000 (``--sizes``): the same compiled
   step looped over N tumbling vehicles, commands set once per 4 physics steps (250 Hz) from a
-  precomputed seeded table, as a batched controller would set them.
+  precomputed seeded table, as a batched controller would set them; physics alone, then with the
+  sensors as a flight reads them (noisy IMU every step, a fix every 20 steps, each vehicle on its
+  own seeded stream).
 
-A vehicle-step is one physics step of one vehicle.  The batch figures are physics only (no
-sensors, estimator or controller: those are not compiled yet), so their ratio to the closed-loop
-baseline is an upper bound of what batching gives a campaign, not the campaign's speed.  On a
-shared machine the figures are noisy.
+A vehicle-step is one physics step of one vehicle.  The batch figures are the plant only (the
+estimator and the controller are not compiled yet), so their ratio to the closed-loop baseline
+is an upper bound of what batching gives a campaign, not the campaign's speed; the µs a
+vehicle-step costs says what is left of the 2 µs a vehicle-step that 10^6 vehicle-steps/s on two
+cores allow.  On a shared machine the figures are noisy.
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ from eigenquad_core import quaternion as quat
 EVERY = 4  # physics steps per command change (control 250 Hz at 1 kHz)
 
 
-def closed_loop(flights: int) -> tuple[int, float]:
-    """Fly ``flights`` seeds of ``tumble`` in process (control 250 Hz); (steps, wall s).
+def closed_loop(flights: int) -> tuple[int, float, float]:
+    """Fly ``flights`` seeds of ``tumble`` in process (control 250 Hz); (steps, wall s, CPU s).
 
     Parameters
     ----------
@@ -42,13 +45,13 @@ def closed_loop(flights: int) -> tuple[int, float]:
 
     scenario, airframe = load_scenario("tumble"), load_airframe("default")
     fly(scenario, airframe, seed=0, control_every=EVERY)  # warm: gain design, compilation
-    steps, t0 = 0, time.perf_counter()
+    steps, t0, c0 = 0, time.perf_counter(), time.process_time()
     for seed in range(flights):
         steps += fly(scenario, airframe, seed=seed, control_every=EVERY).steps
-    return steps, time.perf_counter() - t0
+    return steps, time.perf_counter() - t0, time.process_time() - c0
 
 
-def tumblers(count: int, seed: int = 0) -> list:
+def tumblers(count: int, seed: int = 0, noise: bool = False) -> list:
     """``count`` plants of the default airframe at 100 m, seeded attitudes and rates up to 5 rad/s.
 
     Parameters
@@ -57,6 +60,8 @@ def tumblers(count: int, seed: int = 0) -> list:
         Vehicles.
     seed : int
         Seed of their initial states.
+    noise : bool
+        Sensor noise on (vehicle i seeded ``seed + i``).
     """
     from mixer.airframe import load_airframe
     from sitl_plant.plant import Plant
@@ -64,8 +69,8 @@ def tumblers(count: int, seed: int = 0) -> list:
     airframe = load_airframe("default")
     rng = np.random.default_rng(seed)
     out = []
-    for _ in range(count):
-        p = Plant(airframe, noise=False)
+    for i in range(count):
+        p = Plant(airframe, noise=noise, seed=seed + i)
         p.reset((0.0, 0.0, -100.0), (0.0, 0.0, 0.0), quat.normalize(tuple(rng.normal(size=4))),
                 tuple(rng.uniform(-5.0, 5.0, 3)))
         out.append(p)
@@ -89,8 +94,8 @@ def command_table(plants, ticks: int, seed: int = 1) -> np.ndarray:
     return hover + rng.uniform(-0.1, 0.1, (ticks,) + hover.shape)
 
 
-def single_physics(steps: int) -> tuple[int, float]:
-    """The single plant's step loop, commands changed every 4 steps; (steps, wall s).
+def single_physics(steps: int) -> tuple[int, float, float]:
+    """The single plant's step loop, commands changed every 4 steps; (steps, wall s, CPU s).
 
     Parameters
     ----------
@@ -100,16 +105,17 @@ def single_physics(steps: int) -> tuple[int, float]:
     (plant,) = tumblers(1)
     table = command_table([plant], steps // EVERY)[:, 0].tolist()
     plant.step()  # warm
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(steps):
         if k % EVERY == 0:
             plant.set_commands(table[k // EVERY])
         plant.step()
-    return steps, time.perf_counter() - t0
+    return steps, time.perf_counter() - t0, time.process_time() - c0
 
 
-def batch_physics(n: int, seconds: float) -> tuple[int, float]:
-    """N vehicles for ``seconds`` of simulated time in a :class:`PlantBatch`; (vehicle-steps, s).
+def batch_physics(n: int, seconds: float, sensors: bool = False) -> tuple[int, float, float]:
+    """N vehicles for ``seconds`` of simulated time in a :class:`PlantBatch`; (vehicle-steps,
+    wall s, CPU s).
 
     Parameters
     ----------
@@ -117,19 +123,33 @@ def batch_physics(n: int, seconds: float) -> tuple[int, float]:
         Vehicles.
     seconds : float
         Simulated time, s (1 kHz physics).
+    sensors : bool
+        Also measure a noisy IMU every step and a fix every 20 steps.
     """
     from sitl_plant.batch import PlantBatch
 
-    plants = tumblers(n)
+    plants = tumblers(n, noise=sensors)
     ticks = max(1, round(seconds * 1000.0 / EVERY))
     table = command_table(plants, ticks)
     batch = PlantBatch(plants)
-    batch.step()  # warm
-    t0 = time.perf_counter()
-    for tick in range(ticks):
-        batch.set_commands(table[tick])
-        batch.step(EVERY)
-    return n * ticks * EVERY, time.perf_counter() - t0
+    batch.set_commands(table[0])  # warm: every compiled function loaded before the clock
+    batch.step()
+    batch.sample_imu()
+    batch.measure_positions()
+    t0, c0 = time.perf_counter(), time.process_time()
+    if sensors:
+        for tick in range(ticks):
+            batch.set_commands(table[tick])
+            for k in range(EVERY):
+                batch.sample_imu()
+                if (tick * EVERY + k) % 20 == 0:
+                    batch.measure_positions()
+                batch.step()
+    else:
+        for tick in range(ticks):
+            batch.set_commands(table[tick])
+            batch.step(EVERY)
+    return n * ticks * EVERY, time.perf_counter() - t0, time.process_time() - c0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -151,19 +171,28 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"--sizes {args.sizes!r}: give batch sizes such as 1,10,100")
     if not sizes or min(sizes) < 1:
         p.error("--sizes: sizes must be at least 1")
-    steps, wall = closed_loop(args.flights)
-    base = steps / wall
-    print(f"per-flight closed loop (sim tumble, {args.flights} flights, physics 1 kHz, control "
-          f"250 Hz, estimator on): {base:10.0f} vehicle-steps/s  1.00x (baseline)")
-    steps, wall = single_physics(10_000)
-    single = steps / wall
-    print(f"single plant, physics only (compiled step from Python):    {single:10.0f} "
-          f"vehicle-steps/s  {single / base:7.2f}x")
-    for n in sizes:
-        steps, wall = batch_physics(n, args.seconds)
-        rate = steps / wall
-        print(f"batch N = {n:<5d} physics only:                             {rate:10.0f} "
-              f"vehicle-steps/s  {rate / base:7.2f}x  ({rate / single:.1f}x the single plant)")
-    print("  one core; physics only in the batch (sensors, estimator, controller not compiled); "
+    print("vehicle-steps/s by the wall clock and per CPU-second of this process (the second is "
+          "steadier on a shared machine); ratios to the per-flight closed loop, same clock")
+    steps, wall, cpu = closed_loop(args.flights)
+    base = (steps / wall, steps / cpu)
+    print(_line(f"per-flight closed loop (sim tumble, {args.flights} flights, control 250 Hz, "
+                "estimator on)", steps, wall, cpu, base))
+    steps, wall, cpu = single_physics(10_000)
+    single = steps / cpu
+    print(_line("single plant, physics only (the compiled step called from Python)", steps, wall,
+                cpu, base))
+    for sensors in (False, True):
+        what = "physics + sensors" if sensors else "physics only"
+        for n in sizes:
+            steps, wall, cpu = batch_physics(n, args.seconds, sensors)
+            print(_line(f"batch N = {n}, {what}", steps, wall, cpu, base)
+                  + f"; {1e6 * cpu / steps:.2f} us CPU a vehicle-step, "
+                  f"{steps / cpu / single:.1f}x the single plant")
+    print("  one core; the plant only in the batch (estimator and controller not compiled); "
           "timings on a shared machine are noisy")
     return 0
+
+
+def _line(label: str, steps: int, wall: float, cpu: float, base: tuple[float, float]) -> str:
+    return (f"{label}:\n  {steps / wall:10.0f} wall ({steps / wall / base[0]:7.2f}x), "
+            f"{steps / cpu:10.0f} per CPU-s ({steps / cpu / base[1]:7.2f}x)")

@@ -74,6 +74,7 @@ class PlantBatch:
                 self.deviates[v, : unread.size] = unread
                 self.deviates[v, unread.size:] = n.rng.standard_normal(self.BUFFER - unread.size)
                 self.index[v] = 0
+        self._top = 0  # the largest index of a noisy vehicle: refills are due past BUFFER - 16
         self.imu = np.empty((len(plants), kernel.IMU_COLUMNS))
         self.positions = np.empty((len(plants), 6))
 
@@ -82,27 +83,30 @@ class PlantBatch:
     def _reserve(self, count: int) -> None:
         """At least ``count`` unread deviates in every noisy vehicle's row, each refilled from
         its own generator only (the order of its stream kept)."""
+        if self._top <= self.BUFFER - count:
+            return
         for v in np.flatnonzero(self.noise & (self.index > self.BUFFER - count)):
             k = int(self.index[v])
             self.deviates[v] = np.concatenate((self.deviates[v, k:],
                                                self._rngs[v].standard_normal(k)))
             self.index[v] = 0
+        self._top = int(self.index[self.noise].max())
 
     def sample_imu(self) -> np.ndarray:
         """Measure every vehicle's IMU now: shape (N, 10), gyro (rad/s), specific force (m/s²),
         magnetic field (gauss), body FRD, and pressure altitude (m); the array is reused."""
         self._reserve(kernel.IMU_DRAWS)
-        kernel.imu_batch(self.states, self.on_ground, self.rotors, self.body, self.field,
-                         self.imu_sigma, self.imu_bias, self.noise, self.deviates, self.index,
-                         self.imu)
+        self._top = kernel.imu_batch(self.states, self.on_ground, self.rotors, self.body,
+                                     self.field, self.imu_sigma, self.imu_bias, self.noise,
+                                     self.deviates, self.index, self.imu)
         return self.imu
 
     def measure_positions(self) -> np.ndarray:
         """Measure every vehicle's position (m) and velocity (m/s), NED, now: shape (N, 6); the
         array is reused.  Whether a fix is due or delivered is the caller's schedule."""
         self._reserve(9)
-        kernel.position_batch(self.states, self.position_sigma, self.drift, self.noise,
-                              self.deviates, self.index, self.positions)
+        self._top = kernel.position_batch(self.states, self.position_sigma, self.drift,
+                                          self.noise, self.deviates, self.index, self.positions)
         return self.positions
 
     def __len__(self) -> int:
@@ -128,10 +132,11 @@ class PlantBatch:
         A touchdown is recorded with the time of the end of the call: step one at a time where
         its exact time matters (as :class:`Plant` does).
         """
-        self._touch[:] = np.nan
-        kernel.step_batch(self.states, self.commands, self.dt, self.rotors, self.body,
-                          self.ground, self.on_ground, self._touch, steps)
+        touched = kernel.step_batch(self.states, self.commands, self.dt, self.rotors, self.body,
+                                    self.ground, self.on_ground, self._touch, steps)
         self.steps += steps
-        for i in np.flatnonzero(~np.isnan(self._touch)):
-            speed = float(self._touch[i])
-            self.touchdowns[i].append(Touchdown(self.time, speed, speed > CRASH_SPEED))
+        if touched:
+            for i in np.flatnonzero(~np.isnan(self._touch)):
+                speed = float(self._touch[i])
+                self.touchdowns[i].append(Touchdown(self.time, speed, speed > CRASH_SPEED))
+            self._touch[:] = np.nan

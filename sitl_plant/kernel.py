@@ -326,9 +326,15 @@ def step_batch(states, commands, dt, rotors, body, ground, on_ground, touchdown,
         unchanged for a vehicle without one.
     steps : int
         Physics steps to take.
+
+    Returns
+    -------
+    int
+        Touchdowns in these steps, all vehicles.
     """
     n_vehicles, k = states.shape
     out, work = np.empty(k), np.empty((5, k))
+    touchdowns = 0
     for _ in range(steps):
         for i in range(n_vehicles):
             s = states[i]
@@ -337,7 +343,9 @@ def step_batch(states, commands, dt, rotors, body, ground, on_ground, touchdown,
             on_ground[i] = on
             if not math.isnan(touch):
                 touchdown[i] = touch
+                touchdowns += 1
             s[:] = out
+    return touchdowns
 
 
 @numba.njit(cache=True)
@@ -498,8 +506,14 @@ def imu_batch(states, on_ground, rotors, body, field, sigma, bias, noise, buf, i
         Each vehicle's next unread deviate, advanced in place.
     out : ndarray, shape (N, 10)
         Receives the samples.
+
+    Returns
+    -------
+    int
+        The largest index of a noisy vehicle after the samples (0 when none is noisy).
     """
     accel = np.empty(3)
+    top = 0
     for v in range(states.shape[0]):
         if on_ground[v]:
             accel[0] = accel[1] = accel[2] = 0.0
@@ -507,6 +521,9 @@ def imu_batch(states, on_ground, rotors, body, field, sigma, bias, noise, buf, i
             acceleration(states[v], rotors[v], body[v], accel)
         index[v] = imu_sample(states[v], accel, body[v, 4], field[v], sigma[v], bias[v],
                               noise[v], buf[v], index[v], out[v])
+        if noise[v]:
+            top = max(top, index[v])
+    return top
 
 
 @numba.njit(cache=True)
@@ -529,7 +546,16 @@ def position_batch(states, sigma, drift, noise, buf, index, out):
         Each vehicle's next unread deviate, advanced in place.
     out : ndarray, shape (N, 6)
         Receives position (m) and velocity (m/s), NED.
+
+    Returns
+    -------
+    int
+        The largest index of a noisy vehicle after the samples (0 when none is noisy).
     """
+    top = 0
     for v in range(states.shape[0]):
         index[v] = position_sample(states[v], sigma[v], drift[v], noise[v], buf[v], index[v],
                                    out[v])
+        if noise[v]:
+            top = max(top, index[v])
+    return top
