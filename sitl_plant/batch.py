@@ -66,26 +66,28 @@ class PlantBatch:
                                  "noise stream, as a Plant has them")
         self.noise = np.array([n is not None for n in streams])
         self._rngs = [n.rng if n is not None else None for n in streams]
-        self.deviates = np.zeros((len(plants), self.BUFFER))  # (N, B): each vehicle's own
-        self.index = np.full(len(plants), self.BUFFER, dtype=np.int64)  # next unread, per row
+        # (N, B): each vehicle's own deviates, its plant's unread ones first (B holds them all).
+        self.width = max([self.BUFFER] + [n.buf.size - n.i for n in streams if n is not None])
+        self.deviates = np.zeros((len(plants), self.width))
+        self.index = np.full(len(plants), self.width, dtype=np.int64)  # next unread, per row
         for v, n in enumerate(streams):
             if n is not None:
                 unread = n.buf[n.i:]
                 self.deviates[v, : unread.size] = unread
-                self.deviates[v, unread.size:] = n.rng.standard_normal(self.BUFFER - unread.size)
+                self.deviates[v, unread.size:] = n.rng.standard_normal(self.width - unread.size)
                 self.index[v] = 0
-        self._top = 0  # the largest index of a noisy vehicle: refills are due past BUFFER - 16
+        self._top = 0  # the largest index of a noisy vehicle: refills are due past width - 16
         self.imu = np.empty((len(plants), kernel.IMU_COLUMNS))
         self.positions = np.empty((len(plants), 6))
 
-    BUFFER = 4096  # deviates per vehicle row
+    BUFFER = 1024  # deviates per vehicle row, at least: 8 kB a vehicle, 64 IMU samples a refill
 
     def _reserve(self, count: int) -> None:
         """At least ``count`` unread deviates in every noisy vehicle's row, each refilled from
         its own generator only (the order of its stream kept)."""
-        if self._top <= self.BUFFER - count:
+        if self._top <= self.width - count:
             return
-        for v in np.flatnonzero(self.noise & (self.index > self.BUFFER - count)):
+        for v in np.flatnonzero(self.noise & (self.index > self.width - count)):
             k = int(self.index[v])
             self.deviates[v] = np.concatenate((self.deviates[v, k:],
                                                self._rngs[v].standard_normal(k)))

@@ -196,3 +196,31 @@ def test_sensors_of_a_vehicle_read_the_same_alone_and_in_a_batch(tmp_path):
     other = imu[:, 1, 0:3] - truth[:, 1, 10:13]
     other -= other.mean(axis=0)
     assert abs(np.corrcoef(gyro_error[:, 0], other[:, 0])[0, 1]) < 0.1
+
+
+def test_a_vehicle_taken_into_a_batch_mid_flight_keeps_its_noise_stream():
+    """Flown alone for 0.3 s (its stream refilled on the way), then in a batch of two: the IMU
+    reads as if it had flown alone all along."""
+    airframe = load_airframe("default")
+
+    def placed(seed):
+        p = Plant(airframe, seed=seed)
+        p.reset((0.0, 0.0, -20.0), (0, 0, 0), quat.from_euler(0.2, 0.1, 0.0), (1.0, -2.0, 0.5))
+        return p
+
+    alone, first, other = placed(5), placed(5), placed(6)
+    reference = []
+    for _ in range(600):
+        m = alone.sample_imu()
+        reference.append(m.gyro + m.accel + m.mag + (m.pressure_alt,))
+        alone.step()
+    for _ in range(300):
+        first.sample_imu()
+        first.step()
+    assert first.imu.noise.buf.size - first.imu.noise.i > PlantBatch.BUFFER  # more than a row
+    batch = PlantBatch([first, other])
+    later = []
+    for _ in range(300):
+        later.append(batch.sample_imu()[0].copy())
+        batch.step()
+    assert np.array_equal(np.array(reference[300:]), np.array(later))
