@@ -15,6 +15,7 @@ import re
 
 import numpy as np
 import pytest
+from harness import run_cli
 
 from eigenquad_core import quaternion as quat
 from mixer.airframe import load_airframe
@@ -224,3 +225,22 @@ def test_a_vehicle_taken_into_a_batch_mid_flight_keeps_its_noise_stream():
         later.append(batch.sample_imu()[0].copy())
         batch.step()
     assert np.array_equal(np.array(reference[300:]), np.array(later))
+
+
+def test_bench_kernel_prints_every_rate_beside_the_closed_loop_baseline():
+    run = run_cli("bench", "kernel", "--flights", "1", "--seconds", "0.05", "--sizes", "1,3")
+    assert run.returncode == 0, run.stderr
+    out = run.stdout
+    rates = re.findall(r"(\d+) wall \(\s*([0-9.]+)x\), +(\d+) per CPU-s \(\s*([0-9.]+)x\)", out)
+    assert len(rates) == 6  # baseline, single plant, 2 sizes x (physics, physics + sensors)
+    base = rates[0]
+    assert float(base[1]) == 1.0 and float(base[3]) == 1.0
+    for wall, wall_x, cpu, cpu_x in rates[1:]:  # each ratio is its rate over the baseline's
+        assert float(wall_x) == pytest.approx(int(wall) / int(base[0]), rel=0.02, abs=0.01)
+        assert float(cpu_x) == pytest.approx(int(cpu) / int(base[2]), rel=0.02, abs=0.01)
+    for label in ("per-flight closed loop", "single plant, physics only", "batch N = 3, physics "
+                  "only", "batch N = 3, physics + sensors", "us CPU a vehicle-step"):
+        assert label in out, out
+    bad = run_cli("bench", "kernel", "--sizes", "0")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "--sizes" in bad.stderr and "Traceback" not in bad.stderr
