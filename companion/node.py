@@ -65,6 +65,18 @@ and at 50 Hz the companion's estimate (ATTITUDE_QUATERNION, LOCAL_POSITION_NED) 
 (ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED) from component 191, written to the log only (and to
 the ground station when one is attached, never to the vehicle).
 
+Serial links (``--connect /dev/ttyACM0 --baud 921600``, the default baud): a device that is not
+there yet is waited for (looked for every 0.25 s, said once); one that vanishes is reported once,
+commands stop (the autopilot's own failsafe holds the vehicle), and the port is opened again when
+it returns, the flight resuming.  A line too slow for the command stream lowers the control rate
+(:mod:`companion.link_budget`), said at start.  SIGTERM or Ctrl-C stops the stream, says in what
+state the vehicle was left and closes the port.
+
+Signing (``--signing-key FILE``, :mod:`eigenquad_core.signing`): everything sent on the vehicle link
+is signed, and vehicle messages not signed with the key are refused and counted (summary line).
+With no verified vehicle heartbeat after 5 s of refused ones the companion says why (another key,
+or an unsigned vehicle) and exits 1.
+
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
 from the vehicle's address.  Bad packets (CRC, framing, unknown ids) and bad values (non-finite
@@ -82,6 +94,12 @@ Where each part lives (the :class:`Node` here holds the state and combines them)
   answered;
 * :mod:`companion.flight` -- one flight: sensors into the estimator, control ticks, the mission's
   end;
+* :mod:`companion.handshake`, :mod:`companion.autopilot` -- who the vehicle is (PX4, ArduPilot,
+  generic; SITL or real), its hover thrust;
+* :mod:`companion.autopilot_flight`, :mod:`companion.autopilot_estimate`,
+  :mod:`companion.offboard`, :mod:`companion.rate_output` -- flying through an autopilot (its
+  estimate, OFFBOARD / GUIDED, body rates and thrust or PX4's group 0 controls), arming rules;
+* :mod:`companion.link_quality` -- loss from sequence numbers, round trip from TIMESYNC;
 * :mod:`companion.command_line` -- ``eigenquad companion``'s options and start;
 * shared with the plant: :mod:`eigenquad_core.params`, :mod:`eigenquad_core.commands`,
   :mod:`eigenquad_core.streams` (the MAVLink parameter, command and stream-interval protocols).
@@ -94,9 +112,13 @@ import os
 import sys
 import time
 
+from companion.autopilot_estimate import AutopilotEstimate
+from companion.autopilot_flight import AutopilotMixin
 from companion.command_line import add_parser, run_companion  # noqa: F401 (the subcommand)
 from companion.commands import CommandsMixin
 from companion.flight import Flight, FlightMixin
+from companion.handshake import Handshake
+from companion.link_quality import LinkQuality
 from companion.settings import ParamsMixin
 from companion.station import LinkCounts, Station
 from companion.truth import RateCheck
@@ -106,13 +128,13 @@ from companion.vehicle_link import (
     VEHICLE_SYSTEM,
     LinkMixin,
 )
-from eigenquad_core import link
+from eigenquad_core import link, signing
 from eigenquad_core.environment import DeclinationCache
 from eigenquad_core.samples import PositionSample
 from eigenquad_core.transport import open_link
 
 
-class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
+class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
     """The companion: link, estimator, mission, controller, parameters."""
 
     def __init__(self, args, scenario, airframe, config, report=None):
@@ -125,7 +147,25 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
         self.protocol = args.protocol
         self.px4 = self.protocol == "px4-sim"
         self.truth_mode = args.estimator == "truth"
-        self.use_sact = args.actuator_message == "set_actuator_control_target"
+        self.estimator_kind = args.estimator or "onboard"  # settled by the handshake
+        self.use_sact = False
+        # The handshake (not in px4-sim, where we are the flight stack): who the vehicle is.
+        self.handshake = None if self.px4 else Handshake()
+        self.autopilot = None  # companion.autopilot.Autopilot, once identified
+        self.output = "motors" if self.px4 else None
+        self.message_kind = "hil"  # hil, sact (PX4 group 0) or rates (SET_ATTITUDE_TARGET)
+        self.offboard = None  # companion.offboard.OffboardMode on PX4 / ArduPilot
+        self.rate_out = None  # companion.rate_output.RateOutput for rates
+        self.ap_est = AutopilotEstimate(scenario.initial.position)
+        self.ap_attitude_seen = False
+        self.quality = LinkQuality()
+        self.last_timesync = -math.inf
+        self.held_sensor = None  # the first HIL_SENSOR, answered once the handshake is done
+        self.taken_over = False
+        self.station_mode = None  # ((system, component), custom_mode): a station's mode change
+        self.hil_ticks = False  # the vehicle streams HIL_SENSOR: ticks come from it
+        self.mode_command_sent = False
+        self.setpoints = 0
         self.n = len(airframe.rotors)
         self.period_us = round(1e6 / args.control_rate)
         self.imu_period_us = round(1e6 / airframe.imu.rate)
@@ -134,6 +174,10 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
         self.mav = link.make_mav(COMPANION_SYSTEM, COMPANION_COMPONENT)
         self.vehicle = open_link(args.connect, baud=args.baud, peers="last", report=self.report)
         self.vehicle.parser = link.make_mav(255, 0)
+        self.signed = args.signing_key is not None
+        if self.signed:  # the vehicle link signs and verifies (a ground station's is its own)
+            signing.enable(self.mav, args.signing_key)
+            signing.enable(self.vehicle.parser, args.signing_key)
         self.gcs = None
         self.station = Station(COMPANION_SYSTEM, COMPANION_COMPONENT, VEHICLE_SYSTEM)
         self.vehicle_counts = LinkCounts()
@@ -173,6 +217,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin):
         self.exit_code: int | None = None
         self.stop_signal: int | None = None
         self.reported: set[str] = set()
+        self.signing_refused_wall: float | None = None  # the first refused vehicle message
         # The magnetic model at the fixes (HIL_GPS), or the scenario's declination if it sets one.
         self.declination = DeclinationCache(scenario.declination)
         self.rate_check = RateCheck()  # truth mode: state message rates against the gyro

@@ -19,7 +19,7 @@ import time
 import traceback
 
 from companion.station import FOR_OTHERS, FROM_OTHERS, target_of
-from eigenquad_core import link
+from eigenquad_core import link, signing
 from eigenquad_core.transport import Link, reset_parser
 
 mavlink = link.mavlink
@@ -35,6 +35,7 @@ DISCOVERY_HEARTBEAT = 0.05  # s wall between heartbeats until the vehicle answer
 # link loss): a plant that starts listening a moment after us starts streaming at once
 LOG_STAMP_AHEAD = 0.01  # s a logged state's own time may be ahead of the last sensor's
 PX4_END_WALL = 1.0  # s wall after a px4-sim disarm, at most, before the companion exits
+SIGNING_TIMEOUT = 5.0  # s wall of refused vehicle messages, none verified, before giving up
 
 _ID_HIL_SENSOR = mavlink.MAVLINK_MSG_ID_HIL_SENSOR
 _ID_HIL_GPS = mavlink.MAVLINK_MSG_ID_HIL_GPS
@@ -46,6 +47,12 @@ _ID_COMMAND_ACK = mavlink.MAVLINK_MSG_ID_COMMAND_ACK
 _ID_PARAM_REQUEST_LIST = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
 _ID_PARAM_REQUEST_READ = mavlink.MAVLINK_MSG_ID_PARAM_REQUEST_READ
 _ID_PARAM_SET = mavlink.MAVLINK_MSG_ID_PARAM_SET
+# What the autopilot side reads (companion.autopilot_flight): estimate, handshake, TIMESYNC.
+_AUTOPILOT_IDS = frozenset((
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_ATTITUDE,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY,
+    mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_TIMESYNC,
+    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE))
 _BAD_IDS = (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN)
 _ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 _ARMED_BASE_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -104,7 +111,7 @@ class LinkMixin:
     def run(self) -> int:
         self.report(f"link {self.vehicle.url} (local {self.vehicle.local}), protocol "
                     f"{self.protocol}, control {self.args.control_rate:g} Hz, scenario "
-                    f"{self.scenario.name}, estimator {self.args.estimator}")
+                    f"{self.scenario.name}, estimator {self.args.estimator or 'by the vehicle'}")
         try:
             while self.exit_code is None and self.stop_signal is None:
                 self.now = time.monotonic()
@@ -138,6 +145,9 @@ class LinkMixin:
                         reset_parser(t.parser)
         except KeyboardInterrupt:
             self.exit_code = 130
+        except Exception as exc:  # a fatal error: stop streaming, say how the vehicle was left
+            self.report(f"fatal error, stopping: {exc!r}\n{traceback.format_exc()}")
+            self.exit_code = 1
         finally:
             self._close()
         if self.stop_signal is not None and self.exit_code is None:
@@ -152,9 +162,28 @@ class LinkMixin:
         self.report(f"summary: {self.ticks} ticks, {self.safe} safe commands, {self.bad_packets} "
                     f"bad packets, {self.bad_values} bad values, {self.stale} stale samples, "
                     f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
-                    f"losses, {self.restarts} restarts; sim {sim:.2f} s in {wall:.2f} s wall "
-                    f"({rtf} real time)")
+                    f"losses, {self.restarts} restarts{self._rejected()}; sim {sim:.2f} s in "
+                    f"{wall:.2f} s wall ({rtf} real time)")
         self.report(self.link_stats())
+        if not self.px4:
+            quality = self.quality.summary()
+            self.report(quality)
+            if self.tlog is not None:  # the link's quality in the log too (STATUSTEXT, 191)
+                loss = f"link loss {100.0 * self.quality.loss:.2f} %"
+                if self.quality.rtts:
+                    r = sorted(self.quality.rtts)
+                    loss += f", rtt {1e3 * r[len(r) // 2]:.1f} ms"
+                self.tlog.write_bytes(self.log_time, link.pack(
+                    self.mav, mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_INFO,
+                                                                 loss.encode()[:50])))
+        stopped = self.stop_signal is not None or self.exit_code == 130
+        state = self.vehicle_state()  # the last line says how the vehicle was left
+        if stopped:
+            how = f"signal {self.stop_signal}" if self.stop_signal is not None else "Ctrl-C"
+            state = (f"stopped by {how}: no more commands (the vehicle's own failsafe takes "
+                     f"over); {self.vehicle.url} closed; {state}")
+        if stopped or not self.px4:
+            self.report(state)
         if self.tlog is not None:
             try:
                 self.tlog.close()
@@ -177,6 +206,12 @@ class LinkMixin:
     def _ignore(self, counts, why: int) -> None:
         counts.count(why)
         self.ignored += 1
+
+    def _rejected(self) -> str:
+        if not self.signed:
+            return ""
+        unsigned, bad = signing.rejected(self.vehicle.parser)
+        return f", rejected {unsigned} unsigned, {bad} bad signature"
 
     def _wall_duties(self) -> None:
         now = self.now
@@ -202,16 +237,47 @@ class LinkMixin:
             if now - self.last_hb_sent >= interval:
                 self._heartbeat()
         self._retry_command(now)
+        hs = self.handshake
+        if hs is not None and not hs.done:
+            self._handshake_send(hs.poll(now))
+            if hs.done:
+                self._handshake_finished()
+        if hs is not None and hs.started is not None and now - self.last_timesync >= 1.0:
+            self.last_timesync = now
+            self._send(self.quality.request())
+        o = self.offboard
+        if o is not None and o.state == "asking" and o.should_ask(0.0, now):
+            self._ask_mode()
+        if self.signed and self.vehicle_hb_wall is None:
+            self._check_signing(now)
         f = self.flight
         if (self.px4 and f.finished and f.finish_wall is not None
                 and now - f.finish_wall > PX4_END_WALL):
             self.exit_code = 0
 
+    def _check_signing(self, now: float) -> None:
+        """Before the first verified vehicle heartbeat: say once that the vehicle's messages are
+        refused (the key differs, or the vehicle does not sign), and give up after
+        SIGNING_TIMEOUT s of that."""
+        unsigned, bad = signing.rejected(self.vehicle.parser)
+        if not unsigned + bad:
+            return
+        if self.signing_refused_wall is None:
+            self.signing_refused_wall = now
+            why = ("signed with another key" if bad >= unsigned else
+                   "unsigned (the vehicle does not sign)")
+            self.report(f"vehicle messages refused: {why}; check --signing-key")
+        elif now - self.signing_refused_wall > SIGNING_TIMEOUT:
+            self.report(f"no verified vehicle heartbeat in {SIGNING_TIMEOUT:g} s: {bad} messages "
+                        f"with another key's signature, {unsigned} unsigned: wrong --signing-key")
+            self.exit_code = 1
+
     def _chunk(self, t: Link, data: bytes, addr) -> None:
         parser = t.parser
         if t.datagram:
             n = len(data)
-            if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0:
+            if n > 11 and data[0] == 0xFD and data[1] + 12 == n and data[2] == 0 \
+                    and not self.signed:
                 if t is self.vehicle and self.log_only and \
                         data[7] | data[8] << 8 | data[9] << 16 in self.log_only:
                     # The true state asked for the log alone: logged as it came, not decoded
@@ -276,7 +342,8 @@ class LinkMixin:
     def _intake(self, m) -> bool:
         """Count a bad packet, or log a good one; True for a message to handle."""
         if m.get_msgId() in _BAD_IDS:
-            self.bad_packets += 1
+            if not signing.is_rejection(getattr(m, "reason", "")):  # refusals: signing counts
+                self.bad_packets += 1
             return False
         if self.tlog is not None:
             self.tlog.write_bytes(self.log_time, m.get_msgbuf())
@@ -299,6 +366,7 @@ class LinkMixin:
         if not from_vehicle:  # only the autopilot belongs on the vehicle link
             self._ignore(self.vehicle_counts, FROM_OTHERS)
             return
+        self.quality.packet(m, self.now)  # every packet of the autopilot's, for its sequence
         target = target_of(m)[0]
         station = self.station.system if self.gcs is not None else None
         if target not in (0, COMPANION_SYSTEM) and (station is None or target != station):
@@ -307,7 +375,12 @@ class LinkMixin:
         if self.gcs is not None:
             self._to_station(m)
             if target != 0 and target == station:
+                if mid == _ID_COMMAND_ACK:
+                    self._mode_ack(m)  # a station's mode change accepted: a take-over, at once
                 return  # the station's answer, routed there: not ours
+        if mid in _AUTOPILOT_IDS:
+            self._ap_message(m)
+            return
         if mid == _ID_HIL_SENSOR:
             if m.id == 0:  # the primary IMU (PX4 keys lockstep on it too)
                 self._sensor(m)
@@ -320,6 +393,8 @@ class LinkMixin:
         elif mid == _ID_HEARTBEAT:
             self._vehicle_heartbeat(m)
         elif mid == _ID_COMMAND_ACK:
+            if from_vehicle and self.handshake is not None and not self.handshake.done:
+                self._ap_message(m)
             self._command_ack(m)
         else:
             self._addressed(m, self.vehicle)
@@ -335,6 +410,7 @@ class LinkMixin:
         target = target_of(m)
         if target != (COMPANION_SYSTEM, COMPANION_COMPONENT):
             self.vehicle.send(m.get_msgbuf())  # for the vehicle (or everybody)
+            self._station_command(m)
         if target[1] in (0, COMPANION_COMPONENT):
             self._addressed(m, self.gcs)
 
@@ -361,6 +437,8 @@ class LinkMixin:
     def _vehicle_heartbeat(self, m) -> None:
         self.vehicle_hb_wall = self.now
         self.vehicle_armed = bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+        if not self.px4:
+            self._ap_heartbeat(m)
         if self.hb_lost:
             self.hb_lost = False
             self.report("link restored: vehicle heartbeat")

@@ -105,7 +105,8 @@ def _run_replay(args) -> int:
 
 
 # eigenquad.bench_<name>
-BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay", "kernel")
+BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay", "events",
+           "emulation", "output", "kernel")
 
 
 def _bench_parser(sub) -> None:

@@ -9,7 +9,8 @@ The IMU and the position sensor are measured by the plant's compiled functions t
 drawing from its own stream: the batch takes over each plant's generator and unread deviates and
 refills a vehicle's row from that generator only, so its noise is the single plant's, deviate for
 deviate.  When fixes are delivered (rate, delay, first fix) stays with the caller here.  The
-estimator and the controller are not batched.
+estimator and the controller are not batched, nor are scenario events (a vehicle keeps the
+external load its plant had when the batch took it over: the drag of a ``[drag]`` table).
 """
 
 from __future__ import annotations
@@ -39,11 +40,14 @@ class PlantBatch:
             if p.n != n or p.rate != rate:
                 raise ValueError(f"every vehicle of a batch needs {n} rotors at {rate:g} Hz, "
                                  f"{p.airframe.name} has {p.n} at {p.rate:g} Hz")
+            if p.events is not None:
+                raise ValueError("scenario events are flown by a single Plant, not in a batch")
         self.n, self.rate, self.dt = n, rate, 1.0 / rate
         self.states = np.array([p.state for p in plants])  # (N, 13 + n)
         self.commands = np.array([p.commands for p in plants])  # (N, n), applied, 0..1
         self.rotors = np.array([p.dynamics.rotor_table for p in plants])  # (N, n, 11)
         self.body = np.array([p.dynamics.body for p in plants])  # (N, 7)
+        self.load = np.array([p.dynamics.load for p in plants])  # (N, 14): drag of a [drag] table
         self.ground = np.array([p.ground for p in plants], dtype=float)  # (N,) m, NED z
         self.on_ground = np.array([p.on_ground for p in plants], dtype=bool)
         self.bad_commands = np.zeros(len(plants), dtype=int)
@@ -99,8 +103,8 @@ class PlantBatch:
         magnetic field (gauss), body FRD, and pressure altitude (m); the array is reused."""
         self._reserve(kernel.IMU_DRAWS)
         self._top = kernel.imu_batch(self.states, self.on_ground, self.rotors, self.body,
-                                     self.field, self.imu_sigma, self.imu_bias, self.noise,
-                                     self.deviates, self.index, self.imu)
+                                     self.load, self.field, self.imu_sigma, self.imu_bias,
+                                     self.noise, self.deviates, self.index, self.imu)
         return self.imu
 
     def measure_positions(self) -> np.ndarray:
@@ -135,7 +139,7 @@ class PlantBatch:
         its exact time matters (as :class:`Plant` does).
         """
         touched = kernel.step_batch(self.states, self.commands, self.dt, self.rotors, self.body,
-                                    self.ground, self.on_ground, self._touch, steps)
+                                    self.load, self.ground, self.on_ground, self._touch, steps)
         self.steps += steps
         if touched:
             for i in np.flatnonzero(~np.isnan(self._touch)):

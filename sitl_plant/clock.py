@@ -23,7 +23,10 @@ class ClockMixin:
 
     def _wait_io(self, timeout: float) -> None:
         """Block until input, a signal or ``timeout`` s; handle whatever arrived."""
-        fd = self.link.fileno()  # None: a TCP client link that lost its connection
+        self.link.poll(time.monotonic())  # a serial device that vanished: look for it again
+        fd = self.link.fileno()  # None: a TCP client link down, a serial device not there
+        if self.shaper is not None:  # wake up for the next held-back packet
+            timeout = min(timeout, self.shaper.next_release() - time.perf_counter())
         try:
             if fd is None:
                 raise ValueError("not connected")
@@ -79,6 +82,7 @@ class ClockMixin:
         dt = p.dt
         control_every, record_every = self.control_every, self.record_every
         lockstep = self.lockstep
+        emulation = self.emulation
         anchor_wall, anchor_step = self.wall_start, 0
         paced = not lockstep
         self._queue = [] if lockstep else None
@@ -124,12 +128,17 @@ class ClockMixin:
                         self._receive()
                         break
                     self._wait_io(remaining)
-                if (not lockstep and self.armed and not self.fs_active
+                if (not lockstep and self.armed and not self.fs_active and emulation is None
                         and p.time - self.last_cmd_time > self.actuator_timeout):
                     self._failsafe(f"no motor command for {self.actuator_timeout:g} s")
             if self.stop:
                 break
+            if emulation is not None:  # the emulated autopilot flies this step
+                emulation.step()
             p.step()
+            if p.events is not None and p.events.said:  # a scenario event: said at its time
+                for text in p.take_event_messages():
+                    self._say(M.MAV_SEVERITY_WARNING, text)
             if len(p.touchdowns) != self._touchdowns:
                 self._touchdown()
             elif self._airborne_since is None and not p.on_ground:

@@ -6,12 +6,14 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
 from typing import TYPE_CHECKING
 
 import numpy as np
 
 from eigenquad_core.config import UsageError
 from eigenquad_core.environment import DEFAULT_HOME
+from eigenquad_core.signing import load_key
 from eigenquad_core.transport import open_link
 from sitl_plant.clock import DEFAULT_CONTROL_RATE
 
@@ -61,12 +63,17 @@ def add_parser(sub) -> None:
                         "px4-sim: the IMU rate)")
     p.add_argument("--actuator-timeout", type=float, default=0.5, metavar="S",
                    help="failsafe after this long without a motor command (default 0.5 s)")
-    p.add_argument("--baud", type=int, default=115200, help="serial baud rate (default 115200)")
+    p.add_argument("--baud", type=int, default=921600,
+                   help="serial baud rate (default 921600)")
     p.add_argument("--home", metavar="LAT,LON,ALT",
                    help="home position, deg, deg, m MSL; the magnetometer measures the world "
                         "magnetic model's field there (default: the scenario's home, else "
                         "{:g},{:g},{:g})".format(*DEFAULT_HOME))
     p.add_argument("--result", metavar="FILE.npz", help="write the true state (100 Hz) at exit")
+    p.add_argument("--signing-key", metavar="FILE",
+                   help="MAVLink 2 signing: FILE holds the 32-byte key as 64 hex digits, or a "
+                        "passphrase (SHA-256, as MAVProxy's signing setup); sign what is sent, "
+                        "refuse (and count) what is unsigned or wrongly signed")
     p.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default 1)")
     p.add_argument("--duration", type=float, metavar="S",
                    help="stop after S s of simulated time (default: run until signalled)")
@@ -75,6 +82,11 @@ def add_parser(sub) -> None:
     p.add_argument("--state-rates", choices=("frd", "flu"), default="frd",
                    help="test aid: body axes of HIL_STATE_QUATERNION's rates (default frd; flu "
                         "emulates a simulator with another body convention)")
+    p.add_argument("--emulate", choices=("none", "px4", "ardupilot"), default="none",
+                   help="stand in for a PX4 or ArduPilot autopilot: its HEARTBEAT, "
+                        "AUTOPILOT_VERSION, modes and parameters; SET_ATTITUDE_TARGET in "
+                        "OFFBOARD / GUIDED flown by its own rate loop and mixer, with its "
+                        "failsafes (default none: the generic plant)")
     p.set_defaults(func=run_plant)
 
 
@@ -97,6 +109,11 @@ def _parse_home(text: str | None, default):
     return lat, lon, alt
 
 
+def _link_report(text: str) -> None:
+    """Link events (a serial device waited for, lost, back) on stderr."""
+    print(f"eigenquad plant: {text}", file=sys.stderr, flush=True)
+
+
 def run_plant(args) -> int:
     """Run the plant from parsed arguments; its exit status."""
     from eigenquad_core.scenario import load_scenario
@@ -104,6 +121,9 @@ def run_plant(args) -> int:
     from sitl_plant.plant import Plant
     from sitl_plant.server import PlantServer
 
+    if args.emulate != "none" and args.protocol != "mavlink":
+        raise UsageError(f"--emulate {args.emulate}: needs --protocol mavlink (an autopilot's "
+                         f"link), not {args.protocol}")
     lockstep = True if args.lockstep is None else args.lockstep
     timeout = _positive(args.actuator_timeout, "--actuator-timeout")
     if args.control_rate is not None:
@@ -118,25 +138,36 @@ def run_plant(args) -> int:
         folder = os.path.dirname(os.path.abspath(args.result))
         if not os.path.isdir(folder) or not os.access(folder, os.W_OK):
             raise UsageError(f"--result {args.result}: folder {folder} is not writable")
+    key = load_key(args.signing_key) if args.signing_key else None
     airframe = load_airframe(args.airframe)
     scenario = load_scenario(args.scenario)
     home = _parse_home(args.home, scenario.home)
     if airframe.imu.rate > 1000.0 or len(airframe.rotors) > 8:
         raise UsageError(f"airframe {args.airframe}: at most 8 rotors and a 1 kHz IMU")
-    plant = Plant.from_scenario(scenario, airframe, args.seed, home=home)
+    plant = Plant.from_scenario(scenario, airframe, args.seed, home=home, events=False)
+    # A ground start waits for its first fix when fixes come late (the companion's scenario clock
+    # starts with it, as sim's does): the events start with that fix, else at t = 0.
+    waits = scenario.initial.motors == "stopped" and (plant.first_fix_steps
+                                                      or plant.position_delay_steps)
+    if scenario.events and not waits:
+        plant.set_events(scenario.events, args.seed)
     if args.protocol == "px4-sim" and args.control_rate is not None:
         imu_rate = plant.rate / plant.imu_every
         if abs(args.control_rate - imu_rate) > 1e-9:
             raise UsageError(f"--control-rate {args.control_rate:g}: px4-sim answers every "
                              f"HIL_SENSOR ({imu_rate:g} Hz)")
     url = args.connect or DEFAULT_CONNECT[args.protocol]
+    if args.baud <= 0:
+        raise UsageError(f"--baud {args.baud}: must be a positive number of bits per second")
     transport = open_link(url, baud=args.baud, peers="heartbeat", blocking_send=True,
-                          connect_tries=3)
+                          connect_tries=3, report=_link_report)
     server = PlantServer(plant, transport, sysid=args.sysid, protocol=args.protocol,
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,
                          armed=scenario.initial.motors == "hover", noise_scale=args.noise,
-                         seed=args.seed, state_rates=args.state_rates)
+                         seed=args.seed, state_rates=args.state_rates, emulate=args.emulate,
+                         signing_key=key,
+                         events_at_fix=scenario.events if waits and scenario.events else None)
     return serve(server, url, args.result)
 
 
@@ -153,7 +184,8 @@ def serve(server: PlantServer, url: str, result: str | None) -> int:
 
     old = {s: signal.signal(s, stop) for s in (signal.SIGTERM, signal.SIGINT)}
     mode = "lockstep" if server.lockstep else "real time"
-    print(f"eigenquad plant: {server.protocol} on {url}, {mode}, control "
+    emulating = f", emulating {server.emulate}" if server.emulation is not None else ""
+    print(f"eigenquad plant: {server.protocol}{emulating} on {url}, {mode}, control "
           f"{server.control_rate:g} Hz; waiting for a heartbeat", file=server.out, flush=True)
     try:
         server.run()

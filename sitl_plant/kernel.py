@@ -26,6 +26,11 @@ Constants are plain float64 arrays so that a batch can carry one airframe per ve
 ``body`` (7,)
     mass (kg), I_x, I_y, I_z (kg m²), gravity (m/s², 0 when switched off), aerodynamic torques
     on (1.0) or off (0.0), thrust on (1.0) or off (0.0).
+``load`` (14,), the external load (scenario events: wind through the drag model, impulses)
+    kind (0 none, 1 applied force and torque only, 2 drag too), drag c_x, c_y, c_z (N/(m/s),
+    body FRD), k_r (N/(m/s) per rad/s), wind (m/s, NED, the air's velocity), force (N, NED),
+    torque (N m, body FRD).  Kind 0 skips all of it: a flight without events and without a
+    ``[drag]`` table computes what it computed before loads existed, bit for bit.
 """
 
 from __future__ import annotations
@@ -46,6 +51,8 @@ from eigenquad_core import quaternion as quat
 N_BODY = 13  # states before the rotor speeds
 ROTOR_COLUMNS = 11
 BODY_COLUMNS = 7
+LOAD_COLUMNS = 14
+NO_LOAD, FORCE_ONLY, WITH_DRAG = 0.0, 1.0, 2.0  # kinds as stored in ``load[0]``
 DUTY, SPEED = 0.0, 1.0  # kinds as stored in ``rotors`` (mixer.motor's DUTY, SPEED)
 
 # The quaternion algebra stays in its one home: the same Python functions, compiled here
@@ -78,7 +85,50 @@ def _pow(typingctx, x, y):
 
 
 @numba.njit(cache=True)
-def derivative(s, u, rotors, body, out):
+def external_force(s, load):
+    """External force on state ``s``, N, NED: the applied force plus, with drag, the drag of the
+    air-relative velocity ``u = v − wind`` in body axes (rotor drag grows with Σ ω_j)::
+
+        F_b = (−(c_x + k_r Σω_j) u_bx, −(c_y + k_r Σω_j) u_by, −c_z u_bz),   F = R(q) F_b
+
+    Parameters
+    ----------
+    s : ndarray, shape (13 + n,)
+        State.
+    load : ndarray, shape (14,)
+        External load (module docstring), kind not 0.
+
+    Returns
+    -------
+    tuple of 3 float
+        N, NED.
+    """
+    fx, fy, fz = load[8], load[9], load[10]
+    if load[0] != WITH_DRAG:
+        return fx, fy, fz
+    cx, cy, cz, kr = load[1], load[2], load[3], load[4]
+    ux, uy, uz = s[3] - load[5], s[4] - load[6], s[5] - load[7]  # air-relative velocity, NED
+    qw, qx, qy, qz = s[6], s[7], s[8], s[9]
+    # R(q) written out once (body to NED): v_b = Rᵀ u, then F = R F_b (quaternion.rotate's
+    # rotation, as a matrix because both directions are needed).
+    r00, r11, r22 = (1.0 - 2.0 * (qy * qy + qz * qz), 1.0 - 2.0 * (qx * qx + qz * qz),
+                     1.0 - 2.0 * (qx * qx + qy * qy))
+    r01, r10 = 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qy + qw * qz)
+    r02, r20 = 2.0 * (qx * qz + qw * qy), 2.0 * (qx * qz - qw * qy)
+    r12, r21 = 2.0 * (qy * qz - qw * qx), 2.0 * (qy * qz + qw * qx)
+    speeds = 0.0
+    for j in range(N_BODY, s.shape[0]):
+        speeds += s[j]
+    spin = kr * speeds
+    bx = -(cx + spin) * (r00 * ux + r10 * uy + r20 * uz)
+    by = -(cy + spin) * (r01 * ux + r11 * uy + r21 * uz)
+    bz = -cz * (r02 * ux + r12 * uy + r22 * uz)
+    return (fx + r00 * bx + r01 * by + r02 * bz, fy + r10 * bx + r11 * by + r12 * bz,
+            fz + r20 * bx + r21 * by + r22 * bz)
+
+
+@numba.njit(cache=True)
+def derivative(s, u, rotors, body, load, out):
     """Time derivative of the state for held motor commands, written into ``out``.
 
     Parameters
@@ -91,6 +141,8 @@ def derivative(s, u, rotors, body, out):
         Rotor constants (module docstring).
     body : ndarray, shape (7,)
         Body constants (module docstring).
+    load : ndarray, shape (14,)
+        External load (module docstring).
     out : ndarray, shape (13 + n,)
         Receives ds/dt.
     """
@@ -118,14 +170,25 @@ def derivative(s, u, rotors, body, out):
         mz -= spin * ir * wd
         h += spin * ir * w
         out[N_BODY + j] = wd
+    loaded = load[0] != NO_LOAD
+    ex = ey = ez = 0.0
+    if loaded:
+        ex, ey, ez = external_force(s, load)
+        mx += load[11]
+        my += load[12]
+        mz += load[13]
     ix, iy, iz = body[1], body[2], body[3]
     hx, hy, hz = ix * p, iy * q, iz * r + h
     f = -thrust / body[0] if use_thrust else 0.0
     out[0], out[1], out[2] = s[3], s[4], s[5]
     # q ⊗ (0, 0, f) ⊗ q*: the third column of R times f.
-    out[3] = 2.0 * (qx * qz + qw * qy) * f
-    out[4] = 2.0 * (qy * qz - qw * qx) * f
-    out[5] = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + body[4]
+    ax = 2.0 * (qx * qz + qw * qy) * f
+    ay = 2.0 * (qy * qz - qw * qx) * f
+    az = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + body[4]
+    if loaded:
+        m = body[0]
+        ax, ay, az = ax + ex / m, ay + ey / m, az + ez / m
+    out[3], out[4], out[5] = ax, ay, az
     out[6] = 0.5 * (-qx * p - qy * q - qz * r)
     out[7] = 0.5 * (qw * p + qy * r - qz * q)
     out[8] = 0.5 * (qw * q + qz * p - qx * r)
@@ -136,7 +199,7 @@ def derivative(s, u, rotors, body, out):
 
 
 @numba.njit(cache=True)
-def acceleration(s, rotors, body, out):
+def acceleration(s, rotors, body, load, out):
     """NED acceleration (m/s²) of state ``s`` into ``out`` (shape (3,)): the translational part
     of :func:`derivative`, which depends on the rotor speeds, not on the commands.
 
@@ -148,26 +211,37 @@ def acceleration(s, rotors, body, out):
         Rotor constants.
     body : ndarray, shape (7,)
         Body constants.
+    load : ndarray, shape (14,)
+        External load.
     out : ndarray, shape (3,)
         Receives the acceleration.
     """
+    m = body[0]
+    ex = ey = ez = 0.0
+    if load[0] != NO_LOAD:
+        ex, ey, ez = external_force(s, load)
+        ex, ey, ez = ex / m, ey / m, ez / m
     if body[6] == 0.0:
-        out[0], out[1], out[2] = 0.0, 0.0, body[4]
+        out[0], out[1], out[2] = ex, ey, body[4] + ez
         return
     # kT pow(ω, 2), summed from 0: the IMU's figures before compilation, kept so that flights
     # stay bit-identical (derivative's (kT ω) ω differs by an ulp).
     thrust = 0.0
     for j in range(rotors.shape[0]):
         thrust += rotors[j, 3] * _pow(s[N_BODY + j], 2.0)
-    f = -thrust / body[0]
+    f = -thrust / m
     qw, qx, qy, qz = s[6], s[7], s[8], s[9]
     out[0] = 2.0 * (qx * qz + qw * qy) * f
     out[1] = 2.0 * (qy * qz - qw * qx) * f
     out[2] = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + body[4]
+    if load[0] != NO_LOAD:  # only then: adding 0.0 would turn a -0.0 into 0.0
+        out[0] += ex
+        out[1] += ey
+        out[2] += ez
 
 
 @numba.njit(cache=True)
-def rk4_step(s, u, dt, rotors, body, out, work):
+def rk4_step(s, u, dt, rotors, body, load, out, work):
     """One classical RK4 step of length dt (s), commands held; q renormalized, rotor speeds ≥ 0.
 
     Parameters
@@ -182,6 +256,8 @@ def rk4_step(s, u, dt, rotors, body, out, work):
         Rotor constants.
     body : ndarray, shape (7,)
         Body constants.
+    load : ndarray, shape (14,)
+        External load, held over the step.
     out : ndarray, shape (13 + n,)
         Receives the state after dt (may not be ``s``).
     work : ndarray, shape (5, 13 + n)
@@ -190,16 +266,16 @@ def rk4_step(s, u, dt, rotors, body, out, work):
     k = s.shape[0]
     k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
     h2 = 0.5 * dt
-    derivative(s, u, rotors, body, k1)
+    derivative(s, u, rotors, body, load, k1)
     for i in range(k):
         tmp[i] = s[i] + h2 * k1[i]
-    derivative(tmp, u, rotors, body, k2)
+    derivative(tmp, u, rotors, body, load, k2)
     for i in range(k):
         tmp[i] = s[i] + h2 * k2[i]
-    derivative(tmp, u, rotors, body, k3)
+    derivative(tmp, u, rotors, body, load, k3)
     for i in range(k):
         tmp[i] = s[i] + dt * k3[i]
-    derivative(tmp, u, rotors, body, k4)
+    derivative(tmp, u, rotors, body, load, k4)
     h6 = dt / 6.0
     for i in range(k):
         out[i] = s[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
@@ -213,7 +289,7 @@ def rk4_step(s, u, dt, rotors, body, out, work):
 
 
 @numba.njit(cache=True)
-def plant_step(s, u, dt, rotors, body, ground, on_ground, out, work):
+def plant_step(s, u, dt, rotors, body, load, ground, on_ground, out, work):
     """One physics step with ground contact (the plane NED z = ``ground``).
 
     On the ground the body rests (no motion, levelled to its heading, where it stood) until the
@@ -231,6 +307,8 @@ def plant_step(s, u, dt, rotors, body, ground, on_ground, out, work):
         Rotor constants.
     body : ndarray, shape (7,)
         Body constants.
+    load : ndarray, shape (14,)
+        External load.
     ground : float
         NED z of the ground plane, m.
     on_ground : bool
@@ -247,10 +325,10 @@ def plant_step(s, u, dt, rotors, body, ground, on_ground, out, work):
     touchdown : float
         Vertical speed (m/s, down positive) of a touchdown in this step, NaN if none.
     """
-    rk4_step(s, u, dt, rotors, body, out, work)
+    rk4_step(s, u, dt, rotors, body, load, out, work)
     touchdown = math.nan
     if on_ground:
-        derivative(out, u, rotors, body, work[0])
+        derivative(out, u, rotors, body, load, work[0])
         if work[0][5] < 0.0:
             return False, touchdown
     elif out[2] > ground:
@@ -299,7 +377,7 @@ def clip_commands(raw, out) -> int:
 
 
 @numba.njit(cache=True)
-def step_batch(states, commands, dt, rotors, body, ground, on_ground, touchdown, steps):
+def step_batch(states, commands, dt, rotors, body, load, ground, on_ground, touchdown, steps):
     """Advance N vehicles by ``steps`` physics steps each, commands held, in place.
 
     Each vehicle goes through :func:`plant_step`, the very function the single plant calls, so a
@@ -317,6 +395,8 @@ def step_batch(states, commands, dt, rotors, body, ground, on_ground, touchdown,
         Each vehicle's rotor constants.
     body : ndarray, shape (N, 7)
         Each vehicle's body constants.
+    load : ndarray, shape (N, 14)
+        Each vehicle's external load, held over the steps.
     ground : ndarray, shape (N,)
         NED z of each vehicle's ground plane, m.
     on_ground : ndarray of bool, shape (N,)
@@ -338,7 +418,7 @@ def step_batch(states, commands, dt, rotors, body, ground, on_ground, touchdown,
     for _ in range(steps):
         for i in range(n_vehicles):
             s = states[i]
-            on, touch = plant_step(s, commands[i], dt, rotors[i], body[i], ground[i],
+            on, touch = plant_step(s, commands[i], dt, rotors[i], body[i], load[i], ground[i],
                                    on_ground[i], out, work)
             on_ground[i] = on
             if not math.isnan(touch):
@@ -479,7 +559,8 @@ def position_sample(s, sigma, drift, noise, buf, i, out):
 
 
 @numba.njit(cache=True)
-def imu_batch(states, on_ground, rotors, body, field, sigma, bias, noise, buf, index, out):
+def imu_batch(states, on_ground, rotors, body, load, field, sigma, bias, noise, buf, index,
+              out):
     """:func:`imu_sample` for N vehicles, each from its own deviates.
 
     Parameters
@@ -492,6 +573,8 @@ def imu_batch(states, on_ground, rotors, body, field, sigma, bias, noise, buf, i
         Rotor constants.
     body : ndarray, shape (N, 7)
         Body constants (gravity from them).
+    load : ndarray, shape (N, 14)
+        External loads.
     field : ndarray, shape (N, 3)
         Magnetic field at each vehicle's home, gauss, NED.
     sigma : ndarray, shape (N, 6)
@@ -518,7 +601,7 @@ def imu_batch(states, on_ground, rotors, body, field, sigma, bias, noise, buf, i
         if on_ground[v]:
             accel[0] = accel[1] = accel[2] = 0.0
         else:
-            acceleration(states[v], rotors[v], body[v], accel)
+            acceleration(states[v], rotors[v], body[v], load[v], accel)
         index[v] = imu_sample(states[v], accel, body[v, 4], field[v], sigma[v], bias[v],
                               noise[v], buf[v], index[v], out[v])
         if noise[v]:

@@ -15,10 +15,12 @@ import numpy as np
 
 from eigenquad_core import environment
 from eigenquad_core import quaternion as quat
+from eigenquad_core.events import Event, check_events
 from eigenquad_core.samples import ImuSample, PositionSample
-from mixer.airframe import Airframe
+from mixer.airframe import Airframe, drag_coefficients
 from sitl_plant import kernel
-from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, initial_state
+from sitl_plant.events import EventRunner
+from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, External, initial_state
 from sitl_plant.sensors import NO_DEVIATES, GaussianStream, Imu, PositionSensor
 
 CRASH_SPEED = 2.0  # m/s: touching the ground faster than this is a crash
@@ -65,6 +67,8 @@ class Plant:
         self.airframe = airframe
         self.home = tuple(home)
         self.dynamics = Dynamics(airframe, options)
+        if airframe.drag is not None:  # an airframe with a [drag] table always feels drag
+            self.dynamics.external = External(drag_coefficients(airframe))
         self.n = self.dynamics.n
         self.rate = rate
         self.dt = 1.0 / rate
@@ -84,6 +88,9 @@ class Plant:
         self._commands = np.zeros(self.n)  # applied, 0..1: what the compiled step reads
         self.bad_commands = 0  # non-finite motor commands received (applied as 0)
         self.touchdowns: list[Touchdown] = []
+        self.events: EventRunner | None = None  # a scenario's events (set_events)
+        self.event_log: list[tuple[float, str]] = []  # (s, what) of every event action so far
+        self.dropouts = 0  # fix dropouts in force (no fix is delivered while > 0)
         self.on_ground = False
         # The state (rigid_body's layout) as a float64 array: the compiled step's own form.
         self.state = np.array(initial_state((0, 0, ground), (0, 0, 0), quat.IDENTITY, (0, 0, 0),
@@ -100,9 +107,9 @@ class Plant:
         0.5 s from numba's cache and seconds without, a stall a real-time plant must not have.
         The calls write scratch arrays only and draw no noise."""
         d, scratch = self.dynamics, np.empty_like(self.state)
-        kernel.plant_step(self.state, self._commands, self.dt, d.rotor_table, d.body, self.ground,
-                          True, scratch, self._work)
-        kernel.acceleration(self.state, d.rotor_table, d.body, self._accel)
+        kernel.plant_step(self.state, self._commands, self.dt, d.rotor_table, d.body, d.load,
+                          self.ground, True, scratch, self._work)
+        kernel.acceleration(self.state, d.rotor_table, d.body, d.load, self._accel)
         kernel.clip_commands(self._commands, scratch[: self.n])
         kernel.imu_sample(self.state, self._accel, d.gravity, self.imu.field, self.imu.sigma,
                           np.zeros(6), False, NO_DEVIATES, 0, np.empty(kernel.IMU_COLUMNS))
@@ -111,17 +118,48 @@ class Plant:
 
     @classmethod
     def from_scenario(cls, scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
-                      noise: bool = True, home=None) -> Plant:
+                      noise: bool = True, home=None, events: bool = True) -> Plant:
         """A plant placed at a scenario's initial state, its random parts drawn from the seed
         (``default_rng([seed, 1])``; the sensor noise has its own generator from the seed), at
         ``home`` (lat deg, lon deg, alt m MSL; default: the scenario's home) and with the
-        scenario's declination if it sets one."""
+        scenario's declination if it sets one; with its events from t = 0 unless ``events`` is
+        False (the caller then starts them with :meth:`set_events`).
+
+        Raises
+        ------
+        ConfigError
+            An event names a motor the airframe does not have.
+        """
         plant = cls(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground,
                     home=home or scenario.home, declination=scenario.declination)
         attitude, rates = scenario.initial.realize(np.random.default_rng([seed, 1]))
         init = scenario.initial
         plant.reset(init.position, init.velocity, attitude, rates, init.motors)
+        check_events(scenario.events, plant.n, scenario.source, airframe.name)
+        if events and scenario.events:
+            plant.set_events(scenario.events, seed)
         return plant
+
+    def set_events(self, events: tuple[Event, ...], seed: int) -> None:
+        """Apply scenario events from now on: event time 0 is the present step.
+
+        Parameters
+        ----------
+        events : tuple of Event
+            Checked against the airframe (:func:`eigenquad_core.events.check_events`).
+        seed : int
+            The flight's seed (turbulence has its own generators from it).
+        """
+        self.events = EventRunner(self, events, seed, self.steps)
+        self.events.fire()
+
+    def take_event_messages(self) -> list[str]:
+        """What events did since the last call (texts for a STATUSTEXT each), and forget it."""
+        ev = self.events
+        if ev is None or not ev.said:
+            return []
+        said, ev.said = ev.said, []
+        return said
 
     # -- set-up -------------------------------------------------------------------------------
 
@@ -167,16 +205,22 @@ class Plant:
         self.bad_commands += kernel.clip_commands(raw, self._commands)
 
     def step(self) -> None:
-        """Advance one physics step, with ground contact (:func:`sitl_plant.kernel.plant_step`)."""
+        """Advance one physics step, with ground contact (:func:`sitl_plant.kernel.plant_step`);
+        then apply the events due."""
+        ev = self.events
+        if ev is not None:
+            ev.before_step()
         d = self.dynamics
         self.on_ground, touchdown = kernel.plant_step(
-            self.state, self._commands, self.dt, d.rotor_table, d.body, self.ground,
+            self.state, self._commands, self.dt, d.rotor_table, d.body, d.load, self.ground,
             self.on_ground, self._next, self._work)
         # A fresh array for the next step: a state someone kept (plant.state) never changes.
         self.state, self._next = self._next, np.empty_like(self._next)
         self.steps += 1
         if not math.isnan(touchdown):
             self.touchdowns.append(Touchdown(self.time, touchdown, touchdown > CRASH_SPEED))
+        if ev is not None and self.steps >= ev.next:
+            ev.fire()
         self._measure_position()
 
     # -- what the vehicle knows about itself ----------------------------------------------------
@@ -211,7 +255,7 @@ class Plant:
             self._accel[:] = 0.0
         else:
             d = self.dynamics
-            kernel.acceleration(self.state, d.rotor_table, d.body, self._accel)
+            kernel.acceleration(self.state, d.rotor_table, d.body, d.load, self._accel)
         return self._accel
 
     # -- sensors --------------------------------------------------------------------------------
@@ -274,15 +318,16 @@ class Plant:
                                 self.dynamics.gravity)
 
     def sample_position(self) -> PositionSample | None:
-        """The fix delivered now, None for "no fix yet".
+        """The fix delivered now, None for "no fix" (none yet, or a dropout event in force).
 
         The sample's ``time`` is when it was measured (``position_delay`` before now); a receiver
         does not say that on the link, where only the delivery time travels.
         """
         if self.position_delay_steps == 0:
-            if self.steps < self.first_fix_steps:
+            if self.steps < self.first_fix_steps or self.dropouts:
                 return None
             return self.position_sensor.measure(self.time, self.state)
         if not self.position_due:
             return None
-        return self._fixes.popleft()[1]
+        fix = self._fixes.popleft()[1]
+        return None if self.dropouts else fix

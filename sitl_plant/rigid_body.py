@@ -31,6 +31,10 @@ velocity, which is equivalent to (4) and needs no ``Ω × V`` term::
 
 Quaternion kinematics (28)-(29): ``q̇ = ½ q ⊗ (0, ω)``, renormalized after every step.
 
+External loads (scenario events: wind through the drag model, impulses) enter through
+:class:`External`: a force ``F`` (NED) added to ``m v̇`` and a torque (body) added to ``I ω̇``.
+Without one (``Dynamics.external is None``) the equations above are all there is.
+
 The equations are computed by the numba-compiled :mod:`sitl_plant.kernel` (their one home, shared
 with the batched many-vehicle path); :class:`Dynamics` holds an airframe's constants for it.
 """
@@ -57,8 +61,69 @@ class DynamicsOptions:
     gravity: bool = True
 
 
+class External:
+    """External loads on the body: wind through the drag model, and an applied force and torque.
+
+    The drag force (coefficients of :func:`mixer.airframe.drag_coefficients`) acts on the
+    air-relative velocity ``v − wind`` in body axes: ``−(c_x + k_r Σω_j) v_bx``,
+    ``−(c_y + k_r Σω_j) v_by``, ``−c_z v_bz`` (computed by
+    :func:`sitl_plant.kernel.external_force`, at every RK4 stage).  ``drag`` None: no drag (an
+    impulse alone).  The values live in :attr:`array`, the kernel's ``load`` row.
+    """
+
+    def __init__(self, drag: tuple[float, float, float, float] | None):
+        self.array = np.zeros(kernel.LOAD_COLUMNS)
+        self.drag = drag  # (c_x, c_y, c_z in N/(m/s), k_r in N/(m/s) per rad/s) or None
+
+    @property
+    def drag(self) -> tuple[float, float, float, float] | None:
+        """(c_x, c_y, c_z in N/(m/s), k_r in N/(m/s) per rad/s), or None for no drag."""
+        if self.array[0] != kernel.WITH_DRAG:
+            return None
+        return tuple(self.array[1:5].tolist())
+
+    @drag.setter
+    def drag(self, value) -> None:
+        self.array[0] = kernel.FORCE_ONLY if value is None else kernel.WITH_DRAG
+        self.array[1:5] = 0.0 if value is None else value
+
+    @property
+    def wind(self) -> tuple[float, float, float]:
+        """m/s, NED, the air's velocity."""
+        return tuple(self.array[5:8].tolist())
+
+    @wind.setter
+    def wind(self, value) -> None:
+        self.array[5:8] = value
+
+    @property
+    def force(self) -> tuple[float, float, float]:
+        """N, NED, the applied force."""
+        return tuple(self.array[8:11].tolist())
+
+    @force.setter
+    def force(self, value) -> None:
+        self.array[8:11] = value
+
+    @property
+    def torque(self) -> tuple[float, float, float]:
+        """N m, body FRD, the applied torque."""
+        return tuple(self.array[11:14].tolist())
+
+    @torque.setter
+    def torque(self, value) -> None:
+        self.array[11:14] = value
+
+
+NO_LOAD = np.zeros(kernel.LOAD_COLUMNS)  # the kernel's load of a body without External
+
+
 class Dynamics:
-    """Equations of motion of one airframe; :meth:`step` advances the state by RK4."""
+    """Equations of motion of one airframe; :meth:`step` advances the state by RK4.
+
+    ``external`` (None, or an :class:`External`) adds drag, wind and applied loads;
+    :meth:`set_efficiency` scales one rotor's thrust and drag torque (a damaged rotor).
+    """
 
     def __init__(self, airframe: Airframe, options: DynamicsOptions = DynamicsOptions()):
         self.airframe = airframe
@@ -72,9 +137,30 @@ class Dynamics:
                              for r, m in zip(airframe.rotors, self.motors))
         # The compiled kernel's constants (sitl_plant.kernel): one row per rotor, and the body.
         self.rotor_table = np.array(self._rotors, dtype=float).reshape(self.n, kernel.ROTOR_COLUMNS)
+        self._healthy = self.rotor_table.copy()
+        self.external: External | None = None
         ix, iy, iz = self.inertia
         self.body = np.array([self.mass, ix, iy, iz, self.gravity,
                               float(options.aerodynamic_torques), float(options.thrust)])
+
+    @property
+    def load(self) -> np.ndarray:
+        """The kernel's external-load row (:data:`NO_LOAD` without :attr:`external`)."""
+        return NO_LOAD if self.external is None else self.external.array
+
+    def set_efficiency(self, j: int, efficiency: float) -> None:
+        """Scale rotor j's thrust and drag torque (kT, kQ) by ``efficiency``.
+
+        Parameters
+        ----------
+        j : int
+            0-based rotor index.
+        efficiency : float
+            0..1; 1 restores the rotor.  Its motor (speed dynamics) is unchanged: the propeller,
+            not the motor, lost its grip on the air.
+        """
+        self.rotor_table[j, 3] = self._healthy[j, 3] * efficiency
+        self.rotor_table[j, 4] = self._healthy[j, 4] * efficiency
 
     @staticmethod
     def _rotor_constants(rotor, motor: MotorModel) -> tuple:
@@ -93,14 +179,16 @@ class Dynamics:
         :func:`sitl_plant.kernel.derivative`."""
         out = np.empty(len(s))
         kernel.derivative(np.asarray(s, dtype=float), np.asarray(u, dtype=float), self.rotor_table,
-                          self.body, out)
+                          self.body, self.load, out)
         return out.tolist()
 
     def acceleration(self, s) -> tuple[float, float, float]:
-        """NED acceleration (m/s²) of state s: the translational part of :meth:`derivative`,
-        which depends on the rotor speeds, not on the commands."""
+        """NED acceleration (m/s²) of state s: the translational part of :meth:`derivative`
+        (thrust, gravity and external loads), which depends on the rotor speeds, not on the
+        commands."""
         out = np.empty(3)
-        kernel.acceleration(np.asarray(s, dtype=float), self.rotor_table, self.body, out)
+        kernel.acceleration(np.asarray(s, dtype=float), self.rotor_table, self.body, self.load,
+                            out)
         return (float(out[0]), float(out[1]), float(out[2]))
 
     def step(self, s, u, dt: float) -> list[float]:
@@ -108,7 +196,7 @@ class Dynamics:
         compiled :func:`sitl_plant.kernel.rk4_step`)."""
         out = np.empty(len(s))
         kernel.rk4_step(np.asarray(s, dtype=float), np.asarray(u, dtype=float), dt,
-                        self.rotor_table, self.body, out, np.empty((5, len(s))))
+                        self.rotor_table, self.body, self.load, out, np.empty((5, len(s))))
         return out.tolist()
 
     # -- invariants -----------------------------------------------------------------------------

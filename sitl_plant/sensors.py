@@ -57,6 +57,35 @@ class GaussianStream:
 NO_DEVIATES = np.empty(0)  # the buffer of a noise-free sensor
 
 
+def _add(a, b):
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+class ImuFaults:
+    """What scenario events do to the IMU: bias steps on gyro and accelerometer (added to the
+    biases it already has, noise or none) and a gyro that saturates.  Applied to the compiled
+    measurement's sample, only on a plant with sensor events."""
+
+    def __init__(self):
+        self.gyro_bias = (0.0, 0.0, 0.0)  # rad/s, body FRD
+        self.accel_bias = (0.0, 0.0, 0.0)  # m/s², body FRD
+        self.gyro_limit = math.inf  # rad/s, each axis
+
+    def apply(self, sample: ImuSample) -> None:
+        """Change a sample in place.
+
+        Parameters
+        ----------
+        sample : ImuSample
+            What the healthy IMU measured.
+        """
+        lim = self.gyro_limit
+        g = _add(sample.gyro, self.gyro_bias)
+        sample.gyro = (max(-lim, min(lim, g[0])), max(-lim, min(lim, g[1])),
+                       max(-lim, min(lim, g[2])))
+        sample.accel = _add(sample.accel, self.accel_bias)
+
+
 class Imu:
     """Gyro, accelerometer, magnetometer and barometer with noise and drifting biases.
 
@@ -78,6 +107,7 @@ class Imu:
         self.field = np.array(self.field_ned)
         self.bias = np.zeros(6)  # gyro rad/s, accel m/s²: walked in place by the kernel
         self._out = np.empty(kernel.IMU_COLUMNS)
+        self.faults: ImuFaults | None = None  # scenario events: bias steps, gyro saturation
         if noise is not None:
             self.gyro_bias = noise.vec3(params.gyro_turn_on_bias)
             self.accel_bias = noise.vec3(params.accel_turn_on_bias)
@@ -119,7 +149,10 @@ class Imu:
             n.i = kernel.imu_sample(state, accel, gravity, self.field, self.sigma, self.bias,
                                     True, n.buf, n.i, self._out)
         o = self._out.tolist()
-        return ImuSample(time, (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8]), o[9])
+        sample = ImuSample(time, (o[0], o[1], o[2]), (o[3], o[4], o[5]), (o[6], o[7], o[8]), o[9])
+        if self.faults is not None:
+            self.faults.apply(sample)
+        return sample
 
 
 class PositionSensor:

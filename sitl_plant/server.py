@@ -34,6 +34,17 @@ carry), and before ``first_fix`` s of simulated time fix_type 1 (no fix) with ze
 eph/epv unknown (65535), as a receiver without a fix reports.  The parameters SIM_GPS_RATE (Hz),
 SIM_GPS_DELAY (s) and SIM_GPS_FIRSTFIX (s) override them at run time.
 
+Scenario events (``[[event]]`` of ``--scenario``) act from the plant's t = 0 (the first
+heartbeat), or, for a ground start that waits for a late first fix, from the first fix delivered
+(where the companion's scenario clock starts, as in ``eigenquad sim``); each is said at its time
+(stderr and STATUSTEXT).  Link events shape this server's
+own packets: :mod:`sitl_plant.link_faults`.
+
+Serial links and signing: a serial device that is absent or vanishes is waited for and opened
+again (:mod:`eigenquad_core.transport`); with ``--signing-key FILE`` every packet sent is signed and
+every one received that is not signed with the key is refused, counted (``rejected_unsigned``,
+``rejected_bad_signature`` in the result and the summary) and said once.
+
 Real time (``--realtime``): physics follows ``time.perf_counter`` (catching up when late), the
 latest command applies, and with no motor command for ``--actuator-timeout`` s while armed the
 failsafe applies until commands return.
@@ -52,6 +63,9 @@ Where each part lives (the :class:`PlantServer` here holds the state, sends and 
 * :mod:`sitl_plant.actuators` -- motor commands in, arming, the failsafe;
 * :mod:`sitl_plant.settings` -- the ``SIM_*`` parameters;
 * :mod:`sitl_plant.commands` -- COMMAND_LONG / COMMAND_INT handlers;
+* :mod:`sitl_plant.emulation` -- ``--emulate px4|ardupilot``: the autopilot's identity, modes,
+  set-points (SET_ATTITUDE_TARGET, SET_ACTUATOR_CONTROL_TARGET) and failsafes, flown by
+  :mod:`sitl_plant.rate_loop` and :mod:`sitl_plant.hold` through the airframe's mixer;
 * :mod:`sitl_plant.command_line` -- ``eigenquad plant``'s options, checks and run;
 * shared with the companion: :mod:`eigenquad_core.params`, :mod:`eigenquad_core.commands`,
   :mod:`eigenquad_core.streams`.
@@ -64,7 +78,7 @@ import time
 
 import numpy as np
 
-from eigenquad_core import link
+from eigenquad_core import link, signing
 from eigenquad_core.config import UsageError
 from eigenquad_core.streams import Streams
 from eigenquad_core.transport import reset_parser
@@ -72,6 +86,8 @@ from sitl_plant.actuators import _ARMED_BIT, ActuatorsMixin
 from sitl_plant.clock import DEFAULT_CONTROL_RATE, ClockMixin
 from sitl_plant.command_line import add_parser, run_plant  # noqa: F401 (the subcommand)
 from sitl_plant.commands import CommandsMixin
+from sitl_plant.emulation import Emulation
+from sitl_plant.link_faults import LinkShaper
 from sitl_plant.settings import SettingsMixin
 from sitl_plant.telemetry import COUNTER_REPORT_US, FIXED, RECORD_RATE, STREAMS, TelemetryMixin
 
@@ -85,9 +101,12 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                  lockstep: bool = True, control_rate: float | None = None,
                  actuator_timeout: float = 0.5, home=None, duration: float | None = None,
                  armed: bool = False, noise_scale: float = 1.0, seed: int = 0,
-                 state_rates: str = "frd", out=sys.stderr):
+                 state_rates: str = "frd", emulate: str = "none",
+                 signing_key: bytes | None = None, out=sys.stderr, events_at_fix=None):
         self.plant, self.link = plant, transport
         self.mav = link.make_mav(sysid, 1)
+        if signing_key is not None:  # sign what we send, refuse what is not signed with it
+            signing.enable(self.mav, signing_key)
         self.sysid, self.protocol, self.lockstep = sysid, protocol, lockstep
         self.px4 = protocol == "px4-sim"
         self.home = tuple(home or plant.home)  # lat deg, lon deg, alt m MSL of the NED origin
@@ -151,6 +170,7 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.latency: list[float] = []
         self._tick_sent: dict[int, float] = {}
         self.other_targets = 0
+        self.refusal_reported = False  # the first message signing refused was said
         self.handler_errors = 0  # exceptions in a handler other than LinkError (bugs): reported
         self.failsafe_events = 0
         self.commands_in = 0
@@ -189,6 +209,17 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             M.MAVLINK_MSG_ID_BAD_DATA: self._on_bad_data,
             M.MAVLINK_MSG_ID_UNKNOWN: self._on_unknown,
         }
+        # --emulate px4|ardupilot: the autopilot's identity, modes, set-points and loops
+        self.emulate = emulate
+        self.emulation = None
+        if emulate != "none":
+            if self.px4:
+                raise UsageError("--emulate: needs --protocol mavlink (an autopilot's link)")
+            self.emulation = Emulation(self, emulate)
+            self._handlers[M.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET] = self._on_attitude_target
+            self._handlers[M.MAVLINK_MSG_ID_SET_MODE] = self._on_set_mode
+            if emulate == "ardupilot":
+                self._handlers[M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM] = self._on_data_stream
         self.param_table = self._make_param_table()
         self.dispatcher = self._make_dispatcher()
         # recording
@@ -197,12 +228,29 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.wall_start = self.wall_end = self.cpu_start = self.cpu_end = None
         self._queue = None  # lockstep: packets held until the next control tick
         self._wake_r = None
+        # Link events of the scenario (loss, latency, jitter, cuts): None without any.
+        # events_at_fix: a ground start's scenario events, started with the first fix delivered.
+        self._events_at_fix = events_at_fix
+        events = plant.events.events if plant.events is not None else (events_at_fix or ())
+        self.shaper = None
+        if any(e.kind == "link" for e in events):
+            self.shaper = LinkShaper(plant.events.link if plant.events else None, seed, self._put)
+
+    def _put(self, buf, addr) -> None:
+        """Put a packet on the link now (the shaper's way out)."""
+        if addr is None:
+            self.link.send(buf)
+        else:
+            self.link.reply(buf, addr)
 
 
     def _send(self, msg) -> None:
         buf = link.pack(self.mav, msg)
         self.sent += 1
-        if self._queue is not None:
+        if self.shaper is not None and self.shaper.active:
+            self._flush()
+            self.shaper.down(buf)
+        elif self._queue is not None:
             self._queue.append(buf)
         else:
             self.link.send(buf)
@@ -225,8 +273,12 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
 
     def _reply(self, msg, addr) -> None:
         self._flush()
-        self.link.reply(link.pack(self.mav, msg), addr)
+        buf = link.pack(self.mav, msg)
         self.sent += 1
+        if self.shaper is not None and self.shaper.active:
+            self.shaper.down(buf, addr)
+        else:
+            self.link.reply(buf, addr)
 
     def _usec(self) -> int:
         return round(self.plant.time * 1e6)
@@ -241,6 +293,10 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
     def _receive(self) -> None:
         """Read what is there (non-blocking) and handle every message of it, in order."""
         chunks = self.link.read()
+        if self.shaper is not None:
+            if self.shaper.active:
+                chunks = self.shaper.up(chunks)
+            self.shaper.pump()
         mav = self.mav
         for data, addr in chunks:
             try:
@@ -280,7 +336,14 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         return ok
 
     def _on_bad_data(self, m, addr) -> None:
-        self.bad_packets += 1
+        if not signing.is_rejection(m.reason):
+            self.bad_packets += 1
+        elif not self.refusal_reported:  # refusals are signing's count; said once
+            self.refusal_reported = True
+            unsigned, bad = signing.rejected(self.mav)
+            why = "signed with another key" if bad else "unsigned"
+            print(f"eigenquad plant: t={self.plant.time:.3f} s: refusing messages {why} "
+                  "(--signing-key); counted in the summary", file=self.out, flush=True)
 
     def _on_unknown(self, m, addr) -> None:
         self.unknown += 1
@@ -319,6 +382,8 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             "failsafe_events": np.int64(self.failsafe_events),
             "unknown_messages": np.int64(self.unknown), "stale_commands": np.int64(self.stale),
             "bad_commands": np.int64(self.plant.bad_commands),
+            "rejected_unsigned": np.int64(signing.rejected(self.mav)[0]),
+            "rejected_bad_signature": np.int64(signing.rejected(self.mav)[1]),
             "ticks": np.int64(self.ticks), "steps": np.int64(self.plant.steps),
             "latency": np.array(self.latency), "imu_sent": np.array(self.imu_sent),
             "wall_time": np.float64((self.wall_end or time.perf_counter()) - self.wall_start
@@ -339,7 +404,12 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
                 f"{self.sent} sent; bad packets {self.bad_packets}, bad values {self.bad_values}, "
                 f"unknown {self.unknown}, stale {self.stale}, other targets {self.other_targets}, "
                 f"failsafe events {self.failsafe_events}, send errors {self.link.send_errors}, "
-                f"handler errors {self.handler_errors}; "
-                f"{'crashed' if self.plant.crashed else 'no crash'}, "
+                f"handler errors {self.handler_errors}"
+                + (", rejected {} unsigned, {} bad signature".format(*signing.rejected(self.mav))
+                   if self.mav.signing.secret_key is not None else "") + "; "
+                + (f"link events: dropped {self.shaper.dropped['down']} down, "
+                   f"{self.shaper.dropped['up']} up, delayed {self.shaper.delayed['down']} down, "
+                   f"{self.shaper.delayed['up']} up; " if self.shaper is not None else "")
+                + f"{'crashed' if self.plant.crashed else 'no crash'}, "
                 f"{'armed' if self.armed else 'disarmed'}, "
                 f"{'on the ground' if self.plant.on_ground else 'in the air'}")

@@ -19,6 +19,7 @@ import time
 
 from eigenquad_core import link
 from eigenquad_core import quaternion as quat
+from sitl_plant.emulation import autopilot_version
 
 M = link.mavlink
 
@@ -66,6 +67,8 @@ class TelemetryMixin:
 
     def _heartbeat(self, t_us):
         self.link.expire()
+        if self.emulation is not None:
+            return self.emulation.heartbeat(self.armed)
         base = M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (_ARMED_BIT if self.armed else 0)
         status = M.MAV_STATE_ACTIVE if self.armed else M.MAV_STATE_STANDBY
         return link.heartbeat(M.MAV_TYPE_QUADROTOR, M.MAV_AUTOPILOT_GENERIC, base, status)
@@ -144,9 +147,7 @@ class TelemetryMixin:
                                                [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, t_us)
 
     def _autopilot_version(self, t_us):
-        caps = M.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | M.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-        return M.MAVLink_autopilot_version_message(caps, 0, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8,
-                                                   0, 0, self.sysid)
+        return autopilot_version(self.emulate, self.sysid)  # with the simulator's marks
 
     def _streams(self, t_us: int) -> None:
         """Send the telemetry due at ``t_us``, and the error counters every 10 s."""
@@ -176,6 +177,8 @@ class TelemetryMixin:
                 lat, lon, alt = link.ned_to_geodetic(s.position, *self.home)
                 fix = link.hil_gps(t, lat, lon, alt, s.velocity)
                 self.fix_sent = True
+                if self._events_at_fix is not None:
+                    self._start_events()
             self.last_fix = fix
             if hil:
                 self._send(fix)
@@ -194,6 +197,16 @@ class TelemetryMixin:
                     if len(self._tick_sent) > 1000:  # unanswered ticks (a dead companion)
                         self._tick_sent.clear()
                     self._tick_sent[p.steps] = now
+
+    def _start_events(self) -> None:
+        """A ground start's first fix went out: the scenario's clock, and its events, start."""
+        p = self.plant
+        p.set_events(self._events_at_fix, self.seed)
+        self._events_at_fix = None
+        if self.shaper is not None:
+            self.shaper.faults = p.events.link
+        for text in p.take_event_messages():
+            self._say(M.MAV_SEVERITY_WARNING, text)
 
     def _record(self) -> None:
         p, r = self.plant, self.rec

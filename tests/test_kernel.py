@@ -126,6 +126,36 @@ def test_a_batch_refuses_vehicles_it_cannot_step_together():
         PlantBatch([a]).set_commands(np.zeros((2, 4)))
 
 
+def test_drag_of_a_drag_table_flies_in_the_batch_as_alone(tmp_path):
+    """A body with a ``[drag]`` table (linear 0.3, 0.4, 0.5 N/(m/s)), level, motors stopped
+    (rotor drag 0), thrown north at 4 m/s from rest vertically: v_N = 4 e^(−c_x t/m) and
+    v_D = (m g/c_z)(1 − e^(−c_z t/m)), the same bit for bit alone and beside a drag-free body in a
+    batch (the batch carries each plant's external load).  A plant with events is refused."""
+    text = open(load_airframe("default").source, encoding="utf-8").read()
+    path = tmp_path / "dragged.toml"
+    path.write_text(text + "\n[drag]\nlinear = [0.3, 0.4, 0.5]\n", encoding="utf-8")
+    dragged = load_airframe(str(path))
+    plants = []
+    for airframe in (dragged, load_airframe("default")):
+        p = Plant(airframe, noise=False)
+        p.reset((0.0, 0.0, -100.0), (4.0, 0.0, 0.0), quat.IDENTITY, (0, 0, 0), "stopped")
+        plants.append(p)
+    batch = PlantBatch(plants)
+    alone = plants[0]
+    for _ in range(STEPS):
+        alone.step()
+        batch.step()
+        assert np.array_equal(alone.state, batch.states[0])
+    m, g, t = dragged.mass, dragged.gravity, STEPS / 1000.0
+    assert alone.velocity[0] == pytest.approx(4.0 * math.exp(-0.3 * t / m), rel=1e-9)
+    assert alone.velocity[2] == pytest.approx(m * g / 0.5 * (1.0 - math.exp(-0.5 * t / m)),
+                                              rel=1e-9)
+    assert batch.states[1, 3] == 4.0 and batch.states[1, 5] == pytest.approx(g * t)  # no drag
+    plants[1].set_events((), 0)
+    with pytest.raises(ValueError, match="events"):
+        PlantBatch(plants)
+
+
 def noisy_fleet(tmp_path):
     """Four seeded noisy vehicles (one with a wandering GNSS-like fix, one noise-free), tumbling."""
     text = open(load_airframe("default").source, encoding="utf-8").read()
