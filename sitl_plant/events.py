@@ -112,10 +112,7 @@ class EventRunner:
         """Hold the stuck commands and set this step's gust (the commands are the caller's)."""
         p = self.plant
         if self.stuck:
-            commands = list(p.commands)
-            for j, u in self.stuck.items():
-                commands[j] = u
-            p.commands = commands
+            p.hold_commands(self.stuck)
         if self.gusts:
             wx, wy, wz = self._mean
             for g in self.gusts.values():

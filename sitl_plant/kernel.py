@@ -128,24 +128,8 @@ def external_force(s, load):
 
 
 @numba.njit(cache=True)
-def derivative(s, u, rotors, body, load, out):
-    """Time derivative of the state for held motor commands, written into ``out``.
-
-    Parameters
-    ----------
-    s : ndarray, shape (13 + n,)
-        State (position m, velocity m/s NED, q, body rates rad/s, rotor speeds rad/s).
-    u : ndarray, shape (n,)
-        Motor commands, 0..1.
-    rotors : ndarray, shape (n, 11)
-        Rotor constants (module docstring).
-    body : ndarray, shape (7,)
-        Body constants (module docstring).
-    load : ndarray, shape (14,)
-        External load (module docstring).
-    out : ndarray, shape (13 + n,)
-        Receives ds/dt.
-    """
+def _rigid_body(s, u, rotors, body, out):
+    """:func:`derivative` without the external load: the rigid body and its rotors."""
     aero, use_thrust = body[5] != 0.0, body[6] != 0.0
     qw, qx, qy, qz = s[6], s[7], s[8], s[9]
     p, q, r = s[10], s[11], s[12]
@@ -170,25 +154,14 @@ def derivative(s, u, rotors, body, load, out):
         mz -= spin * ir * wd
         h += spin * ir * w
         out[N_BODY + j] = wd
-    loaded = load[0] != NO_LOAD
-    ex = ey = ez = 0.0
-    if loaded:
-        ex, ey, ez = external_force(s, load)
-        mx += load[11]
-        my += load[12]
-        mz += load[13]
     ix, iy, iz = body[1], body[2], body[3]
     hx, hy, hz = ix * p, iy * q, iz * r + h
     f = -thrust / body[0] if use_thrust else 0.0
     out[0], out[1], out[2] = s[3], s[4], s[5]
     # q ⊗ (0, 0, f) ⊗ q*: the third column of R times f.
-    ax = 2.0 * (qx * qz + qw * qy) * f
-    ay = 2.0 * (qy * qz - qw * qx) * f
-    az = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + body[4]
-    if loaded:
-        m = body[0]
-        ax, ay, az = ax + ex / m, ay + ey / m, az + ez / m
-    out[3], out[4], out[5] = ax, ay, az
+    out[3] = 2.0 * (qx * qz + qw * qy) * f
+    out[4] = 2.0 * (qy * qz - qw * qx) * f
+    out[5] = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + body[4]
     out[6] = 0.5 * (-qx * p - qy * q - qz * r)
     out[7] = 0.5 * (qw * p + qy * r - qz * q)
     out[8] = 0.5 * (qw * q + qz * p - qx * r)
@@ -196,6 +169,43 @@ def derivative(s, u, rotors, body, load, out):
     out[10] = (mx - (q * hz - r * hy)) / ix
     out[11] = (my - (r * hx - p * hz)) / iy
     out[12] = (mz - (p * hy - q * hx)) / iz
+
+
+@numba.njit(cache=True)
+def derivative(s, u, rotors, body, load, out):
+    """Time derivative of the state for held motor commands, written into ``out``.
+
+    Parameters
+    ----------
+    s : ndarray, shape (13 + n,)
+        State (position m, velocity m/s NED, q, body rates rad/s, rotor speeds rad/s).
+    u : ndarray, shape (n,)
+        Motor commands, 0..1.
+    rotors : ndarray, shape (n, 11)
+        Rotor constants (module docstring).
+    body : ndarray, shape (7,)
+        Body constants (module docstring).
+    load : ndarray, shape (14,)
+        External load (module docstring).
+    out : ndarray, shape (13 + n,)
+        Receives ds/dt.
+    """
+    _rigid_body(s, u, rotors, body, out)
+    if load[0] != NO_LOAD:
+        _add_load(s, body, load, out)
+
+
+@numba.njit(cache=True)
+def _add_load(s, body, load, out):
+    """The external load's terms of ds/dt: F/m on v̇ (NED), I⁻¹ τ on ω̇ (body)."""
+    ex, ey, ez = external_force(s, load)
+    m = body[0]
+    out[3] += ex / m
+    out[4] += ey / m
+    out[5] += ez / m
+    out[10] += load[11] / body[1]
+    out[11] += load[12] / body[2]
+    out[12] += load[13] / body[3]
 
 
 @numba.njit(cache=True)
@@ -266,16 +276,28 @@ def rk4_step(s, u, dt, rotors, body, load, out, work):
     k = s.shape[0]
     k1, k2, k3, k4, tmp = work[0], work[1], work[2], work[3], work[4]
     h2 = 0.5 * dt
-    derivative(s, u, rotors, body, load, k1)
+    # derivative() spelled out, its load test made once a step: called through derivative, the
+    # load's code in the slope function costs the unloaded step 50 % (0.40 -> 0.60 us a
+    # vehicle-step in a batch of 100), here 10 %.
+    loaded = load[0] != NO_LOAD
+    _rigid_body(s, u, rotors, body, k1)
+    if loaded:
+        _add_load(s, body, load, k1)
     for i in range(k):
         tmp[i] = s[i] + h2 * k1[i]
-    derivative(tmp, u, rotors, body, load, k2)
+    _rigid_body(tmp, u, rotors, body, k2)
+    if loaded:
+        _add_load(tmp, body, load, k2)
     for i in range(k):
         tmp[i] = s[i] + h2 * k2[i]
-    derivative(tmp, u, rotors, body, load, k3)
+    _rigid_body(tmp, u, rotors, body, k3)
+    if loaded:
+        _add_load(tmp, body, load, k3)
     for i in range(k):
         tmp[i] = s[i] + dt * k3[i]
-    derivative(tmp, u, rotors, body, load, k4)
+    _rigid_body(tmp, u, rotors, body, k4)
+    if loaded:
+        _add_load(tmp, body, load, k4)
     h6 = dt / 6.0
     for i in range(k):
         out[i] = s[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])

@@ -204,6 +204,17 @@ class Plant:
         raw[: len(given)] = given
         self.bad_commands += kernel.clip_commands(raw, self._commands)
 
+    def hold_commands(self, held: dict[int, float]) -> None:
+        """Overwrite some applied commands in place (stuck motors: scenario events).
+
+        Parameters
+        ----------
+        held : dict of int to float
+            0-based rotor index to its command, 0..1.
+        """
+        for j, u in held.items():
+            self._commands[j] = u
+
     def step(self) -> None:
         """Advance one physics step, with ground contact (:func:`sitl_plant.kernel.plant_step`);
         then apply the events due."""
