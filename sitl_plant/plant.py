@@ -18,9 +18,10 @@ from eigenquad_core import quaternion as quat
 from eigenquad_core.events import Event, check_events
 from eigenquad_core.samples import ImuSample, PositionSample
 from mixer.airframe import Airframe, drag_coefficients
+from sitl_plant import kernel
 from sitl_plant.events import EventRunner
 from sitl_plant.rigid_body import N_BODY, Dynamics, DynamicsOptions, External, initial_state
-from sitl_plant.sensors import GaussianStream, Imu, PositionSensor
+from sitl_plant.sensors import NO_DEVIATES, GaussianStream, Imu, PositionSensor
 
 CRASH_SPEED = 2.0  # m/s: touching the ground faster than this is a crash
 
@@ -84,17 +85,36 @@ class Plant:
         self._fixes: deque[tuple[int, PositionSample | None]] = deque()
         self.set_position_timing(ps.rate, ps.delay, ps.first_fix)
         self.steps = 0
-        self.commands = [0.0] * self.n
+        self._commands = np.zeros(self.n)  # applied, 0..1: what the compiled step reads
         self.bad_commands = 0  # non-finite motor commands received (applied as 0)
         self.touchdowns: list[Touchdown] = []
         self.events: EventRunner | None = None  # a scenario's events (set_events)
         self.event_log: list[tuple[float, str]] = []  # (s, what) of every event action so far
         self.dropouts = 0  # fix dropouts in force (no fix is delivered while > 0)
         self.on_ground = False
-        self.state = initial_state((0, 0, ground), (0, 0, 0), quat.IDENTITY, (0, 0, 0),
-                                   [0.0] * self.n)
+        # The state (rigid_body's layout) as a float64 array: the compiled step's own form.
+        self.state = np.array(initial_state((0, 0, ground), (0, 0, 0), quat.IDENTITY, (0, 0, 0),
+                                            [0.0] * self.n))
+        self._next = np.empty_like(self.state)
+        self._work = np.empty((5, self.state.size))  # the compiled step's scratch space
+        self._accel = np.empty(3)
         self.on_ground = True
+        self._warm_kernel()
         self._measure_position()
+
+    def _warm_kernel(self) -> None:
+        """Load (or compile) the kernel's code now, before any clock runs: its first call takes
+        0.5 s from numba's cache and seconds without, a stall a real-time plant must not have.
+        The calls write scratch arrays only and draw no noise."""
+        d, scratch = self.dynamics, np.empty_like(self.state)
+        kernel.plant_step(self.state, self._commands, self.dt, d.rotor_table, d.body, d.load,
+                          self.ground, True, scratch, self._work)
+        kernel.acceleration(self.state, d.rotor_table, d.body, d.load, self._accel)
+        kernel.clip_commands(self._commands, scratch[: self.n])
+        kernel.imu_sample(self.state, self._accel, d.gravity, self.imu.field, self.imu.sigma,
+                          np.zeros(6), False, NO_DEVIATES, 0, np.empty(kernel.IMU_COLUMNS))
+        kernel.position_sample(self.state, self.position_sensor.sigma, np.zeros(3), False,
+                               NO_DEVIATES, 0, np.empty(6))
 
     @classmethod
     def from_scenario(cls, scenario, airframe: Airframe, seed: int, rate: float = 1000.0,
@@ -151,7 +171,7 @@ class Plant:
         else:
             speeds = [0.0] * self.n
             self.commands = [0.0] * self.n
-        self.state = initial_state(position, velocity, attitude, body_rates, speeds)
+        self.state = np.array(initial_state(position, velocity, attitude, body_rates, speeds))
         self.on_ground = position[2] >= self.ground - 1e-9 and motors != "hover"
         self.steps = 0
         self._fixes.clear()
@@ -168,81 +188,86 @@ class Plant:
     def crashed(self) -> bool:
         return any(t.crash for t in self.touchdowns)
 
+    @property
+    def commands(self) -> list[float]:
+        """The motor commands applied, 0..1."""
+        return self._commands.tolist()
+
+    @commands.setter
+    def commands(self, commands) -> None:
+        self._commands = np.array(commands, dtype=float)
+
     def set_commands(self, commands) -> None:
         """Apply motor commands (0..1, clipped); a non-finite command counts and applies as 0."""
-        out = []
-        for u in commands[: self.n]:
-            u = float(u)
-            if not math.isfinite(u):
-                self.bad_commands += 1
-                u = 0.0
-            out.append(min(max(u, 0.0), 1.0))
-        out += [0.0] * (self.n - len(out))
-        self.commands = out
+        raw = np.zeros(self.n)
+        given = [float(u) for u in commands[: self.n]]
+        raw[: len(given)] = given
+        self.bad_commands += kernel.clip_commands(raw, self._commands)
+
+    def hold_commands(self, held: dict[int, float]) -> None:
+        """Overwrite some applied commands in place (stuck motors: scenario events).
+
+        Parameters
+        ----------
+        held : dict of int to float
+            0-based rotor index to its command, 0..1.
+        """
+        for j, u in held.items():
+            self._commands[j] = u
 
     def step(self) -> None:
-        """Advance one physics step, with ground contact; then apply the events due."""
+        """Advance one physics step, with ground contact (:func:`sitl_plant.kernel.plant_step`);
+        then apply the events due."""
         ev = self.events
         if ev is not None:
             ev.before_step()
-        s = self.dynamics.step(self.state, self.commands, self.dt)
+        d = self.dynamics
+        self.on_ground, touchdown = kernel.plant_step(
+            self.state, self._commands, self.dt, d.rotor_table, d.body, d.load, self.ground,
+            self.on_ground, self._next, self._work)
+        # A fresh array for the next step: a state someone kept (plant.state) never changes.
+        self.state, self._next = self._next, np.empty_like(self._next)
         self.steps += 1
-        if self.on_ground:
-            if self._lifting(s):
-                self.on_ground = False
-            else:
-                self._rest(s)
-        elif s[2] > self.ground:
-            speed = s[5]
-            self.touchdowns.append(Touchdown(self.time, speed, speed > CRASH_SPEED))
-            self.on_ground = True
-            self._rest(s)
-        self.state = s
+        if not math.isnan(touchdown):
+            self.touchdowns.append(Touchdown(self.time, touchdown, touchdown > CRASH_SPEED))
         if ev is not None and self.steps >= ev.next:
             ev.fire()
         self._measure_position()
-
-    def _lifting(self, s) -> bool:
-        """On the ground, does the net vertical force point up?"""
-        return self.dynamics.derivative(s, self.commands)[5] < 0.0
-
-    def _rest(self, s) -> None:
-        """Hold the body on the ground: no motion, attitude levelled to its heading."""
-        s[2] = self.ground
-        s[0:2] = self.state[0:2] if self.on_ground else s[0:2]
-        s[3:6] = [0.0, 0.0, 0.0]
-        s[10:13] = [0.0, 0.0, 0.0]
-        _, _, yaw = quat.as_euler((s[6], s[7], s[8], s[9]))
-        s[6:10] = list(quat.from_yaw(yaw))
 
     # -- what the vehicle knows about itself ----------------------------------------------------
 
     @property
     def attitude(self) -> quat.Quat:
-        s = self.state
-        return (s[6], s[7], s[8], s[9])
+        return tuple(self.state[6:10].tolist())
 
     @property
     def position(self) -> tuple[float, float, float]:
-        return tuple(self.state[0:3])
+        return tuple(self.state[0:3].tolist())
 
     @property
     def velocity(self) -> tuple[float, float, float]:
-        return tuple(self.state[3:6])
+        return tuple(self.state[3:6].tolist())
 
     @property
     def body_rates(self) -> tuple[float, float, float]:
-        return tuple(self.state[10:13])
+        return tuple(self.state[10:13].tolist())
 
     @property
     def rotor_speeds(self) -> list[float]:
-        return self.state[N_BODY:]
+        return self.state[N_BODY:].tolist()
 
     def acceleration(self) -> tuple[float, float, float]:
         """True NED acceleration now, m/s² (zero while resting on the ground)."""
+        return tuple(self._acceleration().tolist())
+
+    def _acceleration(self) -> np.ndarray:
+        """:meth:`acceleration` as the kernel's array (reused: copy to keep)."""
         if self.on_ground:
-            return (0.0, 0.0, 0.0)
-        return self.dynamics.acceleration(self.state)
+            self._accel[:] = 0.0
+        else:
+            d = self.dynamics
+            kernel.acceleration(self.state, d.rotor_table, d.body, d.load, self._accel)
+        return self._accel
 
     # -- sensors --------------------------------------------------------------------------------
 
@@ -288,7 +313,7 @@ class Plant:
         fixes = self._fixes
         while fixes and fixes[0][0] < k:
             fixes.popleft()  # never read: a stale fix is no fix
-        sample = (self.position_sensor.sample(self.time, self.position, self.velocity)
+        sample = (self.position_sensor.measure(self.time, self.state)
                   if k >= self.first_fix_steps else None)
         fixes.append((k + self.position_delay_steps, sample))
 
@@ -300,8 +325,8 @@ class Plant:
         return bool(self._fixes) and self._fixes[0][0] <= self.steps
 
     def sample_imu(self) -> ImuSample:
-        return self.imu.sample(self.time, self.attitude, self.body_rates, self.acceleration(),
-                               self.dynamics.gravity, -self.state[2])
+        return self.imu.measure(self.time, self.state, self._acceleration(),
+                                self.dynamics.gravity)
 
     def sample_position(self) -> PositionSample | None:
         """The fix delivered now, None for "no fix" (none yet, or a dropout event in force).
@@ -312,7 +337,7 @@ class Plant:
         if self.position_delay_steps == 0:
             if self.steps < self.first_fix_steps or self.dropouts:
                 return None
-            return self.position_sensor.sample(self.time, self.position, self.velocity)
+            return self.position_sensor.measure(self.time, self.state)
         if not self.position_due:
             return None
         fix = self._fixes.popleft()[1]

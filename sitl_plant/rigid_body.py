@@ -34,18 +34,22 @@ Quaternion kinematics (28)-(29): ``q̇ = ½ q ⊗ (0, ω)``, renormalized after 
 External loads (scenario events: wind through the drag model, impulses) enter through
 :class:`External`: a force ``F`` (NED) added to ``m v̇`` and a torque (body) added to ``I ω̇``.
 Without one (``Dynamics.external is None``) the equations above are all there is.
+
+The equations are computed by the numba-compiled :mod:`sitl_plant.kernel` (their one home, shared
+with the batched many-vehicle path); :class:`Dynamics` holds an airframe's constants for it.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
+
+import numpy as np
 
 from eigenquad_core import quaternion as quat
 from mixer.airframe import Airframe
-from mixer.motor import DUTY, SPEED, MotorModel
-
-N_BODY = 13  # states before the rotor speeds
+from mixer.motor import DUTY, MotorModel
+from sitl_plant import kernel
+from sitl_plant.kernel import N_BODY
 
 
 @dataclass(frozen=True)
@@ -62,37 +66,56 @@ class External:
 
     The drag force (coefficients of :func:`mixer.airframe.drag_coefficients`) acts on the
     air-relative velocity ``v − wind`` in body axes: ``−(c_x + k_r Σω_j) v_bx``,
-    ``−(c_y + k_r Σω_j) v_by``, ``−c_z v_bz``.  ``drag`` None: no drag (an impulse alone).
+    ``−(c_y + k_r Σω_j) v_by``, ``−c_z v_bz`` (computed by
+    :func:`sitl_plant.kernel.external_force`, at every RK4 stage).  ``drag`` None: no drag (an
+    impulse alone).  The values live in :attr:`array`, the kernel's ``load`` row.
     """
 
     def __init__(self, drag: tuple[float, float, float, float] | None):
+        self.array = np.zeros(kernel.LOAD_COLUMNS)
         self.drag = drag  # (c_x, c_y, c_z in N/(m/s), k_r in N/(m/s) per rad/s) or None
-        self.wind = (0.0, 0.0, 0.0)  # m/s, NED, the air's velocity
-        self.force = (0.0, 0.0, 0.0)  # N, NED
-        self.torque = (0.0, 0.0, 0.0)  # N m, body FRD
 
-    def load(self, s: list[float]) -> tuple[float, float, float]:
-        """Force on state s, N, NED (drag plus the applied force); the torque is ``torque``."""
-        fx, fy, fz = self.force
-        if self.drag is None:
-            return fx, fy, fz
-        cx, cy, cz, kr = self.drag
-        wx, wy, wz = self.wind
-        ux, uy, uz = s[3] - wx, s[4] - wy, s[5] - wz  # air-relative velocity, NED
-        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        # R(q) written out once (body to NED): v_b = Rᵀ u, then F = R F_b.  Inline because this
-        # runs four times a step (RK4); quaternion.rotate is the same rotation.
-        r00, r11, r22 = 1.0 - 2.0 * (qy * qy + qz * qz), 1.0 - 2.0 * (qx * qx + qz * qz), \
-            1.0 - 2.0 * (qx * qx + qy * qy)
-        r01, r10 = 2.0 * (qx * qy - qw * qz), 2.0 * (qx * qy + qw * qz)
-        r02, r20 = 2.0 * (qx * qz + qw * qy), 2.0 * (qx * qz - qw * qy)
-        r12, r21 = 2.0 * (qy * qz - qw * qx), 2.0 * (qy * qz + qw * qx)
-        spin = kr * sum(s[N_BODY:])
-        bx = -(cx + spin) * (r00 * ux + r10 * uy + r20 * uz)
-        by = -(cy + spin) * (r01 * ux + r11 * uy + r21 * uz)
-        bz = -cz * (r02 * ux + r12 * uy + r22 * uz)
-        return (fx + r00 * bx + r01 * by + r02 * bz, fy + r10 * bx + r11 * by + r12 * bz,
-                fz + r20 * bx + r21 * by + r22 * bz)
+    @property
+    def drag(self) -> tuple[float, float, float, float] | None:
+        """(c_x, c_y, c_z in N/(m/s), k_r in N/(m/s) per rad/s), or None for no drag."""
+        if self.array[0] != kernel.WITH_DRAG:
+            return None
+        return tuple(self.array[1:5].tolist())
+
+    @drag.setter
+    def drag(self, value) -> None:
+        self.array[0] = kernel.FORCE_ONLY if value is None else kernel.WITH_DRAG
+        self.array[1:5] = 0.0 if value is None else value
+
+    @property
+    def wind(self) -> tuple[float, float, float]:
+        """m/s, NED, the air's velocity."""
+        return tuple(self.array[5:8].tolist())
+
+    @wind.setter
+    def wind(self, value) -> None:
+        self.array[5:8] = value
+
+    @property
+    def force(self) -> tuple[float, float, float]:
+        """N, NED, the applied force."""
+        return tuple(self.array[8:11].tolist())
+
+    @force.setter
+    def force(self, value) -> None:
+        self.array[8:11] = value
+
+    @property
+    def torque(self) -> tuple[float, float, float]:
+        """N m, body FRD, the applied torque."""
+        return tuple(self.array[11:14].tolist())
+
+    @torque.setter
+    def torque(self, value) -> None:
+        self.array[11:14] = value
+
+
+NO_LOAD = np.zeros(kernel.LOAD_COLUMNS)  # the kernel's load of a body without External
 
 
 class Dynamics:
@@ -112,8 +135,18 @@ class Dynamics:
         self.gravity = airframe.gravity if options.gravity else 0.0
         self._rotors = tuple(self._rotor_constants(r, m)
                              for r, m in zip(airframe.rotors, self.motors))
-        self._healthy = self._rotors
+        # The compiled kernel's constants (sitl_plant.kernel): one row per rotor, and the body.
+        self.rotor_table = np.array(self._rotors, dtype=float).reshape(self.n, kernel.ROTOR_COLUMNS)
+        self._healthy = self.rotor_table.copy()
         self.external: External | None = None
+        ix, iy, iz = self.inertia
+        self.body = np.array([self.mass, ix, iy, iz, self.gravity,
+                              float(options.aerodynamic_torques), float(options.thrust)])
+
+    @property
+    def load(self) -> np.ndarray:
+        """The kernel's external-load row (:data:`NO_LOAD` without :attr:`external`)."""
+        return NO_LOAD if self.external is None else self.external.array
 
     def set_efficiency(self, j: int, efficiency: float) -> None:
         """Scale rotor j's thrust and drag torque (kT, kQ) by ``efficiency``.
@@ -126,10 +159,8 @@ class Dynamics:
             0..1; 1 restores the rotor.  Its motor (speed dynamics) is unchanged: the propeller,
             not the motor, lost its grip on the air.
         """
-        c = self._healthy[j]
-        rotors = list(self._rotors)
-        rotors[j] = c[:3] + (c[3] * efficiency, c[4] * efficiency) + c[5:]
-        self._rotors = tuple(rotors)
+        self.rotor_table[j, 3] = self._healthy[j, 3] * efficiency
+        self.rotor_table[j, 4] = self._healthy[j, 4] * efficiency
 
     @staticmethod
     def _rotor_constants(rotor, motor: MotorModel) -> tuple:
@@ -143,90 +174,30 @@ class Dynamics:
         return (x, y, float(rotor.spin), p.thrust_coefficient, p.drag_coefficient,
                 p.rotor_inertia, motor.kind) + law
 
-    def derivative(self, s: list[float], u: list[float]) -> list[float]:
-        """Time derivative of the state s for motor commands u (each in 0..1)."""
-        aero, use_thrust = self.options.aerodynamic_torques, self.options.thrust
-        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        p, q, r = s[10], s[11], s[12]
-        thrust = mx = my = mz = h = 0.0
-        speeds_dot = []
-        for j, (x, y, spin, kt, kq, ir, kind, a, b, c, d) in enumerate(self._rotors):
-            w = s[N_BODY + j]
-            if kind == DUTY:
-                err = u[j] - (a * w + b * w * w)
-                wd = (c if err >= 0.0 else d) * err
-            else:
-                target = a * (u[j] if kind == SPEED else math.sqrt(u[j]))
-                wd = (target - w) * (b if target >= w else c)
-            t = kt * w * w
-            thrust += t
-            if aero:
-                mx -= y * t
-                my += x * t
-                mz -= spin * kq * w * w
-            mz -= spin * ir * wd
-            h += spin * ir * w
-            speeds_dot.append(wd)
-        ext = self.external
-        if ext is not None:
-            ex, ey, ez = ext.load(s)
-            tx, ty, tz = ext.torque
-            mx += tx
-            my += ty
-            mz += tz
-        ix, iy, iz = self.inertia
-        hx, hy, hz = ix * p, iy * q, iz * r + h
-        pd = (mx - (q * hz - r * hy)) / ix
-        qd = (my - (r * hx - p * hz)) / iy
-        rd = (mz - (p * hy - q * hx)) / iz
-        f = -thrust / self.mass if use_thrust else 0.0
-        # q ⊗ (0, 0, f) ⊗ q*: the third column of R times f.
-        ax = 2.0 * (qx * qz + qw * qy) * f
-        ay = 2.0 * (qy * qz - qw * qx) * f
-        az = (1.0 - 2.0 * (qx * qx + qy * qy)) * f + self.gravity
-        if ext is not None:
-            m = self.mass
-            ax, ay, az = ax + ex / m, ay + ey / m, az + ez / m
-        return [s[3], s[4], s[5], ax, ay, az,
-                0.5 * (-qx * p - qy * q - qz * r), 0.5 * (qw * p + qy * r - qz * q),
-                0.5 * (qw * q + qz * p - qx * r), 0.5 * (qw * r + qx * q - qy * p),
-                pd, qd, rd] + speeds_dot
+    def derivative(self, s, u) -> list[float]:
+        """Time derivative of the state s for motor commands u (each in 0..1), by the compiled
+        :func:`sitl_plant.kernel.derivative`."""
+        out = np.empty(len(s))
+        kernel.derivative(np.asarray(s, dtype=float), np.asarray(u, dtype=float), self.rotor_table,
+                          self.body, self.load, out)
+        return out.tolist()
 
-    def acceleration(self, s: list[float]) -> tuple[float, float, float]:
+    def acceleration(self, s) -> tuple[float, float, float]:
         """NED acceleration (m/s²) of state s: the translational part of :meth:`derivative`
         (thrust, gravity and external loads), which depends on the rotor speeds, not on the
         commands."""
-        ext = (0.0, 0.0, 0.0) if self.external is None else self.external.load(s)
-        m = self.mass
-        if not self.options.thrust:
-            return (ext[0] / m, ext[1] / m, self.gravity + ext[2] / m)
-        thrust = sum(c[3] * s[N_BODY + j] ** 2 for j, c in enumerate(self._rotors))
-        f = -thrust / m
-        qw, qx, qy, qz = s[6], s[7], s[8], s[9]
-        return (2.0 * (qx * qz + qw * qy) * f + ext[0] / m,
-                2.0 * (qy * qz - qw * qx) * f + ext[1] / m,
-                (1.0 - 2.0 * (qx * qx + qy * qy)) * f + self.gravity + ext[2] / m)
+        out = np.empty(3)
+        kernel.acceleration(np.asarray(s, dtype=float), self.rotor_table, self.body, self.load,
+                            out)
+        return (float(out[0]), float(out[1]), float(out[2]))
 
-    def step(self, s: list[float], u: list[float], dt: float) -> list[float]:
-        """One classical RK4 step of length dt (s) with commands held; q renormalized."""
-        f = self.derivative
-        h2 = 0.5 * dt
-        k1 = f(s, u)
-        k2 = f([a + h2 * b for a, b in zip(s, k1)], u)
-        k3 = f([a + h2 * b for a, b in zip(s, k2)], u)
-        k4 = f([a + dt * b for a, b in zip(s, k3)], u)
-        h6 = dt / 6.0
-        out = [a + h6 * (b1 + 2.0 * (b2 + b3) + b4)
-               for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
-        n = math.sqrt(out[6] ** 2 + out[7] ** 2 + out[8] ** 2 + out[9] ** 2)
-        out[6] /= n
-        out[7] /= n
-        out[8] /= n
-        out[9] /= n
-        for j in range(N_BODY, len(out)):
-            if out[j] < 0.0:
-                out[j] = 0.0
-        return out
+    def step(self, s, u, dt: float) -> list[float]:
+        """One classical RK4 step of length dt (s) with commands held; q renormalized (the
+        compiled :func:`sitl_plant.kernel.rk4_step`)."""
+        out = np.empty(len(s))
+        kernel.rk4_step(np.asarray(s, dtype=float), np.asarray(u, dtype=float), dt,
+                        self.rotor_table, self.body, self.load, out, np.empty((5, len(s))))
+        return out.tolist()
 
     # -- invariants -----------------------------------------------------------------------------
 
