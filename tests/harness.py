@@ -23,6 +23,15 @@ def run_cli(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=timeout)
 
 
+def replay_json(log, mode: str, *extra: str) -> dict:
+    """``eigenquad replay LOG --mode MODE --json``: its one JSON object (the run must succeed)."""
+    import json
+
+    r = run_cli("replay", str(log), "--mode", mode, "--json", *extra)
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout)
+
+
 def free_udp_port() -> int:
     """A UDP port on 127.0.0.1 that nothing holds now."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:

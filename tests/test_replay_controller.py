@@ -4,7 +4,6 @@ log (where the autopilot *is* our controller: the replay must command what it co
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -14,18 +13,14 @@ from eigenquad_core import link
 
 ROOT = Path(__file__).resolve().parent.parent
 from harness import LOGS as SHARED  # noqa: E402
-from harness import run_cli  # noqa: E402
+from harness import replay_json, run_cli  # noqa: E402
 
 ULOG = SHARED / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 DATAFLASH = SHARED / "sitl_arducopter_guided_cweekiat_00000006.BIN"
 
 
-
-
 def controller_json(log, *extra: str) -> dict:
-    r = run_cli("replay", str(log), "--mode", "controller", "--json", *extra)
-    assert r.returncode == 0, r.stderr[-2000:]
-    return json.loads(r.stdout)
+    return replay_json(log, "controller", *extra)
 
 
 def assert_finite_metrics(m: dict, motors: int) -> None:
