@@ -35,18 +35,14 @@ Constants are plain float64 arrays so that a batch can carry one airframe per ve
 
 from __future__ import annotations
 
-import ctypes
-import ctypes.util
 import math
 
 import numba
 import numpy as np
-from llvmlite import binding, ir
-from numba import types
-from numba.core import cgutils
-from numba.extending import intrinsic, register_jitable
+from numba.extending import register_jitable
 
 from eigenquad_core import quaternion as quat
+from eigenquad_core.compiled import pow as _pow
 
 N_BODY = 13  # states before the rotor speeds
 ROTOR_COLUMNS = 11
@@ -61,28 +57,6 @@ register_jitable(quat.rotate)
 _as_euler = numba.njit(cache=True)(quat.as_euler)
 _from_yaw = numba.njit(cache=True)(quat.from_yaw)
 _rotate_inverse = numba.njit(cache=True)(quat.rotate_inverse)
-
-# The C library's pow, which CPython's float ``**`` calls.  Compiled, ``x ** 2`` becomes x * x
-# (LLVM folds pow(x, 2.0) even when called by name), which differs from the C library's pow(x, 2.0)
-# by an ulp about once in a thousand.  Called under a name LLVM does not know, the kernel squares
-# as the pure-Python step did, and flights stay bit-for-bit those from before the kernel.  (A
-# ctypes pointer would do the same but keep numba from caching the compiled code.)
-_libm = ctypes.CDLL(ctypes.util.find_library("m"))
-binding.add_symbol("eigenquad_libm_pow", ctypes.cast(_libm.pow, ctypes.c_void_p).value)
-
-
-@intrinsic
-def _pow(typingctx, x, y):
-    """The C library's pow(x, y) for two float64, as CPython's ``x ** y``."""
-    sig = types.float64(types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        fnty = ir.FunctionType(ir.DoubleType(), [ir.DoubleType(), ir.DoubleType()])
-        fn = cgutils.get_or_insert_function(builder.module, fnty, "eigenquad_libm_pow")
-        return builder.call(fn, args)
-
-    return sig, codegen
-
 
 @numba.njit(cache=True)
 def external_force(s, load):
