@@ -20,6 +20,8 @@ import math
 from dataclasses import dataclass, field, replace
 
 from companion.attitude import AttitudeController, SlewLimits, slew_lag_margin
+from companion.authority import authority as _authority
+from companion.authority import authority_rows
 from companion.eigenaxis import (
     COMPOSITIONS,
     THRUST_LAWS,
@@ -102,12 +104,9 @@ class FlightController:
         self.collective = airframe.hover_thrust  # N, the last tick's collective thrust
         self.moment = (0.0, 0.0, 0.0)  # N m, the last tick's body moment
         self.accel_command = (0.0, 0.0, 0.0)  # rad/s², the last tick's angular acceleration
-        inv = self.mixer.allocation.inverse
         # Per rotor: thrust per unit moment about x, y, z, and the room above and below hover.
-        self._authority_rows = tuple(
-            (float(inv[j, 1]), float(inv[j, 2]), float(inv[j, 3]), tmax - base, base)
-            for j, (base, tmax) in enumerate(zip(self._hover_thrusts,
-                                                 self.mixer.allocation.max_thrust)))
+        self.authority_rows = authority_rows(self.mixer.allocation.inverse, self._hover_thrusts,
+                                             self.mixer.allocation.max_thrust)
         self.configure(config)
 
     def configure(self, config: ControllerConfig) -> None:
@@ -145,16 +144,10 @@ class FlightController:
         self.configure(replace(self.config, **changes))
 
     def authority(self, axis) -> float:
-        """Largest angular acceleration (rad/s²) about a unit body axis, from hover thrust."""
-        ax, ay, az = axis[0] * self.inertia[0], axis[1] * self.inertia[1], axis[2] * self.inertia[2]
-        best = math.inf
-        for cx, cy, cz, room_up, room_down in self._authority_rows:
-            d = cx * ax + cy * ay + cz * az
-            if d > 1e-12:
-                best = min(best, room_up / d)
-            elif d < -1e-12:
-                best = min(best, room_down / -d)
-        return best
+        """Largest angular acceleration (rad/s²) about a unit body axis, from hover thrust
+        (:func:`companion.authority.authority`)."""
+        ix, iy, iz = self.inertia
+        return _authority(self.authority_rows, ix, iy, iz, axis[0], axis[1], axis[2])
 
     def reset(self, estimate) -> None:
         """Start from the vehicle's current state (no jump in the references)."""
