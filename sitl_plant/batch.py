@@ -30,9 +30,14 @@ class PlantBatch:
         The vehicles, each placed where it starts (state, commands, ground, contact); all with
         the same number of rotors and the same physics rate.  Their state is copied and their
         noise generators taken over: fly the batch, not these objects, from then on.
+    buffer : int
+        Deviates held per vehicle row, at least: enough for what one call between refills
+        (:meth:`reserve`) draws.
     """
 
-    def __init__(self, plants: list[Plant]):
+    BUFFER = 1024  # deviates per vehicle row by default: 8 kB a vehicle, 64 IMU samples a refill
+
+    def __init__(self, plants: list[Plant], buffer: int = BUFFER):
         if not plants:
             raise ValueError("a batch needs at least one vehicle")
         n, rate = plants[0].n, plants[0].rate
@@ -54,9 +59,9 @@ class PlantBatch:
         self.touchdowns: list[list[Touchdown]] = [[] for _ in plants]
         self.steps = 0
         self._touch = np.full(len(plants), np.nan)
-        self._sensors(plants)
+        self._sensors(plants, buffer)
 
-    def _sensors(self, plants) -> None:
+    def _sensors(self, plants, buffer: int) -> None:
         """Take over each plant's sensor constants, biases and noise stream."""
         self.imu_sigma = np.array([p.imu.sigma for p in plants])  # (N, 6)
         self.imu_bias = np.array([p.imu.bias for p in plants])  # (N, 6), walked in place
@@ -71,7 +76,7 @@ class PlantBatch:
         self.noise = np.array([n is not None for n in streams])
         self._rngs = [n.rng if n is not None else None for n in streams]
         # (N, B): each vehicle's own deviates, its plant's unread ones first (B holds them all).
-        self.width = max([self.BUFFER] + [n.buf.size - n.i for n in streams if n is not None])
+        self.width = max([buffer] + [n.buf.size - n.i for n in streams if n is not None])
         self.deviates = np.zeros((len(plants), self.width))
         self.index = np.full(len(plants), self.width, dtype=np.int64)  # next unread, per row
         for v, n in enumerate(streams):
@@ -84,11 +89,17 @@ class PlantBatch:
         self.imu = np.empty((len(plants), kernel.IMU_COLUMNS))
         self.positions = np.empty((len(plants), 6))
 
-    BUFFER = 1024  # deviates per vehicle row, at least: 8 kB a vehicle, 64 IMU samples a refill
-
-    def _reserve(self, count: int) -> None:
+    def reserve(self, count: int) -> None:
         """At least ``count`` unread deviates in every noisy vehicle's row, each refilled from
-        its own generator only (the order of its stream kept)."""
+        its own generator only (the order of its stream kept).  Compiled code that draws from
+        the rows (:mod:`eigenquad.closed_loop`) calls this before it runs, and
+        :meth:`top_from_index` after.
+
+        Parameters
+        ----------
+        count : int
+            Deviates a vehicle may draw before the next call, at most the buffer.
+        """
         if self._top <= self.width - count:
             return
         for v in np.flatnonzero(self.noise & (self.index > self.width - count)):
@@ -98,10 +109,14 @@ class PlantBatch:
             self.index[v] = 0
         self._top = int(self.index[self.noise].max())
 
+    def top_from_index(self) -> None:
+        """Note how far the rows were read by compiled code that advanced :attr:`index`."""
+        self._top = int(self.index[self.noise].max()) if self.noise.any() else 0
+
     def sample_imu(self) -> np.ndarray:
         """Measure every vehicle's IMU now: shape (N, 10), gyro (rad/s), specific force (m/s²),
         magnetic field (gauss), body FRD, and pressure altitude (m); the array is reused."""
-        self._reserve(kernel.IMU_DRAWS)
+        self.reserve(kernel.IMU_DRAWS)
         self._top = kernel.imu_batch(self.states, self.on_ground, self.rotors, self.body,
                                      self.load, self.field, self.imu_sigma, self.imu_bias,
                                      self.noise, self.deviates, self.index, self.imu)
@@ -110,7 +125,7 @@ class PlantBatch:
     def measure_positions(self) -> np.ndarray:
         """Measure every vehicle's position (m) and velocity (m/s), NED, now: shape (N, 6); the
         array is reused.  Whether a fix is due or delivered is the caller's schedule."""
-        self._reserve(9)
+        self.reserve(9)
         self._top = kernel.position_batch(self.states, self.position_sigma, self.drift,
                                           self.noise, self.deviates, self.index, self.positions)
         return self.positions
