@@ -545,7 +545,7 @@ def _criteria_metrics(flight, c: Criteria) -> dict:
     last = sc.setpoints[-1]
     ang = _angles(att, last.attitude) if last.attitude is not None else _tilt(att)
     after = t >= c.attitude_by - 1e-9
-    target = np.array([sc.setpoint_at(ti).position or (math.nan,) * 3 for ti in t], dtype=float)
+    target = sc.positions_at(t)
     perr = np.linalg.norm(pos - target, axis=1)
     pafter = t >= c.position_after - 1e-9
     height = sc.ground - pos[:, 2]

@@ -121,7 +121,7 @@ def evaluate(flight) -> dict:
         row["final_attitude_error"] = math.degrees(ang[-1])
         row["path_ratio"] = _path_ratio(t, rates, ang, i0)
         return row
-    target = np.array([sp.position for sp in (sc.setpoint_at(ti) for ti in t)], dtype=float)
+    target = sc.positions_at(t)
     perr = np.linalg.norm(pos - target, axis=1)
     yaw_err = np.abs(np.remainder(_yaw(att) - last.yaw + math.pi, 2 * math.pi) - math.pi)
     row.update(settle_time=_stays_within(t, perr, POSITION_BAND, t0),

@@ -110,6 +110,25 @@ class Scenario:
         i = bisect.bisect_right([sp.t for sp in self.setpoints], t)
         return self.setpoints[max(i - 1, 0)]
 
+    def positions_at(self, times) -> numpy.ndarray:
+        """The position of the set-point in force at each time, as :meth:`setpoint_at` picks it.
+
+        Parameters
+        ----------
+        times : array_like, shape (k,)
+            s, in any order.
+
+        Returns
+        -------
+        ndarray, shape (k, 3)
+            m, NED; nan rows where an attitude set-point is in force.
+        """
+        starts = numpy.array([sp.t for sp in self.setpoints])
+        table = numpy.array([sp.position if sp.position is not None else (math.nan,) * 3
+                             for sp in self.setpoints], dtype=float)
+        i = numpy.searchsorted(starts, numpy.asarray(times, dtype=float), side="right") - 1
+        return table[numpy.maximum(i, 0)]
+
 
 def load_scenario(name_or_path: str) -> Scenario:
     """Read and check a scenario by shipped name (``"hover"``) or by path.

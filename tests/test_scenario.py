@@ -79,6 +79,16 @@ def test_setpoint_at_picks_the_last_started():
     assert sc.setpoints[-1].land and not any(sp.land for sp in sc.setpoints[:-1])
 
 
+def test_positions_at_is_setpoint_at_for_every_time():
+    sc = load_scenario("mission")
+    times = [-1.0, 0.0, 0.49, 0.5, 4.999, 5.0, 7.0, 12.0, 20.0, 100.0]
+    expected = [sc.setpoint_at(t).position for t in times]
+    assert sc.positions_at(times).tolist() == [list(p) for p in expected]
+    mixed = load_scenario("attitude")  # a hover, then an attitude set-point from 0.5 s
+    at = mixed.positions_at([0.0, 1.0])
+    assert at[0].tolist() == [0.0, 0.0, -30.0] and numpy.isnan(at[1]).all()
+
+
 def test_ground_starts():
     for name in ("takeoff", "mission"):
         init = load_scenario(name).initial
