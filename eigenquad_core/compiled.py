@@ -10,8 +10,12 @@ single-flight and the batched paths).  Two operations need help:
 * ``math.remainder``, which numba does not compile: :func:`remainder` is the C library's
   ``remainder``, the function CPython's ``math.remainder`` is on every platform with C99.
 
-Both are registered as symbols (not ctypes pointers, which would keep numba from caching the
-compiled code that calls them).
+The quaternion algebra (:mod:`eigenquad_core.quaternion`) squares through its ``_square``, which
+compiled code gets here as :func:`pow` (an overload), so that a compiled quaternion function gives
+the floats of the Python one.
+
+Both C functions are registered as symbols (not ctypes pointers, which would keep numba from
+caching the compiled code that calls them).
 """
 
 from __future__ import annotations
@@ -22,7 +26,9 @@ import ctypes.util
 from llvmlite import binding, ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
+
+from eigenquad_core import quaternion
 
 _libm = ctypes.CDLL(ctypes.util.find_library("m"))
 binding.add_symbol("eigenquad_libm_pow", ctypes.cast(_libm.pow, ctypes.c_void_p).value)
@@ -50,3 +56,10 @@ pow = intrinsic(_binary("eigenquad_libm_pow"))  # noqa: A001 - the C library's n
 pow.__doc__ = "The C library's pow(x, y) for two float64, as CPython's ``x ** y``."
 remainder = intrinsic(_binary("eigenquad_libm_remainder"))
 remainder.__doc__ = "The C library's remainder(x, y) for two float64, as ``math.remainder``."
+
+
+@overload(quaternion._square)
+def _square(x):
+    """Compiled :func:`eigenquad_core.quaternion._square`: ``pow(x, 2.0)``, as CPython's
+    ``x ** 2``, so that compiled quaternion functions give the Python's floats."""
+    return lambda x: pow(x, 2.0)
