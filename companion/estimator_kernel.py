@@ -73,6 +73,7 @@ ENTRY = ENTRY_STATE + FILTER
 
 OUTPUT_COLUMNS = 13  # attitude w, x, y, z; rates p, q, r; position N, E, D; velocity N, E, D
 PRUNE_AFTER = 64  # entries the Python keeps before it prunes its history (Estimator.predict)
+SPARE_ENTRIES = 8  # history entries beyond what the Python keeps at the nominal IMU rate
 
 # The quaternion algebra stays in its one home: the Python functions, compiled.  Registered
 # (rather than only wrapped) where other quaternion functions call them.
@@ -120,10 +121,11 @@ def params(estimator: Estimator) -> np.ndarray:
 def history_capacity(position_delay: float, imu_rate: float) -> int:
     """History entries that hold what the Python estimator keeps, at a steady IMU rate.
 
-    The Python prunes its history only once it holds more than 64 entries and the oldest is more
-    than ``2 (position_delay + HISTORY_MARGIN)`` old, so it holds at most
-    ``max(65, 2 (delay + margin) rate + 2)`` entries (the span's samples, both ends, one for the
-    rounding of sample times); this allows ``2 (delay + margin) rate + 64 + 2``.
+    The Python prunes its history only once, just after an append, it holds more than 64 entries
+    and the oldest is more than the span ``2 (position_delay + HISTORY_MARGIN)`` old; so at the
+    append it holds at most ``max(65, span x rate + 2)`` (the span's samples with both ends,
+    and one for the rounding of sample times).  This allows that and :data:`SPARE_ENTRIES` more,
+    for sample times a little denser than the nominal rate.
 
     Parameters
     ----------
@@ -139,7 +141,8 @@ def history_capacity(position_delay: float, imu_rate: float) -> int:
     """
     if not position_delay > 0.0:
         return 0
-    return math.ceil(2.0 * (position_delay + HISTORY_MARGIN) * imu_rate) + PRUNE_AFTER + 2
+    span = 2.0 * (position_delay + HISTORY_MARGIN)
+    return max(PRUNE_AFTER + 1, math.ceil(span * imu_rate) + 2) + SPARE_ENTRIES
 
 
 def _filter_values(saved: tuple) -> list[float]:
