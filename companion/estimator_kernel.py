@@ -376,8 +376,12 @@ def _blend(s, p, dt):
 
 @numba.njit(cache=True)
 def _entry(s, j):
-    """Index in ``s`` of the history entry ``j`` places after the oldest."""
-    return HISTORY + ((int(s[HEAD]) + j) % int(s[CAPACITY])) * ENTRY
+    """Index in ``s`` of the history entry ``j`` (0 <= j < capacity) places after the oldest."""
+    k = int(s[HEAD]) + j
+    capacity = int(s[CAPACITY])
+    if k >= capacity:  # no modulo: this is on every IMU step
+        k -= capacity
+    return HISTORY + k * ENTRY
 
 
 @numba.njit(cache=True)

@@ -225,6 +225,43 @@ def test_at_rest_with_a_gyro_bias_and_a_declination(delay):
     assert math.degrees(quat.angle_between(twin.py.q, q)) < 3.5
 
 
+def test_compiled_from_two_vectors_squares_as_cpython():
+    """The tilt of a cold start: numba's ``x * x`` for the Python's ``x ** 2`` (an ulp off once
+    in a thousand) changes it about 40 times in 100,000; through quaternion._square compiled
+    as the C pow, never."""
+    rng = np.random.default_rng(9)
+    vectors = rng.normal(size=(100_000, 3)) * G
+    for u in vectors.tolist():
+        want = quat.from_two_vectors(u, (0.0, 0.0, 1.0))
+        assert ek._from_two_vectors(tuple(u), (0.0, 0.0, 1.0)) == want
+
+
+def test_cold_starts_at_many_attitudes_are_the_same():
+    """The start at rest at 5000 random attitudes and declinations, its alignment checked
+    against the attitude the samples were made at."""
+    rng = np.random.default_rng(4)
+    field = field_ned(*DEFAULT_HOME, declination=0.0)
+    py = Estimator(G)
+    p, s, out = ek.params(py), ek.state(py, 0), np.empty(ek.OUTPUT_COLUMNS)
+    worst = 0.0
+    for _ in range(5000):
+        q = quat.normalize(tuple(rng.normal(size=4).tolist()))
+        if quat.body_z(q)[2] < 0.1:
+            continue  # upside down: "at rest" is not a thing
+        declination = float(rng.uniform(-0.5, 0.5))
+        turned = quat.rotate(quat.from_yaw(declination), field)
+        imu = ImuSample(0.0, (0.0, 0.0, 0.0), quat.rotate_inverse(q, (0.0, 0.0, -G)),
+                        quat.rotate_inverse(q, turned), 0.0)
+        py.set_declination(declination)
+        ek.set_declination(s, declination)
+        py.start_at_rest(imu, (1.0, 2.0, -3.0))
+        ek.start_at_rest(s, p, 0.0, imu_row(imu), 1.0, 2.0, -3.0)
+        ek.output(s, out)
+        assert same_bits(out, row(py.estimate()))
+        worst = max(worst, quat.angle_between(py.q, q))
+    assert math.degrees(worst) < 1e-6
+
+
 class Wander:
     """A vehicle turning at random (rates about 0.5 rad/s) and pushed around its path by a
     random acceleration (about 0.3 m/s², velocity damped at 0.5/s, as a position hold), its true
