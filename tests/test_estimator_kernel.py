@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 import pytest
 
@@ -376,6 +377,56 @@ def test_a_state_taken_over_mid_flight_continues_the_same():
     assert_tracks(twin, world, 2.0, 0.5)
     with pytest.raises(ValueError, match="more than the capacity"):
         ek.state(py, 10)
+
+
+@numba.njit
+def fly_batch(states, params, times, imus, fixes, out):
+    """The batched loop's use: N vehicles' estimators as rows of one array, in compiled code.
+    times (steps,), imus (steps, N, 10), fixes (steps, N, 6) NaN where none arrives, out
+    (steps, N, 13) receives the outputs."""
+    for k in range(times.shape[0]):
+        for v in range(states.shape[0]):
+            ek.predict(states[v], params[v], times[k], imus[k, v])
+            if not np.isnan(fixes[k, v, 0]):
+                ek.correct_position(states[v], params[v], times[k], fixes[k, v])
+            ek.output(states[v], out[k, v])
+
+
+def test_vehicles_as_rows_of_one_array_in_a_compiled_loop():
+    """Three vehicles with their own fix delays (0.2, 0, 0.1 s) and fix rates in one (N, L)
+    state array (rows as long as the longest needs), stepped by a compiled loop: each one's
+    output at every step is its Python estimator's."""
+    rng = np.random.default_rng(12)
+    delays, fix_every, steps = (0.2, 0.0, 0.1), (200, 20, 100), 3000
+    worlds = [Wander(rng, 1e-3, quat.from_euler(0.1 * v, 0.0, v), (v, 0.0, -10.0),
+                     (0.0, 0.0, 0.0), delay=d) for v, d in enumerate(delays)]
+    pys = [Estimator(G, position_delay=d) for d in delays]
+    for py, w in zip(pys, worlds):
+        py.start_at(0.0, w.q, tuple(w.p.tolist()), tuple(w.v.tolist()))
+    width = max(ek.HISTORY + ek.history_capacity(d, RATE) * ek.ENTRY for d in delays)
+    states = np.zeros((3, width))
+    for v, (py, d) in enumerate(zip(pys, delays)):
+        s = ek.state(py, ek.history_capacity(d, RATE))
+        states[v, :s.size] = s
+    params = np.array([ek.params(py) for py in pys])
+    times, imus = np.empty(steps), np.empty((steps, 3, 10))
+    fixes, want = np.full((steps, 3, 6), np.nan), np.empty((steps, 3, ek.OUTPUT_COLUMNS))
+    for k in range(steps):
+        for v, (py, w) in enumerate(zip(pys, worlds)):
+            imu = w.imu()
+            times[k], imus[k, v] = imu.time, imu_row(imu)
+            py.predict(imu)
+            if k % fix_every[v] == fix_every[v] - 1:
+                fix = w.fix()
+                fixes[k, v] = (*fix.position, *fix.velocity)
+                py.correct_position(fix)
+            want[k, v] = row(py.estimate())
+    out = np.empty_like(want)
+    fly_batch(states, params, times, imus, fixes, out)
+    assert same_bits(out, want)
+    assert [int(states[v, ek.CAPACITY]) for v in range(3)] == [
+        ek.history_capacity(d, RATE) for d in delays]
+    assert states[0, ek.REPLAYED] == pys[0].replayed > 0 and states[1, ek.REPLAYED] == 0.0
 
 
 @pytest.mark.parametrize("delay,rate", [(0.2, 1000.0), (0.1, 100.0), (0.25, 400.0)])
