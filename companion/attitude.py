@@ -112,7 +112,9 @@ def lag_mismatch(tau_up: float, tau_down: float) -> float:
 def euler_difference(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
     """ZYX Euler-angle differences (roll, pitch, yaw), rad, attitude to target, wrapped to ±π."""
     a, b = quat.as_euler(attitude), quat.as_euler(target)
-    return tuple(math.remainder(tb - ta, 2.0 * math.pi) for ta, tb in zip(a, b))
+    # Written out, not as a generator, so that compiled code runs this very function.
+    return (math.remainder(b[0] - a[0], 2.0 * math.pi), math.remainder(b[1] - a[1], 2.0 * math.pi),
+            math.remainder(b[2] - a[2], 2.0 * math.pi))
 
 
 def euler_error(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:

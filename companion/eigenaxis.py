@@ -123,11 +123,38 @@ class EigenaxisError:
 
     def __call__(self, attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:
         """Rotation vector (body FRD, rad) that takes attitude to target about the eigenaxis."""
-        qe = quat.mul(quat.conj(attitude), target)
-        if self.sign * qe[0] < self._w_switch:
-            self.sign = -self.sign
-        s = self.sign
-        return quat.as_rotation_vector((s * qe[0], s * qe[1], s * qe[2], s * qe[3]))
+        error, self.sign = signed_error(attitude, target, self.sign, self._w_switch)
+        return error
+
+
+def signed_error(attitude: quat.Quat, target: quat.Quat, sign: float,
+                 w_switch: float) -> tuple[quat.Vec3, float]:
+    """One step of :class:`EigenaxisError` on plain floats: the error and the sign kept.
+
+    The state is passed in and out, so that compiled code (:mod:`companion.attitude_kernel`)
+    runs this very function.
+
+    Parameters
+    ----------
+    attitude, target : tuple of 4 float
+        Unit quaternions (w, x, y, z).
+    sign : float
+        ±1, the choice of ``±Q_e`` so far.
+    w_switch : float
+        ``−sin(band/2)``: w of the error at 180° plus the hysteresis band.
+
+    Returns
+    -------
+    error : tuple of 3 float
+        Rotation vector, body FRD, rad.
+    sign : float
+        The choice of ``±Q_e`` now.
+    """
+    qe = quat.mul(quat.conj(attitude), target)
+    if sign * qe[0] < w_switch:
+        sign = -sign
+    s = sign
+    return quat.as_rotation_vector((s * qe[0], s * qe[1], s * qe[2], s * qe[3])), sign
 
 
 def shortest_error(attitude: quat.Quat, target: quat.Quat) -> quat.Vec3:

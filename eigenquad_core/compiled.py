@@ -8,7 +8,10 @@ single-flight and the batched paths).  Two operations need help:
   about once in a thousand.  :func:`pow` calls the C library's ``pow`` under a name LLVM does not
   know.
 * ``math.remainder``, which numba does not compile: :func:`remainder` is the C library's
-  ``remainder``, the function CPython's ``math.remainder`` is on every platform with C99.
+  ``remainder``, the function CPython's ``math.remainder`` is on every platform with C99 (the
+  IEEE remainder is exact, so every correct implementation gives the same float).  Importing this
+  module also teaches numba ``math.remainder`` itself, as this function, so that a Python
+  function calling it (:func:`companion.attitude.euler_difference`) compiles as it is written.
 
 Both are registered as symbols (not ctypes pointers, which would keep numba from caching the
 compiled code that calls them).
@@ -18,11 +21,12 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 
 from llvmlite import binding, ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic
+from numba.extending import intrinsic, overload
 
 _libm = ctypes.CDLL(ctypes.util.find_library("m"))
 binding.add_symbol("eigenquad_libm_pow", ctypes.cast(_libm.pow, ctypes.c_void_p).value)
@@ -50,3 +54,11 @@ pow = intrinsic(_binary("eigenquad_libm_pow"))  # noqa: A001 - the C library's n
 pow.__doc__ = "The C library's pow(x, y) for two float64, as CPython's ``x ** y``."
 remainder = intrinsic(_binary("eigenquad_libm_remainder"))
 remainder.__doc__ = "The C library's remainder(x, y) for two float64, as ``math.remainder``."
+
+
+@overload(math.remainder)
+def _math_remainder(x, y):
+    """``math.remainder`` in compiled code: :func:`remainder` for two floats."""
+    if isinstance(x, types.Float) and isinstance(y, types.Float):
+        return lambda x, y: remainder(x, y)
+    return None
