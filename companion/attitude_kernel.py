@@ -189,6 +189,20 @@ def state(ac) -> np.ndarray:
 
 
 @numba.njit(cache=True)
+def _rows(p):
+    """The (n, 5) authority table stored in ``p``, as a view (made once a tick: a view costs more
+    than the authority's loop)."""
+    n = int(p[N_ROTORS])
+    return p[ROWS:ROWS + ROW_COLUMNS * n].reshape((n, ROW_COLUMNS))
+
+
+@numba.njit(cache=True)
+def _authority_in(p, rows, x, y, z):
+    """:func:`companion.authority.authority` about (x, y, z) with the table ``rows`` of ``p``."""
+    return _authority(rows, p[AUTH_INERTIA], p[AUTH_INERTIA + 1], p[AUTH_INERTIA + 2], x, y, z)
+
+
+@numba.njit(cache=True)
 def authority_of(p, x, y, z):
     """Largest angular acceleration (rad/s²) the rotors give about a unit body axis.
 
@@ -202,13 +216,11 @@ def authority_of(p, x, y, z):
     x, y, z : float
         The axis, body FRD, unit length.
     """
-    n = int(p[N_ROTORS])
-    rows = p[ROWS:ROWS + ROW_COLUMNS * n].reshape((n, ROW_COLUMNS))
-    return _authority(rows, p[AUTH_INERTIA], p[AUTH_INERTIA + 1], p[AUTH_INERTIA + 2], x, y, z)
+    return _authority_in(p, _rows(p), x, y, z)
 
 
 @numba.njit(cache=True)
-def _share(s, p):
+def _share(s, p, rows):
     """``1 − m − g`` at the rates in ``s``: ``AttitudeController._share``."""
     wx, wy, wz = s[RATES], s[RATES + 1], s[RATES + 2]
     if p[GYRO_BOUND] * (wx * wx + wy * wy + wz * wz) < 1e-3 * p[FLOOR]:
@@ -218,7 +230,8 @@ def _share(s, p):
     gy = (wz * ix * wx - wx * iz * wz) / iy
     gz = (wx * iy * wy - wy * ix * wx) / iz
     size = math.sqrt(gx * gx + gy * gy + gz * gz)
-    load = size / authority_of(p, gx / size, gy / size, gz / size) if size > 1e-9 else 0.0
+    load = (size / _authority_in(p, rows, gx / size, gy / size, gz / size) if size > 1e-9
+            else 0.0)
     return max(1.0 - p[LAG_MARGIN] - load, 0.0)
 
 
@@ -237,7 +250,8 @@ def available(s, p, x, y, z):
     x, y, z : float
         The axis, body FRD, unit length.
     """
-    return p[ACCEL_FRACTION] * authority_of(p, x, y, z) * _share(s, p)
+    rows = _rows(p)
+    return p[ACCEL_FRACTION] * _authority_in(p, rows, x, y, z) * _share(s, p, rows)
 
 
 @numba.njit(cache=True)
@@ -253,7 +267,7 @@ def _slew_error(s, p, target):
 
 
 @numba.njit(cache=True)
-def _generate(s, p, target):
+def _generate(s, p, rows, target):
     """The command u (body, rad/s²) turning the reference toward target: ``_generate``."""
     err = _slew_error(s, p, target)
     angle = math.sqrt(_pow(err[0], 2.0) + _pow(err[1], 2.0) + _pow(err[2], 2.0))
@@ -262,7 +276,7 @@ def _generate(s, p, target):
     px = w0 + lead * s[REF_ACCEL]
     py = w1 + lead * s[REF_ACCEL + 1]
     pz = w2 + lead * s[REF_ACCEL + 2]
-    scale = p[ACCEL_FRACTION] * _share(s, p)
+    scale = p[ACCEL_FRACTION] * _share(s, p, rows)
     floor = p[FLOOR]
     if angle > 1e-9:
         a0, a1, a2 = err[0] / angle, err[1] / angle, err[2] / angle
@@ -270,7 +284,7 @@ def _generate(s, p, target):
         ahead = max(angle - rate * (p[RATE_TIME] + lead), 0.0)
         speed = min(p[MAX_RATE], p[BANDWIDTH] * ahead)
         if speed * speed > 2.0 * scale * floor * ahead:
-            brake = scale * authority_of(p, -a0, -a1, -a2)
+            brake = scale * _authority_in(p, rows, -a0, -a1, -a2)
             speed = min(speed, math.sqrt(2.0 * brake * ahead))
         want0, want1, want2 = a0 * speed, a1 * speed, a2 * speed
     else:
@@ -279,7 +293,7 @@ def _generate(s, p, target):
     u0, u1, u2 = (want0 - px) * k, (want1 - py) * k, (want2 - pz) * k
     size = math.sqrt(_pow(u0, 2.0) + _pow(u1, 2.0) + _pow(u2, 2.0))
     if size > scale * floor:
-        umax = scale * authority_of(p, u0 / size, u1 / size, u2 / size)
+        umax = scale * _authority_in(p, rows, u0 / size, u1 / size, u2 / size)
         if size > umax:
             u0, u1, u2 = u0 * umax / size, u1 * umax / size, u2 * umax / size
     return u0, u1, u2
@@ -374,7 +388,7 @@ def update(s, p, qw, qx, qy, qz, wx, wy, wz, tw, tx, ty, tz):
     if s[HAS_REF] == 0.0:
         reset(s, p, qw, qx, qy, qz, wx, wy, wz)
     s[RATES], s[RATES + 1], s[RATES + 2] = wx, wy, wz
-    u0, u1, u2 = _generate(s, p, (tw, tx, ty, tz))
+    u0, u1, u2 = _generate(s, p, _rows(p), (tw, tx, ty, tz))
     s[COMMAND], s[COMMAND + 1], s[COMMAND + 2] = u0, u1, u2
     # v_r: u after the per-axis rotor-reaction lag (_feed_forward).
     s[REF_COMMAND] += (u0 - s[REF_COMMAND]) * p[DIRECT_STEP]
