@@ -44,6 +44,9 @@ Two flat float64 arrays, so that a batch holds them as rows of (N, size) arrays:
     ``REF_COMMAND`` (3, rad/s²: v_r), ``SIGN`` (±1: the eigenaxis error's choice of ``±Q_e``).
 
 Nothing here allocates: the compiled functions read and write these arrays and return tuples.
+What the flight controller does to its attitude loop from outside (the heading turn of the
+reference, ``reset`` keeping ``accel_state`` when the recovery hands back) is the caller's, on
+these slots; :func:`turn_reference` is the first of them.
 """
 
 from __future__ import annotations
@@ -65,7 +68,7 @@ from eigenquad_core.compiled import pow as _pow
 # The Python functions themselves, compiled wherever compiled code calls them (register_jitable
 # makes the original function callable from numba; its callees are registered first).
 for _f in (quat.norm, quat.normalize, quat.mul, quat.conj, quat.from_rotation_vector,
-           quat.as_rotation_vector, quat.as_euler, quat.body_rates_from_euler_rates,
+           quat.as_rotation_vector, quat.as_euler, quat.body_rates_from_euler_rates, quat.from_yaw,
            _eigenaxis.shortest_error, _eigenaxis.signed_error, _attitude.euler_difference,
            _attitude.euler_error):
     register_jitable(_f)
@@ -73,6 +76,7 @@ _shortest_error = _eigenaxis.shortest_error
 _signed_error = _eigenaxis.signed_error
 _euler_error = _attitude.euler_error
 _normalize, _mul, _from_rotation_vector = quat.normalize, quat.mul, quat.from_rotation_vector
+_from_yaw = quat.from_yaw
 
 # Slots of p.
 GAINS = 0
@@ -419,3 +423,23 @@ def achieved(s, p, a0, a1, a2):
     s[ACCEL_STATE] += (a0 - s[ACCEL_STATE]) * p[LAG_STEP]
     s[ACCEL_STATE + 1] += (a1 - s[ACCEL_STATE + 1]) * p[LAG_STEP + 1]
     s[ACCEL_STATE + 2] += (a2 - s[ACCEL_STATE + 2]) * p[LAG_STEP + 2]
+
+
+@numba.njit(cache=True)
+def turn_reference(s, turn):
+    """Turn the reference about its own z axis: ``reference = reference ⊗ Q_z(turn)``.
+
+    What :meth:`companion.controller.FlightController._thrust_first` does to the Python
+    controller's reference when the heading reference moves (nothing without a reference).
+
+    Parameters
+    ----------
+    s : ndarray, shape (STATE_SIZE,)
+        State, changed in place.
+    turn : float
+        Heading change, rad.
+    """
+    if s[HAS_REF] == 0.0:
+        return
+    q = _mul((s[REF], s[REF + 1], s[REF + 2], s[REF + 3]), _from_yaw(turn))
+    s[REF], s[REF + 1], s[REF + 2], s[REF + 3] = q

@@ -18,6 +18,9 @@ reference exactly slews 90° about a mixed axis and stops, below max_rate, along
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
 
 import numba
 import numpy as np
@@ -117,6 +120,10 @@ def _fly_both(fc, attitudes, rates, seed: int) -> dict[str, int]:
             ac.reset(q, w)
             kernel.reset(s, p, *q, *w)
             assert np.array_equal(bits(kernel.state(ac)), bits(s))
+        if k % 97 == 0 and ac.reference is not None:  # the heading reference turns it
+            turn = float(rng.uniform(-0.05, 0.05))
+            ac.reference = quat.mul(ac.reference, quat.from_yaw(turn))
+            kernel.turn_reference(s, turn)
         if k % SEGMENT == 0 and ac.reference is not None:
             target = _target(rng, int(rng.integers(4)), ac.reference, q)
         seen["no error"] += target == ac.reference  # the reference's error is zero
@@ -225,3 +232,42 @@ def test_state_and_params_read_a_fresh_controller():
     assert s.shape == (kernel.STATE_SIZE,) and s[kernel.HAS_REF] == 0.0 and s[kernel.SIGN] == 1.0
     assert p[kernel.EULER] == 0.0 and p[kernel.TAU] == fc.attitude._tau
     assert np.array_equal(p[kernel.ROWS:].reshape(n, 5), fc.authority_rows)
+
+
+ALLOCATIONS = """
+import numpy as np
+from numba.core.runtime import rtsys
+from companion import attitude_kernel as kernel
+from companion.controller import ControllerConfig, FlightController
+from eigenquad.bench_attitude import fleet
+from mixer.airframe import load_airframe
+
+rng = np.random.default_rng(5)
+ticks = 1000
+attitudes = rng.normal(size=(ticks, 4))
+attitudes /= np.linalg.norm(attitudes, axis=1)[:, None]
+targets = np.repeat(attitudes[::40], 40, axis=0)[::-1].copy()
+rates = rng.normal(size=(ticks, 3)) * 3.0
+for kind in ("eigenaxis", "euler"):
+    fc = FlightController(load_airframe("default"), 0.004, ControllerConfig(kind=kind))
+    p = kernel.params(fc)
+    states = np.tile(kernel.state(fc.attitude), (10, 1))
+    counts = []
+    for n in (2, ticks):
+        before = rtsys.get_allocation_stats().alloc
+        fleet(states, p, attitudes[:n], rates[:n], targets[:n])
+        counts.append(rtsys.get_allocation_stats().alloc - before)
+    print(kind, *counts)
+"""
+
+
+def test_the_compiled_tick_allocates_nothing():
+    """10 vehicles for 2 ticks and for 1000 ticks cost the same allocations (those of the call
+    from Python): the tick itself allocates none."""
+    env = {**os.environ, "NUMBA_NRT_STATS": "1"}  # counted only when set before numba starts
+    out = subprocess.run([sys.executable, "-c", ALLOCATIONS], capture_output=True, text=True,
+                         env=env, timeout=600, check=True).stdout.splitlines()
+    assert len(out) == 2
+    for line in out:
+        kind, short, long = line.split()
+        assert int(short) == int(long), f"{kind}: {short} allocations for 2 ticks, {long} for 1000"
