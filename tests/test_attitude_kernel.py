@@ -27,6 +27,7 @@ import numpy as np
 import pytest
 
 from companion import attitude_kernel as kernel
+from companion.attitude import SlewLimits
 from companion.controller import ControllerConfig, FlightController
 from eigenquad.sim import fly
 from eigenquad_core import compiled
@@ -169,6 +170,20 @@ def test_kernel_is_the_python_controller_bit_for_bit_on_recorded_flights(flights
     assert total["no error"] > 0
 
 
+@pytest.mark.parametrize("kind", KINDS)
+def test_kernel_reads_the_configured_limits_and_period(flights, kind):
+    """Control at 1 kHz, a pilot's lower accel share, rate and bandwidth, a wider integral
+    window: params carries them, and the kernel is still the class bit for bit."""
+    slew = SlewLimits(max_rate=5.0, accel_fraction=0.6, bandwidth=8.0, rate_time=0.03,
+                      integral_limit=0.1, integral_window=0.3)
+    fc = FlightController(load_airframe("quad-x"), 0.001, ControllerConfig(kind=kind, slew=slew))
+    p = kernel.params(fc)
+    assert (p[kernel.DT], p[kernel.MAX_RATE], p[kernel.ACCEL_FRACTION]) == (0.001, 5.0, 0.6)
+    attitudes, rates = flights["quad-x", "tumble"]
+    seen = _fly_both(fc, np.repeat(attitudes, 4, axis=0), np.repeat(rates, 4, axis=0), seed=7)
+    assert seen["limited"] > 50 and seen["integrating"] > 50
+
+
 def test_eigenaxis_runs_flip_the_sign_of_the_error_in_the_band(flights):
     """A target 175°-185° away is met: the kept sign flips when the error passes the band."""
     fc = FlightController(load_airframe("default"), DT, ControllerConfig(kind="eigenaxis"))
@@ -238,6 +253,7 @@ ALLOCATIONS = """
 import numpy as np
 from numba.core.runtime import rtsys
 from companion import attitude_kernel as kernel
+from companion.attitude import SlewLimits
 from companion.controller import ControllerConfig, FlightController
 from eigenquad.bench_attitude import fleet
 from mixer.airframe import load_airframe
