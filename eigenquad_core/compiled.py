@@ -8,7 +8,10 @@ single-flight and the batched paths).  Two operations need help:
   about once in a thousand.  :func:`pow` calls the C library's ``pow`` under a name LLVM does not
   know.
 * ``math.remainder``, which numba does not compile: :func:`remainder` is the C library's
-  ``remainder``, the function CPython's ``math.remainder`` is on every platform with C99.
+  ``remainder``, the function CPython's ``math.remainder`` is on every platform with C99 (the
+  IEEE remainder is exact, so every correct implementation gives the same float).  Importing this
+  module also teaches numba ``math.remainder`` itself, as this function, so that a Python
+  function calling it (:func:`companion.attitude.euler_difference`) compiles as it is written.
 
 The quaternion algebra (:mod:`eigenquad_core.quaternion`) squares through its ``_square``, which
 compiled code gets here as :func:`pow` (an overload), so that a compiled quaternion function gives
@@ -22,6 +25,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 
 from llvmlite import binding, ir
 from numba import types
@@ -63,3 +67,11 @@ def _square(x):
     """Compiled :func:`eigenquad_core.quaternion._square`: ``pow(x, 2.0)``, as CPython's
     ``x ** 2``, so that compiled quaternion functions give the Python's floats."""
     return lambda x: pow(x, 2.0)
+
+
+@overload(math.remainder)
+def _math_remainder(x, y):
+    """``math.remainder`` in compiled code: :func:`remainder` for two floats."""
+    if isinstance(x, types.Float) and isinstance(y, types.Float):
+        return lambda x, y: remainder(x, y)
+    return None
