@@ -18,11 +18,12 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import math
 
 from llvmlite import binding, ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic
+from numba.extending import intrinsic, register_jitable
 
 _libm = ctypes.CDLL(ctypes.util.find_library("m"))
 binding.add_symbol("eigenquad_libm_pow", ctypes.cast(_libm.pow, ctypes.c_void_p).value)
@@ -50,3 +51,83 @@ pow = intrinsic(_binary("eigenquad_libm_pow"))  # noqa: A001 - the C library's n
 pow.__doc__ = "The C library's pow(x, y) for two float64, as CPython's ``x ** y``."
 remainder = intrinsic(_binary("eigenquad_libm_remainder"))
 remainder.__doc__ = "The C library's remainder(x, y) for two float64, as ``math.remainder``."
+
+
+_T27 = 134217729.0  # 2**27 + 1: Veltkamp's splitter for a double's 53 bits
+
+
+@register_jitable
+def hypot(x, y):
+    """CPython's ``math.hypot(x, y)`` for two float64, compiled.
+
+    CPython does not call the C library's ``hypot``: it has its own algorithm (``vector_norm`` of
+    ``Modules/mathmodule.c``, 3.10 and 3.11: a lossless scaling by a power of two, Veltkamp's
+    split of each term, three compensated sums and one correction step), which rounds differently
+    from glibc's about once in a few thousand.  This is that algorithm, step for step.
+
+    Parameters
+    ----------
+    x, y : float
+        The legs.
+
+    Returns
+    -------
+    float
+        ``√(x² + y²)``, as CPython rounds it.
+    """
+    ax, ay = abs(x), abs(y)
+    top = 0.0
+    if ax > top:
+        top = ax
+    if ay > top:
+        top = ay
+    if math.isinf(top):
+        return top
+    if math.isnan(ax) or math.isnan(ay):
+        return math.nan
+    if top == 0.0:
+        return top
+    _, max_e = math.frexp(top)
+    if max_e < -1023:  # a subnormal largest leg: ldexp(1, -max_e) would overflow
+        csum, frac1 = 1.0, 0.0
+        for v in (ax, ay):
+            t = v / top
+            t = t * t
+            old = csum
+            csum += t
+            frac1 += (old - csum) + t
+        return top * math.sqrt(csum - 1.0 + frac1)
+    scale = math.ldexp(1.0, -max_e)
+    csum, frac1, frac2, frac3 = 1.0, 0.0, 0.0, 0.0
+    for v in (ax, ay):
+        v = v * scale
+        t = v * _T27
+        hi = t - (t - v)
+        lo = v - hi
+        v = hi * hi
+        old = csum
+        csum += v
+        frac1 += (old - csum) + v
+        v = 2.0 * hi * lo
+        old = csum
+        csum += v
+        frac2 += (old - csum) + v
+        frac3 += lo * lo
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2 + frac3))
+    t = h * _T27
+    hi = t - (t - h)
+    lo = h - hi
+    v = -hi * hi
+    old = csum
+    csum += v
+    frac1 += (old - csum) + v
+    v = -2.0 * hi * lo
+    old = csum
+    csum += v
+    frac2 += (old - csum) + v
+    v = -lo * lo
+    old = csum
+    csum += v
+    frac3 += (old - csum) + v
+    v = csum - 1.0 + (frac1 + frac2 + frac3)
+    return (h + v / (2.0 * h)) / scale
