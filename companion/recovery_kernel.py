@@ -1,0 +1,325 @@
+"""The heading reference and the upset-recovery law compiled, for the batched control tick.
+
+The same arithmetic, operation for operation and in the same order, as
+:class:`companion.heading.HeadingReference` (``reset``, ``update``) and
+:class:`companion.recovery.Recovery` (``engaged``, ``update`` with ``_axis`` and ``_slope``, and
+:func:`companion.recovery.thrust_axis_error`), which stay the reference (the MAVLink companion
+flies them): a batched campaign's vehicles get the single flight's floats to the last bit.  The
+quaternion algebra is :mod:`eigenquad_core.quaternion`'s own functions compiled, the rotors'
+authority :func:`companion.authority.authority` (the function the Python law calls), ``x ** 2``
+the C library's ``pow`` and ``math.hypot`` / ``math.remainder`` CPython's
+(:mod:`eigenquad_core.compiled`).
+
+The constants of one controller are one float64 array, :func:`params`, of length
+``P0 + 5 n`` for n rotors; quantities the Python computes from constants on every call
+(``enter_rate**2``, ``sin(split)``) are computed once here by CPython, which gives the same float::
+
+    p[0]   heading: accel, rad/s² (HeadingReference.accel, the share already applied)
+    p[1]   heading: dt, s
+    p[2]   heading: max_rate, rad/s
+    p[3]   recovery: dt, s
+    p[4]   recovery: lag τ, s
+    p[5:8] recovery: I_x, I_y, I_z, kg m² (Recovery.inertia)
+    p[8]   cos(enter)                     p[13]  authority_share μ
+    p[9]   cos(leave)                     p[14]  sin(split φ)
+    p[10]  enter_rate², rad²/s²           p[15]  max_rate, rad/s
+    p[11]  leave_rate², rad²/s²           p[16]  bandwidth λ, 1/s
+    p[12]  leave_spin, rad/s              p[17]  yaw_share × yaw authority, rad/s²
+    p[18:24] the attitude LQR's actuator and rate gains k₁, k₂ of roll, pitch, yaw (in pairs)
+    p[24:27] I_x, I_y, I_z, kg m², of the authority (FlightController.inertia)
+    p[27]  n, the number of rotors
+    p[28:28 + 5 n] FlightController.authority_rows, row by row
+
+The state of one controller is a float64 array of 8, flags as 0.0 / 1.0 where the Python has
+``None``::
+
+    s[0]  heading: 1.0 once it has a heading (HeadingReference.yaw is not None)
+    s[1]  heading: ψ_r, rad
+    s[2]  heading: rate, rad/s
+    s[3]  recovery: 1.0 while the law flies (Recovery.active)
+    s[4]  recovery: 1.0 when the axis k is set (Recovery.axis is not None)
+    s[5:7] recovery: k_x, k_y (body; k_z is 0), meaningful when s[4] is 1.0
+    s[7]  recovery: the decaying yaw-rate reference, rad/s (Recovery.yaw_rate)
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+from numba.extending import register_jitable
+
+from companion.authority import ROW_COLUMNS
+from companion.authority import authority as _authority
+from companion.recovery import _NEAR_FLIP
+from eigenquad_core import quaternion as quat
+from eigenquad_core.compiled import hypot as _hypot
+from eigenquad_core.compiled import pow as _pow
+from eigenquad_core.compiled import remainder as _remainder
+
+P0 = 28  # constants before the authority rows
+STATE = 8
+_TWO_PI = 2.0 * math.pi
+
+# The quaternion algebra stays in its one home: the same Python functions, compiled here
+# (rotate registered so that rotate_inverse, which calls it, compiles).
+register_jitable(quat.rotate)
+_rotate_inverse = numba.njit(cache=True)(quat.rotate_inverse)
+_body_z = numba.njit(cache=True)(quat.body_z)
+
+
+def params(fc) -> np.ndarray:
+    """The compiled functions' constants of one flight controller (module docstring).
+
+    Parameters
+    ----------
+    fc : companion.controller.FlightController
+        Its ``heading``, ``recovery``, ``inertia`` and ``authority_rows`` are read.
+
+    Returns
+    -------
+    ndarray, shape (28 + 5 n,)
+    """
+    h, r = fc.heading, fc.recovery
+    lim = r.limits
+    rows = np.asarray(fc.authority_rows, dtype=float)
+    gains = [float(v) for g in r.gains for v in (g.gains[0], g.gains[1])]
+    head = [h.accel, h.dt, h.limits.max_rate, r.dt, r.lag, *r.inertia, r._cos_enter,
+            r._cos_leave, lim.enter_rate**2, lim.leave_rate**2, lim.leave_spin,
+            lim.authority_share, math.sin(lim.split), lim.max_rate, lim.bandwidth,
+            r._yaw_accel, *gains, *fc.inertia, rows.shape[0]]
+    assert len(head) == P0
+    return np.concatenate([np.array(head, dtype=float), rows.ravel()])
+
+
+def state(fc) -> np.ndarray:
+    """The heading reference's and the recovery law's state of one controller (module
+    docstring).
+
+    Parameters
+    ----------
+    fc : companion.controller.FlightController
+
+    Returns
+    -------
+    ndarray, shape (8,)
+    """
+    h, r = fc.heading, fc.recovery
+    axis = r.axis if r.axis is not None else (0.0, 0.0, 0.0)
+    return np.array([h.yaw is not None, h.yaw if h.yaw is not None else 0.0, h.rate,
+                     r.active, r.axis is not None, axis[0], axis[1], r.yaw_rate], dtype=float)
+
+
+# -- heading reference -------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def heading_reset(s, p, yaw, rate):
+    """Start the heading at yaw (rad) turning at rate (rad/s): HeadingReference.reset.
+
+    Parameters
+    ----------
+    s : ndarray, shape (8,)
+        State, written.
+    p : ndarray, shape (28 + 5 n,)
+        :func:`params` (unused: the signature of every function here).
+    yaw : float
+        rad.
+    rate : float
+        rad/s, about NED down.
+    """
+    s[0], s[1], s[2] = 1.0, yaw, rate
+
+
+@numba.njit(cache=True)
+def heading_update(s, p, target_yaw):
+    """Advance the heading one tick toward target_yaw: HeadingReference.update.
+
+    Parameters
+    ----------
+    s : ndarray, shape (8,)
+        State, updated.
+    p : ndarray, shape (28 + 5 n,)
+        :func:`params`.
+    target_yaw : float
+        The set-point yaw, rad.
+
+    Returns
+    -------
+    float
+        ψ_r, rad.
+    """
+    target = target_yaw
+    if s[0] == 0.0:
+        heading_reset(s, p, target, 0.0)
+    yaw, rate = s[1], s[2]
+    if yaw == target and rate == 0.0:
+        return target  # arrived
+    a, dt = p[0], p[1]
+    e = _remainder(target - yaw, _TWO_PI)
+    ahead = max(abs(e) - abs(rate) * dt, 0.0)
+    speed = min(p[2], math.sqrt(2.0 * a * ahead), abs(e) / dt)
+    want = math.copysign(speed, e)
+    step = min(max(want - rate, -a * dt), a * dt)
+    rate += step
+    yaw = _remainder(yaw + rate * dt, _TWO_PI)
+    if abs(_remainder(target - yaw, _TWO_PI)) < 1e-9 and abs(rate) <= a * dt:
+        yaw, rate = target, 0.0
+    s[1], s[2] = yaw, rate
+    return yaw
+
+
+# -- recovery ------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def thrust_axis_error(qw, qx, qy, qz, dn, de, dd):
+    """Angle θ (rad) between body +z and a direction, and the direction in body axes:
+    :func:`companion.recovery.thrust_axis_error`.
+
+    Parameters
+    ----------
+    qw, qx, qy, qz : float
+        Unit quaternion, body FRD to NED.
+    dn, de, dd : float
+        Desired direction of body +z, NED (any length > 0).
+
+    Returns
+    -------
+    tuple of 4 float
+        θ (rad) and the unit direction in body axes.
+    """
+    d = _rotate_inverse((qw, qx, qy, qz), (dn, de, dd))
+    n = math.sqrt(_pow(d[0], 2.0) + _pow(d[1], 2.0) + _pow(d[2], 2.0))
+    d0, d1, d2 = d[0] / n, d[1] / n, d[2] / n
+    return math.atan2(_hypot(d0, d1), d2), d0, d1, d2
+
+
+@numba.njit(cache=True)
+def recovery_engaged(s, p, qw, qx, qy, qz, dn, de, dd, wx, wy, wz):
+    """Whether the recovery law flies this tick (entering and leaving it): Recovery.engaged.
+
+    Parameters
+    ----------
+    s : ndarray, shape (8,)
+        State, updated.
+    p : ndarray, shape (28 + 5 n,)
+        :func:`params`.
+    qw, qx, qy, qz : float
+        Unit quaternion, body FRD to NED.
+    dn, de, dd : float
+        Desired direction of body +z, NED (any length > 0).
+    wx, wy, wz : float
+        Body rates, rad/s.
+
+    Returns
+    -------
+    bool
+    """
+    zb = _body_z((qw, qx, qy, qz))
+    n = math.sqrt(_pow(dn, 2.0) + _pow(de, 2.0) + _pow(dd, 2.0))
+    cos_angle = (zb[0] * dn + zb[1] * de + zb[2] * dd) / n
+    tumble = wx * wx + wy * wy
+    if s[3] == 0.0:
+        if cos_angle < p[8] or tumble > p[10]:
+            s[3], s[4], s[7] = 1.0, 0.0, wz
+    elif cos_angle > p[9] and abs(wz) < p[12] and tumble < p[11]:
+        s[3] = 0.0
+    return s[3] != 0.0
+
+
+@numba.njit(cache=True)
+def _axis(s, p, d0, d1, d2, wx, wy, wz):
+    """k (body, k_z = 0): Recovery._axis; kept (turned with the spin) while upside down."""
+    h = _hypot(d0, d1)
+    if h > _NEAR_FLIP or d2 > 0.0:
+        if h > 1e-12:
+            s[5], s[6] = -d1 / h, d0 / h
+        else:
+            s[5], s[6] = 1.0, 0.0
+    elif s[4] == 0.0:
+        w = _hypot(wx, wy)
+        if w > 0.5:
+            s[5], s[6] = wx / w, wy / w
+        else:
+            s[5], s[6] = 1.0, 0.0
+    else:
+        dt = p[3]
+        c, sn = math.cos(wz * dt), math.sin(wz * dt)
+        kx, ky = s[5], s[6]  # the body turns by r dt under k: k turns by −r dt
+        s[5], s[6] = c * kx + sn * ky, -sn * kx + c * ky
+    s[4] = 1.0
+    return s[5], s[6]
+
+
+@numba.njit(cache=True)
+def _slope(p, speed, top, linear, root, brake, closing):
+    """Recovery._slope: d/dt of the commanded closing rate along the motion, rad/s²."""
+    if speed <= 0.0 or speed >= top:
+        return 0.0
+    if speed == linear:
+        slope = -p[16] * closing
+    elif root > 1e-9:
+        slope = -brake * closing / root
+    else:
+        return 0.0
+    return min(max(slope, -brake), brake)
+
+
+@numba.njit(cache=True)
+def recovery_update(s, p, qw, qx, qy, qz, dn, de, dd, wx, wy, wz, a0, a1, a2, spin_momentum):
+    """Angular acceleration command (rad/s², body FRD) of the recovery law: Recovery.update.
+
+    Parameters
+    ----------
+    s : ndarray, shape (8,)
+        State, updated.
+    p : ndarray, shape (28 + 5 n,)
+        :func:`params`.
+    qw, qx, qy, qz : float
+        Unit quaternion, body FRD to NED.
+    dn, de, dd : float
+        Desired direction of body +z, NED (any length > 0).
+    wx, wy, wz : float
+        Body rates, rad/s.
+    a0, a1, a2 : float
+        The attitude controller's model of the rotors' angular acceleration, rad/s².
+    spin_momentum : float
+        H_z, angular momentum about body z of body and rotors, N m s.
+
+    Returns
+    -------
+    tuple of 3 float
+        rad/s², body FRD.
+    """
+    dt, lag = p[3], p[4]
+    angle, d0, d1, d2 = thrust_axis_error(qw, qx, qy, qz, dn, de, dd)
+    k0, k1 = _axis(s, p, d0, d1, d2, wx, wy, wz)
+    closing = wx * k0 + wy * k1
+    n = int(p[27])
+    rows = p[P0:P0 + ROW_COLUMNS * n].reshape((n, ROW_COLUMNS))
+    budget = p[13] * _authority(rows, p[24], p[25], p[26], k0, k1, 0.0)
+    inertia_k = p[5] * _pow(k0, 2.0) + p[6] * _pow(k1, 2.0)
+    spin = abs(spin_momentum) / inertia_k  # rad/s² of precession per rad/s of tilt rate
+    top = min(p[15], budget * p[14] / max(spin, 1e-9))
+    precession = spin * min(max(closing, 0.0), top)
+    brake = math.sqrt(max(_pow(budget, 2.0) - _pow(precession, 2.0), 0.0))
+    ahead = max(angle - max(closing, 0.0) * dt, 0.0)
+    turning = max(a0 * k0 + a1 * k1 + brake, 0.0) * lag
+    root = math.sqrt(2.0 * brake * ahead)
+    curve = root - turning
+    linear = p[16] * angle
+    speed = max(min(top, curve, linear), 0.0)
+    r = wz
+    slowing = _slope(p, speed, top, linear, root, brake, closing)
+    ref0, ref1 = slowing * k0 + r * speed * k1, slowing * k1 - r * speed * k0
+    yaw_rate = s[7]
+    step = min(abs(yaw_rate), p[17] * dt)
+    yaw_accel = -math.copysign(step, yaw_rate) / dt
+    yaw_rate += yaw_accel * dt
+    s[7] = yaw_rate
+    out0 = ref0 - p[18] * (a0 - ref0) - p[19] * (wx - speed * k0)
+    out1 = ref1 - p[20] * (a1 - ref1) - p[21] * (wy - speed * k1)
+    out2 = yaw_accel - p[22] * (a2 - yaw_accel) - p[23] * (wz - yaw_rate)
+    return out0, out1, out2
