@@ -1,7 +1,7 @@
 """C-library functions for numba-compiled code, called as CPython calls them.
 
 Compiled code here must give the same floats as the Python it mirrors (one seed, one flight in the
-single-flight and the batched paths).  Two operations need help:
+single-flight and the batched paths).  Three operations need help:
 
 * ``x ** y``: CPython calls the C library's ``pow``; compiled, ``x ** 2`` becomes ``x * x`` (LLVM
   folds ``pow(x, 2.0)`` even when called by name), which differs from ``pow(x, 2.0)`` by an ulp
@@ -9,9 +9,15 @@ single-flight and the batched paths).  Two operations need help:
   know.
 * ``math.remainder``, which numba does not compile: :func:`remainder` is the C library's
   ``remainder``, the function CPython's ``math.remainder`` is on every platform with C99.
+* ``math.hypot``: CPython has its own algorithm, not the C library's ``hypot`` (which rounds
+  differently about once in two hundred): :func:`hypot` is CPython's, compiled.
 
-Both are registered as symbols (not ctypes pointers, which would keep numba from caching the
-compiled code that calls them).
+The quaternion algebra (:mod:`eigenquad_core.quaternion`) squares through its ``_square``, which
+compiled code gets here as :func:`pow` (an overload), so that a compiled quaternion function gives
+the floats of the Python one.
+
+Both C functions are registered as symbols (not ctypes pointers, which would keep numba from
+caching the compiled code that calls them).
 """
 
 from __future__ import annotations
@@ -23,7 +29,9 @@ import math
 from llvmlite import binding, ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic, register_jitable
+from numba.extending import intrinsic, overload, register_jitable
+
+from eigenquad_core import quaternion
 
 _libm = ctypes.CDLL(ctypes.util.find_library("m"))
 binding.add_symbol("eigenquad_libm_pow", ctypes.cast(_libm.pow, ctypes.c_void_p).value)
@@ -51,6 +59,13 @@ pow = intrinsic(_binary("eigenquad_libm_pow"))  # noqa: A001 - the C library's n
 pow.__doc__ = "The C library's pow(x, y) for two float64, as CPython's ``x ** y``."
 remainder = intrinsic(_binary("eigenquad_libm_remainder"))
 remainder.__doc__ = "The C library's remainder(x, y) for two float64, as ``math.remainder``."
+
+
+@overload(quaternion._square)
+def _square(x):
+    """Compiled :func:`eigenquad_core.quaternion._square`: ``pow(x, 2.0)``, as CPython's
+    ``x ** 2``, so that compiled quaternion functions give the Python's floats."""
+    return lambda x: pow(x, 2.0)
 
 
 _T27 = 134217729.0  # 2**27 + 1: Veltkamp's splitter for a double's 53 bits

@@ -177,10 +177,17 @@ def angle_between(a: Quat, b: Quat) -> float:
     return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
 
 
+def _square(x: float) -> float:
+    """``x ** 2`` as CPython computes it (the C library's ``pow``).  Compiled code calling a
+    function of this module gets the same through :mod:`eigenquad_core.compiled`'s overload,
+    where numba would compile ``x ** 2`` to ``x * x``, an ulp off about once in a thousand."""
+    return x ** 2
+
+
 def from_two_vectors(u: Vec3, v: Vec3) -> Quat:
     """Shortest rotation taking direction u onto direction v (both non-zero)."""
-    nu = math.sqrt(u[0] ** 2 + u[1] ** 2 + u[2] ** 2)
-    nv = math.sqrt(v[0] ** 2 + v[1] ** 2 + v[2] ** 2)
+    nu = math.sqrt(_square(u[0]) + _square(u[1]) + _square(u[2]))
+    nv = math.sqrt(_square(v[0]) + _square(v[1]) + _square(v[2]))
     ux, uy, uz = u[0] / nu, u[1] / nu, u[2] / nu
     vx, vy, vz = v[0] / nv, v[1] / nv, v[2] / nv
     d = ux * vx + uy * vy + uz * vz
