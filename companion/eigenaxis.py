@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 
 from eigenquad_core import quaternion as quat
+from eigenquad_core.quaternion import _square
 
 COMPOSITIONS = ("tilt_yaw", "yaw_tilt")
 THRUST_LAWS = ("norm", "vertical")
@@ -65,7 +66,7 @@ def desired_attitude(accel, yaw: float, gravity: float,
         Which product of (24); see the module docstring.
     """
     z_des = (-accel[0], -accel[1], gravity - accel[2])
-    if z_des[0] ** 2 + z_des[1] ** 2 + z_des[2] ** 2 < 1e-12:
+    if _square(z_des[0]) + _square(z_des[1]) + _square(z_des[2]) < 1e-12:
         z_des = _E3  # free fall commanded: any direction serves, keep level
     q_yaw = quat.from_yaw(yaw)
     q_tilt = quat.from_two_vectors(_E3, z_des)
@@ -90,8 +91,8 @@ def desired_thrust(accel, gravity: float, mass: float, attitude: quat.Quat,
         lift = mass * max(want[2], 0.0)
         if zb[2] >= min_cos:
             return lift / zb[2]
-        return lift * max(zb[2], 0.0) / min_cos**2
-    norm = math.sqrt(want[0] ** 2 + want[1] ** 2 + want[2] ** 2)
+        return lift * max(zb[2], 0.0) / _square(min_cos)
+    norm = math.sqrt(_square(want[0]) + _square(want[1]) + _square(want[2]))
     if norm < 1e-9:
         return 0.0
     return mass * norm * thrust_gate((zb[0] * want[0] + zb[1] * want[1] + zb[2] * want[2]) / norm)

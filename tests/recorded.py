@@ -3,9 +3,10 @@
 :func:`calls` flies a scenario in-process (:func:`eigenquad.sim.fly`, control at 250 Hz) and
 records, in the order they happen, the arguments and results of the calls the control tick makes
 to its parts: the position loop, the heading reference, the recovery law, the allocation and the
-motor-model inverse, and the controller's resets (which clear the recovery's flag directly).  The
-recording wraps the real methods and changes nothing they compute.  Flights are cached for the
-test session: the mixer, position and recovery tests read the same ones.
+motor-model inverse, the desired thrust and attitude (companion.eigenaxis), and the controller's
+resets (which clear the recovery's flag directly).  The recording wraps the real functions and
+changes nothing they compute.  Flights are cached for the test session: the mixer, position,
+recovery and eigenaxis tests read the same ones.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from __future__ import annotations
 import functools
 from dataclasses import replace
 
+from companion import controller
 from companion.controller import FlightController
 from companion.heading import HeadingReference
 from companion.position import PositionController
@@ -39,6 +41,9 @@ _HOOKS = (
     (Allocation, "thrusts", "thrusts"),
     (Allocation, "forward", "forward"),
     (Mixer, "commands_for", "commands_for"),
+    (controller, "desired_thrust", "desired_thrust"),
+    (controller, "desired_attitude", "desired_attitude"),
+    (controller, "heading_frame", "heading_frame"),
 )
 
 
@@ -56,29 +61,30 @@ def calls(airframe: str, scenario: str, seed: int = 3) -> tuple:
     log: list = []
     saved = []
 
-    def wrap(cls, method, name):
-        real = getattr(cls, method)
+    def wrap(owner, attribute, name):
+        real = getattr(owner, attribute)
+        method = isinstance(owner, type)  # a class's function: its first argument is self
 
-        def recording(self, *args, **kwargs):
-            args = tuple(tuple(a) if isinstance(a, list) else a for a in args)
+        def recording(*args, **kwargs):
             at = len(log)  # in the order the calls begin (a reset's inner calls come after it)
             log.append(None)
-            result = real(self, *args, **kwargs)
+            result = real(*args, **kwargs)
+            args = tuple(tuple(a) if isinstance(a, list) else a for a in args[method:])
             log[at] = (name, args + tuple(kwargs.values()), result)
             return result
 
-        saved.append((cls, method, real))
-        setattr(cls, method, recording)
+        saved.append((owner, attribute, real))
+        setattr(owner, attribute, recording)
 
-    for cls, method, name in _HOOKS:
-        wrap(cls, method, name)
+    for owner, attribute, name in _HOOKS:
+        wrap(owner, attribute, name)
     try:
         sc = load_scenario(scenario)
         fly(replace(sc, duration=DURATION), load_airframe(airframe), seed=seed,
             control_every=CONTROL_EVERY)
     finally:
-        for cls, method, real in reversed(saved):
-            setattr(cls, method, real)
+        for owner, attribute, real in reversed(saved):
+            setattr(owner, attribute, real)
     return tuple(log)
 
 
