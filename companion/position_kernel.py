@@ -83,15 +83,17 @@ def reset(s):
 
 
 @numba.njit(cache=True)
-def _axis(s, p, i, e, v, integrate):
-    """One NED axis of the loop: the acceleration before the limits (updates ``s[i]``)."""
-    dt, kp, kv, ki = p[0], p[2], p[3], p[4]
-    e = min(max(e, -p[5]), p[5])
-    moving = abs(v) > p[6]
-    if integrate and abs(e) < p[7] and not moving:
-        z = s[i] + e * dt
-        s[i] = min(max(z, -p[8]), p[8])
-    return -kp * e - kv * v - ki * s[i]
+def _axis(z, e, v, integrate, dt, kp, kv, ki, max_error, speed, window, limit):
+    """One NED axis of the loop: (acceleration before the limits, m/s²; the integral, m s).
+
+    Scalars only: compiled code that reads its arrays in one place keeps numba's reference
+    counting out of the tick (an array read inside a branch costs four atomic operations).
+    """
+    e = min(max(e, -max_error), max_error)
+    moving = abs(v) > speed
+    if integrate and abs(e) < window and not moving:
+        z = min(max(z + e * dt, -limit), limit)
+    return -kp * e - kv * v - ki * z, z
 
 
 @numba.njit(cache=True)
@@ -120,15 +122,23 @@ def update(s, p, pn, pe, pd, vn, ve, vd, tn, te, td, tvn, tve, tvd, integrate=Tr
     tuple of 3 float
         ``(a_n, a_e, a_d)``, m/s².
     """
-    an = _axis(s, p, 0, pn - tn, vn - tvn, integrate)
-    ae = _axis(s, p, 1, pe - te, ve - tve, integrate)
-    ad = _axis(s, p, 2, pd - td, vd - tvd, integrate)
-    max_up, arrest = p[11], p[12]
-    falling = min(max((vd - p[9]) / p[10], 0.0), 1.0)
+    dt, gravity, kp, kv, ki, max_error, speed, window, limit = (p[0], p[1], p[2], p[3], p[4],
+                                                                p[5], p[6], p[7], p[8])
+    arrest_speed, arrest_span, max_up, arrest = p[9], p[10], p[11], p[12]
+    max_down, max_horizontal, tan_tilt = p[13], p[14], p[15]
+    zn, ze, zd = s[0], s[1], s[2]
+    an, zn = _axis(zn, pn - tn, vn - tvn, integrate, dt, kp, kv, ki, max_error, speed, window,
+                   limit)
+    ae, ze = _axis(ze, pe - te, ve - tve, integrate, dt, kp, kv, ki, max_error, speed, window,
+                   limit)
+    ad, zd = _axis(zd, pd - td, vd - tvd, integrate, dt, kp, kv, ki, max_error, speed, window,
+                   limit)
+    s[0], s[1], s[2] = zn, ze, zd
+    falling = min(max((vd - arrest_speed) / arrest_span, 0.0), 1.0)
     up = max_up + (arrest - max_up) * falling
-    az = min(max(ad, -up), p[13])
+    az = min(max(ad, -up), max_down)
     horizontal = _hypot(an, ae)
-    cap = min(p[14], (p[1] - az) * p[15])
+    cap = min(max_horizontal, (gravity - az) * tan_tilt)
     if horizontal > cap:
         an *= cap / horizontal
         ae *= cap / horizontal

@@ -133,6 +133,25 @@ def heading_reset(s, p, yaw, rate):
 
 
 @numba.njit(cache=True)
+def _heading_step(has, yaw, rate, target, a, dt, max_rate):
+    """HeadingReference.update on scalars: (what it returns, ψ_r rad, rate rad/s)."""
+    if has == 0.0:  # no heading yet: start at the target, at rest
+        yaw, rate = target, 0.0
+    if yaw == target and rate == 0.0:
+        return target, yaw, rate  # arrived (ψ_r kept: it may be the other zero)
+    e = _remainder(target - yaw, _TWO_PI)
+    ahead = max(abs(e) - abs(rate) * dt, 0.0)
+    speed = min(max_rate, math.sqrt(2.0 * a * ahead), abs(e) / dt)
+    want = math.copysign(speed, e)
+    step = min(max(want - rate, -a * dt), a * dt)
+    rate += step
+    yaw = _remainder(yaw + rate * dt, _TWO_PI)
+    if abs(_remainder(target - yaw, _TWO_PI)) < 1e-9 and abs(rate) <= a * dt:
+        yaw, rate = target, 0.0
+    return yaw, yaw, rate
+
+
+@numba.njit(cache=True)
 def heading_update(s, p, target_yaw):
     """Advance the heading one tick toward target_yaw: HeadingReference.update.
 
@@ -148,26 +167,12 @@ def heading_update(s, p, target_yaw):
     Returns
     -------
     float
-        ψ_r, rad.
+        ψ_r, rad (when it has arrived: target_yaw itself).
     """
-    target = target_yaw
-    if s[0] == 0.0:
-        heading_reset(s, p, target, 0.0)
-    yaw, rate = s[1], s[2]
-    if yaw == target and rate == 0.0:
-        return target  # arrived
-    a, dt = p[0], p[1]
-    e = _remainder(target - yaw, _TWO_PI)
-    ahead = max(abs(e) - abs(rate) * dt, 0.0)
-    speed = min(p[2], math.sqrt(2.0 * a * ahead), abs(e) / dt)
-    want = math.copysign(speed, e)
-    step = min(max(want - rate, -a * dt), a * dt)
-    rate += step
-    yaw = _remainder(yaw + rate * dt, _TWO_PI)
-    if abs(_remainder(target - yaw, _TWO_PI)) < 1e-9 and abs(rate) <= a * dt:
-        yaw, rate = target, 0.0
-    s[1], s[2] = yaw, rate
-    return yaw
+    a, dt, max_rate = p[0], p[1], p[2]
+    psi, yaw, rate = _heading_step(s[0], s[1], s[2], target_yaw, a, dt, max_rate)
+    s[0], s[1], s[2] = 1.0, yaw, rate
+    return psi
 
 
 # -- recovery ------------------------------------------------------------------------------------
@@ -217,49 +222,46 @@ def recovery_engaged(s, p, qw, qx, qy, qz, dn, de, dd, wx, wy, wz):
     -------
     bool
     """
+    cos_enter, cos_leave, enter_rate2, leave_rate2, leave_spin = p[8], p[9], p[10], p[11], p[12]
+    active, has_axis, yaw_rate = s[3], s[4], s[7]
     zb = _body_z((qw, qx, qy, qz))
     n = math.sqrt(_pow(dn, 2.0) + _pow(de, 2.0) + _pow(dd, 2.0))
     cos_angle = (zb[0] * dn + zb[1] * de + zb[2] * dd) / n
     tumble = wx * wx + wy * wy
-    if s[3] == 0.0:
-        if cos_angle < p[8] or tumble > p[10]:
-            s[3], s[4], s[7] = 1.0, 0.0, wz
-    elif cos_angle > p[9] and abs(wz) < p[12] and tumble < p[11]:
-        s[3] = 0.0
-    return s[3] != 0.0
+    if active == 0.0:
+        if cos_angle < cos_enter or tumble > enter_rate2:
+            active, has_axis, yaw_rate = 1.0, 0.0, wz
+    elif cos_angle > cos_leave and abs(wz) < leave_spin and tumble < leave_rate2:
+        active = 0.0
+    s[3], s[4], s[7] = active, has_axis, yaw_rate
+    return active != 0.0
 
 
 @numba.njit(cache=True)
-def _axis(s, p, d0, d1, d2, wx, wy, wz):
+def _axis(has_axis, kx, ky, d0, d1, d2, wx, wy, wz, dt):
     """k (body, k_z = 0): Recovery._axis; kept (turned with the spin) while upside down."""
     h = _hypot(d0, d1)
     if h > _NEAR_FLIP or d2 > 0.0:
         if h > 1e-12:
-            s[5], s[6] = -d1 / h, d0 / h
-        else:
-            s[5], s[6] = 1.0, 0.0
-    elif s[4] == 0.0:
+            return -d1 / h, d0 / h
+        return 1.0, 0.0
+    if has_axis == 0.0:
         w = _hypot(wx, wy)
         if w > 0.5:
-            s[5], s[6] = wx / w, wy / w
-        else:
-            s[5], s[6] = 1.0, 0.0
-    else:
-        dt = p[3]
-        c, sn = math.cos(wz * dt), math.sin(wz * dt)
-        kx, ky = s[5], s[6]  # the body turns by r dt under k: k turns by −r dt
-        s[5], s[6] = c * kx + sn * ky, -sn * kx + c * ky
-    s[4] = 1.0
-    return s[5], s[6]
+            return wx / w, wy / w
+        return 1.0, 0.0
+    c, sn = math.cos(wz * dt), math.sin(wz * dt)
+    # the body turns by r dt under k: k turns by −r dt
+    return c * kx + sn * ky, -sn * kx + c * ky
 
 
 @numba.njit(cache=True)
-def _slope(p, speed, top, linear, root, brake, closing):
+def _slope(speed, top, linear, root, brake, closing, bandwidth):
     """Recovery._slope: d/dt of the commanded closing rate along the motion, rad/s²."""
     if speed <= 0.0 or speed >= top:
         return 0.0
     if speed == linear:
-        slope = -p[16] * closing
+        slope = -bandwidth * closing
     elif root > 1e-9:
         slope = -brake * closing / root
     else:
@@ -293,33 +295,35 @@ def recovery_update(s, p, qw, qx, qy, qz, dn, de, dd, wx, wy, wz, a0, a1, a2, sp
     tuple of 3 float
         rad/s², body FRD.
     """
-    dt, lag = p[3], p[4]
+    dt, lag, i0, i1 = p[3], p[4], p[5], p[6]
+    share, sin_split, max_rate, bandwidth, yaw_authority = p[13], p[14], p[15], p[16], p[17]
+    k1r, k2r, k1p, k2p, k1y, k2y = p[18], p[19], p[20], p[21], p[22], p[23]
+    has_axis, kx, ky, yaw_rate = s[4], s[5], s[6], s[7]
     angle, d0, d1, d2 = thrust_axis_error(qw, qx, qy, qz, dn, de, dd)
-    k0, k1 = _axis(s, p, d0, d1, d2, wx, wy, wz)
+    k0, k1 = _axis(has_axis, kx, ky, d0, d1, d2, wx, wy, wz, dt)
     closing = wx * k0 + wy * k1
     n = int(p[27])
-    rows = p[P0:P0 + ROW_COLUMNS * n].reshape((n, ROW_COLUMNS))
-    budget = p[13] * _authority(rows, p[24], p[25], p[26], k0, k1, 0.0)
-    inertia_k = p[5] * _pow(k0, 2.0) + p[6] * _pow(k1, 2.0)
+    budget = share * _authority(p[P0:P0 + ROW_COLUMNS * n].reshape((n, ROW_COLUMNS)),
+                                p[24], p[25], p[26], k0, k1, 0.0)
+    inertia_k = i0 * _pow(k0, 2.0) + i1 * _pow(k1, 2.0)
     spin = abs(spin_momentum) / inertia_k  # rad/s² of precession per rad/s of tilt rate
-    top = min(p[15], budget * p[14] / max(spin, 1e-9))
+    top = min(max_rate, budget * sin_split / max(spin, 1e-9))
     precession = spin * min(max(closing, 0.0), top)
     brake = math.sqrt(max(_pow(budget, 2.0) - _pow(precession, 2.0), 0.0))
     ahead = max(angle - max(closing, 0.0) * dt, 0.0)
     turning = max(a0 * k0 + a1 * k1 + brake, 0.0) * lag
     root = math.sqrt(2.0 * brake * ahead)
     curve = root - turning
-    linear = p[16] * angle
+    linear = bandwidth * angle
     speed = max(min(top, curve, linear), 0.0)
     r = wz
-    slowing = _slope(p, speed, top, linear, root, brake, closing)
+    slowing = _slope(speed, top, linear, root, brake, closing, bandwidth)
     ref0, ref1 = slowing * k0 + r * speed * k1, slowing * k1 - r * speed * k0
-    yaw_rate = s[7]
-    step = min(abs(yaw_rate), p[17] * dt)
+    step = min(abs(yaw_rate), yaw_authority * dt)
     yaw_accel = -math.copysign(step, yaw_rate) / dt
     yaw_rate += yaw_accel * dt
-    s[7] = yaw_rate
-    out0 = ref0 - p[18] * (a0 - ref0) - p[19] * (wx - speed * k0)
-    out1 = ref1 - p[20] * (a1 - ref1) - p[21] * (wy - speed * k1)
-    out2 = yaw_accel - p[22] * (a2 - yaw_accel) - p[23] * (wz - yaw_rate)
+    s[4], s[5], s[6], s[7] = 1.0, k0, k1, yaw_rate
+    out0 = ref0 - k1r * (a0 - ref0) - k2r * (wx - speed * k0)
+    out1 = ref1 - k1p * (a1 - ref1) - k2p * (wy - speed * k1)
+    out2 = yaw_accel - k1y * (a2 - yaw_accel) - k2y * (wz - yaw_rate)
     return out0, out1, out2

@@ -106,7 +106,7 @@ def _run_replay(args) -> int:
 
 # eigenquad.bench_<name>
 BENCHES = ("control", "recovery", "fixes", "sitl", "campaign", "replay", "events",
-           "emulation", "output", "kernel")
+           "emulation", "output", "kernel", "parts")
 
 
 def _bench_parser(sub) -> None:

@@ -238,6 +238,17 @@ def forward(p, thrusts):
 
 
 @numba.njit(cache=True)
+def _command(kind, kt, top, back_emf, kq, gain_up, thrust):
+    """MotorModel.command_for_thrust on scalars (the constants of :func:`params`)."""
+    s = min(max(math.sqrt(max(thrust, 0.0) / kt), 0.0), top)
+    if kind == SPEED:
+        return s / top
+    if kind != DUTY:  # thrust law
+        return _pow(s / top, 2.0)
+    return back_emf * s + kq * s * s / gain_up
+
+
+@numba.njit(cache=True)
 def command_for_thrust(p, j, thrust):
     """Command in 0..1 that holds thrust T (N) on rotor j: :meth:`MotorModel.command_for_thrust`.
 
@@ -251,13 +262,7 @@ def command_for_thrust(p, j, thrust):
         N.
     """
     r = HEADER + ROTOR_COLUMNS * j
-    kind, kt, top = p[r + 9], p[r + 10], p[r + 11]
-    s = min(max(math.sqrt(max(thrust, 0.0) / kt), 0.0), top)
-    if kind == SPEED:
-        return s / top
-    if kind != DUTY:  # thrust law
-        return _pow(s / top, 2.0)
-    return p[r + 12] * s + p[r + 13] * s * s / p[r + 14]
+    return _command(p[r + 9], p[r + 10], p[r + 11], p[r + 12], p[r + 13], p[r + 14], thrust)
 
 
 @numba.njit(cache=True)
@@ -274,4 +279,6 @@ def commands_for(p, thrusts, out):
         Written with the commands, 0..1 (may be ``thrusts`` itself).
     """
     for j in range(int(p[0])):
-        out[j] = min(max(command_for_thrust(p, j, thrusts[j]), 0.0), 1.0)
+        r = HEADER + ROTOR_COLUMNS * j
+        c = _command(p[r + 9], p[r + 10], p[r + 11], p[r + 12], p[r + 13], p[r + 14], thrusts[j])
+        out[j] = min(max(c, 0.0), 1.0)

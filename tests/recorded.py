@@ -14,6 +14,8 @@ from __future__ import annotations
 import functools
 from dataclasses import replace
 
+import numpy as np
+
 from companion import controller
 from companion.controller import FlightController
 from companion.heading import HeadingReference
@@ -91,3 +93,15 @@ def calls(airframe: str, scenario: str, seed: int = 3) -> tuple:
 def flights():
     """Every (airframe, scenario) pair the tests replay."""
     return [(a, s) for a in AIRFRAMES for s in SCENARIOS]
+
+
+def identical(a, b) -> bool:
+    """Bit for bit: the same floats, zeros of the same sign (``==`` alone takes −0.0 for 0.0).
+
+    Parameters
+    ----------
+    a, b : float or sequence of float
+        Compared as float64 arrays.
+    """
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return a.shape == b.shape and a.tobytes() == b.tobytes()

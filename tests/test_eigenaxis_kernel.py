@@ -31,8 +31,8 @@ def test_flown_calls_give_the_same_floats(airframe, scenario):
         if name not in compiled:
             continue
         python = getattr(eigenaxis, name)(*args)
-        assert python == result
-        assert compiled[name](*args) == python, (name, args)
+        assert recorded.identical(python, result)
+        assert recorded.identical(compiled[name](*args), python), (name, args)
         counts[name] = counts.get(name, 0) + 1
     assert counts["desired_thrust"] > 900  # every tick
     assert counts["desired_attitude"] > 0  # the ticks the recovery law does not fly
@@ -58,19 +58,21 @@ def test_random_arguments_give_the_same_floats():
         min_cos = float(rng.choice([0.3, 0.1, 0.7]))
         for composition in eigenaxis.COMPOSITIONS:
             python = eigenaxis.desired_attitude(accel, yaw, gravity, composition)
-            assert ek.desired_attitude(accel, yaw, gravity, composition) == python
+            assert recorded.identical(ek.desired_attitude(accel, yaw, gravity, composition), python)
         command = eigenaxis.heading_frame(accel, yaw)
-        assert ek.heading_frame(accel, yaw) == command
+        assert recorded.identical(ek.heading_frame(accel, yaw), command)
         for composition, code in ek.COMPOSITION_CODES.items():
             python = eigenaxis.desired_attitude(command if composition == "yaw_tilt" else accel,
                                                 yaw, gravity, composition)
-            assert ek.attitude_for(code, *accel, yaw, gravity) == python
+            assert recorded.identical(ek.attitude_for(code, *accel, yaw, gravity), python)
         for law, code in ek.THRUST_LAW_CODES.items():
             python = eigenaxis.desired_thrust(accel, gravity, mass, q, law, min_cos)
-            assert ek.desired_thrust(accel, gravity, mass, q, law, min_cos) == python
-            assert ek.thrust_for(code, *accel, gravity, mass, *q, min_cos) == python
+            assert recorded.identical(ek.desired_thrust(accel, gravity, mass, q, law, min_cos),
+                                      python)
+            assert recorded.identical(ek.thrust_for(code, *accel, gravity, mass, *q, min_cos),
+                                      python)
         alignment = float(rng.uniform(-1.5, 1.5))
-        assert ek.thrust_gate(alignment) == eigenaxis.thrust_gate(alignment)
+        assert recorded.identical(ek.thrust_gate(alignment), eigenaxis.thrust_gate(alignment))
 
 
 def test_the_desired_attitude_points_the_thrust_and_keeps_the_heading():

@@ -59,20 +59,20 @@ def test_flown_requests_give_the_same_thrusts_moments_and_commands(airframe, sce
     for name, args, result in recorded.calls(airframe, scenario):
         if name == "thrusts":
             python = mixer.allocation.thrusts(*args)
-            assert python == result
-            assert compiled_thrusts(p, n, args) == python, args
+            assert recorded.identical(python, result)
+            assert recorded.identical(compiled_thrusts(p, n, args), python), args
             exact = [sum(c * v for c, v in zip(col, (args[0], *args[1:]))) for col in
                      zip(*mixer.allocation._cols)]
             saturated += any(not 0.0 <= t <= m for t, m in
                              zip(exact, mixer.allocation.max_thrust))
         elif name == "forward":
             python = mixer.allocation.forward(*args)
-            assert python == result
-            assert kernel.forward(p, np.array(args[0], dtype=float)) == python
+            assert recorded.identical(python, result)
+            assert recorded.identical(kernel.forward(p, np.array(args[0], dtype=float)), python)
         elif name == "commands_for":
             python = mixer.commands_for(*args)
-            assert python == result
-            assert compiled_commands(p, args[0]) == python
+            assert recorded.identical(python, result)
+            assert recorded.identical(compiled_commands(p, args[0]), python)
         else:
             continue
         counts[name] += 1
@@ -110,11 +110,12 @@ def test_random_and_saturating_requests_give_the_same_floats(airframe, tmp_path)
     for request in random_requests(mixer, 20000, seed=len(airframe)):
         python = mixer.allocation.thrusts(*request)
         compiled = compiled_thrusts(p, n, request)
-        assert compiled == python, request
+        assert recorded.identical(compiled, python), request
         assert all(0.0 <= t <= m for t, m in zip(compiled, mixer.allocation.max_thrust))
-        assert kernel.forward(p, np.array(compiled)) == mixer.allocation.forward(python)
+        assert recorded.identical(kernel.forward(p, np.array(compiled)),
+                                  mixer.allocation.forward(python))
         commands = compiled_commands(p, compiled)
-        assert commands == mixer.commands_for(python)
+        assert recorded.identical(commands, mixer.commands_for(python))
         assert all(0.0 <= c <= 1.0 for c in commands)
         saturated += mixer.allocation.forward(python)[0] != request[0]
     assert saturated > 5000  # most of them hit a limit

@@ -43,9 +43,9 @@ def test_flown_ticks_give_the_same_accelerations_and_integral(airframe, scenario
         elif name == "position_update":
             before = list(pc.integral)
             python, compiled = _both(pc, s, p, args)
-            assert python == result
-            assert compiled == python, args
-            assert list(s) == pc.integral
+            assert recorded.identical(python, result)
+            assert recorded.identical(compiled, python), args
+            assert recorded.identical(s, pc.integral)
             ticks += 1
             integrating += pc.integral != before
         else:
@@ -67,8 +67,8 @@ def test_random_ticks_give_the_same_accelerations_and_integral(airframe):
                 tuple(rng.normal(size=3) * 0.1), tuple(rng.normal(size=3) * 0.1 * scale))
         integrate = bool(k % 7)
         python, compiled = _both(pc, s, p, args, integrate)
-        assert compiled == python, args
-        assert list(s) == pc.integral
+        assert recorded.identical(compiled, python), args
+        assert recorded.identical(s, pc.integral)
         an, ae, ad = compiled
         assert -pc.arrest_accel <= ad <= lim.max_down_accel
         cap = min(lim.max_horizontal_accel, (pc.gravity - ad) * math.tan(lim.max_tilt))

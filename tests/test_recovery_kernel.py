@@ -33,8 +33,8 @@ def _same_state(s, fc) -> bool:
     """The compiled state equals the Python objects' (k compared only where it is set)."""
     ref = rk.state(fc)
     if s[4] == 1.0 and ref[4] == 1.0:
-        return list(s) == list(ref)
-    return list(s[:5]) == list(ref[:5]) and s[7] == ref[7]
+        return recorded.identical(s, ref)
+    return recorded.identical(s[:5], ref[:5]) and recorded.identical(s[7], ref[7])
 
 
 def _replay(fc, s, p, name, args):
@@ -73,7 +73,7 @@ def test_flown_calls_give_the_same_commands_and_state(airframe, scenario):
         python, compiled = _replay(fc, s, p, name, args)
         assert python == result
         if name != "heading_reset":
-            assert compiled == python, (name, args)
+            assert recorded.identical(compiled, python), (name, args)
         assert _same_state(s, fc), (name, args)
         counts[name] += 1
         if name == "recovery_update":
@@ -113,12 +113,13 @@ def test_random_calls_give_the_same_commands_and_state(airframe):
     for q, direction, rates, accel, spin in _random_calls(rng, 20000):
         was = fc.recovery.active
         python = fc.recovery.engaged(q, direction, rates)
-        assert rk.recovery_engaged(s, p, *q, *direction, *rates) == python
+        assert rk.recovery_engaged(s, p, *q, *direction, *rates) is python
         assert _same_state(s, fc)
         entered, left = entered + (python and not was), left + (was and not python)
         if rng.random() < 0.8:  # the law flies while engaged; sometimes also in other states
             python = fc.recovery.update(q, direction, rates, accel, spin)
-            assert rk.recovery_update(s, p, *q, *direction, *rates, *accel, spin) == python
+            assert recorded.identical(
+                rk.recovery_update(s, p, *q, *direction, *rates, *accel, spin), python)
             assert _same_state(s, fc)
         if rng.random() < 0.05:
             fc.recovery.active = False
@@ -139,8 +140,8 @@ def test_random_headings_give_the_same_floats():
             yaw, rate = float(rng.uniform(-math.pi, math.pi)), float(rng.normal() * 3.0)
             fc.heading.reset(yaw, rate)
             rk.heading_reset(s, p, yaw, rate)
-        assert rk.heading_update(s, p, target) == fc.heading.update(target)
-        assert list(s[:3]) == list(rk.state(fc)[:3])
+        assert recorded.identical(rk.heading_update(s, p, target), fc.heading.update(target))
+        assert recorded.identical(s[:3], rk.state(fc)[:3])
 
 
 def test_the_law_turns_the_thrust_axis_toward_the_desired_one():
