@@ -4,8 +4,9 @@ Every allocation, forward map and motor-model inverse the controller asked for i
 ``tumble``, ``flip`` and ``upset`` on three airframes is asked again of a fresh Python mixer and of
 the compiled functions: the results must be equal (``==``), and equal to what the flight got.  So
 must those of random requests, most of which saturate (roll/pitch scaled, the collective moved,
-yaw given up), non-finite and huge ones, and both other motor laws.  As physics: a request that
-fits comes back from the forward map to 1e-12, and every thrust and command is inside its limits.
+yaw given up), non-finite and huge ones, both other motor laws and a six-rotor frame.  As
+physics: a request that fits comes back from the forward map to 1e-12, and every thrust and
+command is inside its limits.
 """
 
 from __future__ import annotations
@@ -34,6 +35,23 @@ def variant(tmp_path, kind: str):
     assert count == 1
     path = tmp_path / f"default-{kind}.toml"
     path.write_text(text, encoding="utf-8")
+    return load_airframe(str(path))
+
+
+def hexarotor(tmp_path):
+    """A six-rotor frame (60° apart, spins alternating, one arm longer): the allocation's
+    pseudo-inverse and six rotors' vertex pairs."""
+    text = open(load_airframe("default").source, encoding="utf-8").read()
+    head = text[:text.index("[[rotor]]")]
+    rotors = []
+    for k in range(6):
+        arm = 0.3 if k == 1 else 0.25
+        angle = math.radians(60.0 * k)
+        rotors.append(f"[[rotor]]\nposition = [{arm * math.cos(angle)!r}, "
+                      f"{arm * math.sin(angle)!r}, 0.0]\nspin = \"{('ccw', 'cw')[k % 2]}\"\n")
+    path = tmp_path / "hex.toml"
+    path.write_text(head.replace('name = "quad-plus"', 'name = "hex"') + "".join(rotors),
+                    encoding="utf-8")
     return load_airframe(str(path))
 
 
@@ -100,9 +118,14 @@ def random_requests(mixer, count: int, seed: int):
 
 
 @pytest.mark.parametrize("airframe", ["default", "quad-x", "heavy-x", "px4-fmuv6c-example",
-                                      "speed", "thrust"])
+                                      "speed", "thrust", "hex"])
 def test_random_and_saturating_requests_give_the_same_floats(airframe, tmp_path):
-    af = variant(tmp_path, airframe) if airframe in ("speed", "thrust") else load_airframe(airframe)
+    if airframe == "hex":
+        af = hexarotor(tmp_path)
+    elif airframe in ("speed", "thrust"):
+        af = variant(tmp_path, airframe)
+    else:
+        af = load_airframe(airframe)
     mixer = Mixer(af)
     p = kernel.params(mixer)
     n = mixer.allocation.n
