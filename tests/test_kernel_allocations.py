@@ -1,23 +1,28 @@
 """The compiled controller parts allocate nothing per call: a compiled loop calling each of them
 (position loop, heading, recovery law, desired thrust and attitude, mixer) 2 times and 2000 times
 makes the same number of allocations (numba's runtime statistics), those of the call from Python.
+And ``eigenquad bench parts`` prints each part's Python and compiled cost with their ratio.
 """
 
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 
 import numba
 import numpy as np
+import pytest
+from harness import run_cli
 from numba.core.runtime import rtsys
 
 from companion import eigenaxis_kernel as ek
 from companion import position_kernel as pk
 from companion import recovery_kernel as rk
 from companion.controller import ControllerConfig, FlightController
+from eigenquad.bench_parts import PARTS
 from mixer import kernel as mk
 from mixer.airframe import load_airframe
 
@@ -68,3 +73,16 @@ def test_the_compiled_parts_allocate_nothing_per_call():
                          timeout=600, check=True).stdout.split()
     short, long = (int(v) for v in out)
     assert short == long, f"{short} allocations for 2 ticks, {long} for 2000"
+
+
+def test_bench_parts_prints_each_part_with_its_ratio():
+    run = run_cli("bench", "parts", "--vehicles", "2", "--repeat", "1")
+    assert run.returncode == 0, run.stderr
+    rows = re.findall(r"^(.+?)\s+([0-9.]+)\s+([0-9.]+)\s+([0-9]+)x$", run.stdout, re.M)
+    assert [r[0].strip() for r in rows] == [*PARTS, "sum"], run.stdout
+    for _, python_us, compiled_ns, ratio in rows:  # the ratio is the two times' quotient
+        assert int(ratio) == pytest.approx(float(python_us) * 1e3 / float(compiled_ns), rel=0.05,
+                                           abs=1)
+    bad = run_cli("bench", "parts", "--vehicles", "0")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "--vehicles" in bad.stderr and "Traceback" not in bad.stderr
