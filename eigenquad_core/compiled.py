@@ -1,7 +1,7 @@
 """C-library functions for numba-compiled code, called as CPython calls them.
 
 Compiled code here must give the same floats as the Python it mirrors (one seed, one flight in the
-single-flight and the batched paths).  Two operations need help:
+single-flight and the batched paths).  Three operations need help:
 
 * ``x ** y``: CPython calls the C library's ``pow``; compiled, ``x ** 2`` becomes ``x * x`` (LLVM
   folds ``pow(x, 2.0)`` even when called by name), which differs from ``pow(x, 2.0)`` by an ulp
@@ -12,6 +12,8 @@ single-flight and the batched paths).  Two operations need help:
   IEEE remainder is exact, so every correct implementation gives the same float).  Importing this
   module also teaches numba ``math.remainder`` itself, as this function, so that a Python
   function calling it (:func:`companion.attitude.euler_difference`) compiles as it is written.
+* ``math.hypot``: CPython has its own algorithm, not the C library's ``hypot`` (which rounds
+  differently about once in two hundred): :func:`hypot` is CPython's, compiled.
 
 The quaternion algebra (:mod:`eigenquad_core.quaternion`) squares through its ``_square``, which
 compiled code gets here as :func:`pow` (an overload), so that a compiled quaternion function gives
@@ -30,7 +32,7 @@ import math
 from llvmlite import binding, ir
 from numba import types
 from numba.core import cgutils
-from numba.extending import intrinsic, overload
+from numba.extending import intrinsic, overload, register_jitable
 
 from eigenquad_core import quaternion
 
@@ -75,3 +77,83 @@ def _math_remainder(x, y):
     if isinstance(x, types.Float) and isinstance(y, types.Float):
         return lambda x, y: remainder(x, y)
     return None
+
+
+_T27 = 134217729.0  # 2**27 + 1: Veltkamp's splitter for a double's 53 bits
+
+
+@register_jitable
+def hypot(x, y):
+    """CPython's ``math.hypot(x, y)`` for two float64, compiled.
+
+    CPython does not call the C library's ``hypot``: it has its own algorithm (``vector_norm`` of
+    ``Modules/mathmodule.c``, 3.10 and 3.11: a lossless scaling by a power of two, Veltkamp's
+    split of each term, three compensated sums and one correction step), which rounds differently
+    from glibc's about once in a few thousand.  This is that algorithm, step for step.
+
+    Parameters
+    ----------
+    x, y : float
+        The legs.
+
+    Returns
+    -------
+    float
+        ``√(x² + y²)``, as CPython rounds it.
+    """
+    ax, ay = abs(x), abs(y)
+    top = 0.0
+    if ax > top:
+        top = ax
+    if ay > top:
+        top = ay
+    if math.isinf(top):
+        return top
+    if math.isnan(ax) or math.isnan(ay):
+        return math.nan
+    if top == 0.0:
+        return top
+    _, max_e = math.frexp(top)
+    if max_e < -1023:  # a subnormal largest leg: ldexp(1, -max_e) would overflow
+        csum, frac1 = 1.0, 0.0
+        for v in (ax, ay):
+            t = v / top
+            t = t * t
+            old = csum
+            csum += t
+            frac1 += (old - csum) + t
+        return top * math.sqrt(csum - 1.0 + frac1)
+    scale = math.ldexp(1.0, -max_e)
+    csum, frac1, frac2, frac3 = 1.0, 0.0, 0.0, 0.0
+    for v in (ax, ay):
+        v = v * scale
+        t = v * _T27
+        hi = t - (t - v)
+        lo = v - hi
+        v = hi * hi
+        old = csum
+        csum += v
+        frac1 += (old - csum) + v
+        v = 2.0 * hi * lo
+        old = csum
+        csum += v
+        frac2 += (old - csum) + v
+        frac3 += lo * lo
+    h = math.sqrt(csum - 1.0 + (frac1 + frac2 + frac3))
+    t = h * _T27
+    hi = t - (t - h)
+    lo = h - hi
+    v = -hi * hi
+    old = csum
+    csum += v
+    frac1 += (old - csum) + v
+    v = -2.0 * hi * lo
+    old = csum
+    csum += v
+    frac2 += (old - csum) + v
+    v = -lo * lo
+    old = csum
+    csum += v
+    frac3 += (old - csum) + v
+    v = csum - 1.0 + (frac1 + frac2 + frac3)
+    return (h + v / (2.0 * h)) / scale
