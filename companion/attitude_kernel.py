@@ -59,11 +59,12 @@ from numba.extending import register_jitable
 
 from companion import attitude as _attitude
 from companion import eigenaxis as _eigenaxis
-from companion.authority import ROW_COLUMNS
-from companion.authority import authority as _authority
+from companion.authority import ROW_COLUMNS, authority
 from eigenquad_core import compiled as _compiled  # noqa: F401 - math.remainder for euler_error
 from eigenquad_core import quaternion as quat
 from eigenquad_core.compiled import pow as _pow
+
+_authority = numba.njit(cache=True)(authority)  # the controller's own function, compiled
 
 # The Python functions themselves, compiled wherever compiled code calls them (register_jitable
 # makes the original function callable from numba; its callees are registered first).

@@ -1,18 +1,20 @@
-"""The rotors' angular-acceleration authority about a body axis, compiled (one home for the
-single-flight controller and the batched campaign kernels).
+"""The rotors' angular-acceleration authority about a body axis: one home for the single-flight
+controller (plain Python over a tuple of rows) and the batched campaign kernels (the same function
+compiled by numba over an array of rows, :mod:`companion.attitude_kernel`).
 
 About a unit body axis ``n`` the moment ``I a n`` needs rotor thrust changes ``B⁺ (0, I a n)``
 (``B⁺`` the allocation's inverse, :mod:`mixer.allocation`); each rotor has room above its hover
 thrust up to its maximum and below it down to zero, and the smallest ratio of room to need is the
 largest ``a`` every rotor can give.  ``rows`` holds per rotor the need per unit moment about x, y
-and z and the two rooms, so that a call is a loop over plain floats.
+and z and the two rooms, so that a call is a loop over plain floats.  This module does not import
+numba: the MAVLink companion uses it, and a warm companion starts without numba (or the scipy that
+numba imports).
 """
 
 from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 
 ROW_COLUMNS = 5  # per rotor: thrust per unit moment about x, y, z (1/m), room up, room down (N)
@@ -34,14 +36,13 @@ def authority_rows(inverse, hover_thrusts, max_thrusts) -> np.ndarray:
                     dtype=float).reshape(-1, ROW_COLUMNS)
 
 
-@numba.njit(cache=True)
 def authority(rows, ix, iy, iz, x, y, z):
     """Largest angular acceleration (rad/s²) about the unit body axis (x, y, z).
 
     Parameters
     ----------
-    rows : ndarray, shape (n, 5)
-        :func:`authority_rows`.
+    rows : sequence of n rows of 5 float
+        :func:`authority_rows` (an array, compiled; a tuple of tuples, fast in Python).
     ix, iy, iz : float
         Principal moments of inertia, kg m².
     x, y, z : float
@@ -49,10 +50,10 @@ def authority(rows, ix, iy, iz, x, y, z):
     """
     ax, ay, az = x * ix, y * iy, z * iz
     best = math.inf
-    for j in range(rows.shape[0]):
-        d = rows[j, 0] * ax + rows[j, 1] * ay + rows[j, 2] * az
+    for row in rows:
+        d = row[0] * ax + row[1] * ay + row[2] * az
         if d > 1e-12:
-            best = min(best, rows[j, 3] / d)
+            best = min(best, row[3] / d)
         elif d < -1e-12:
-            best = min(best, rows[j, 4] / -d)
+            best = min(best, row[4] / -d)
     return best

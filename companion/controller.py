@@ -107,6 +107,7 @@ class FlightController:
         # Per rotor: thrust per unit moment about x, y, z, and the room above and below hover.
         self.authority_rows = authority_rows(self.mixer.allocation.inverse, self._hover_thrusts,
                                              self.mixer.allocation.max_thrust)
+        self._authority_table = tuple(tuple(float(c) for c in row) for row in self.authority_rows)
         self.configure(config)
 
     def configure(self, config: ControllerConfig) -> None:
@@ -147,7 +148,7 @@ class FlightController:
         """Largest angular acceleration (rad/s²) about a unit body axis, from hover thrust
         (:func:`companion.authority.authority`)."""
         ix, iy, iz = self.inertia
-        return _authority(self.authority_rows, ix, iy, iz, axis[0], axis[1], axis[2])
+        return _authority(self._authority_table, ix, iy, iz, axis[0], axis[1], axis[2])
 
     def reset(self, estimate) -> None:
         """Start from the vehicle's current state (no jump in the references)."""

@@ -18,6 +18,7 @@ beyond the last :data:`MEMORY_SIZE` in memory, yet fly exactly as a stored one w
 from __future__ import annotations
 
 import contextlib
+import functools
 import hashlib
 import json
 import os
@@ -77,8 +78,10 @@ def cache_dir() -> Path:
     return Path(base) / "eigenquad"
 
 
+@functools.cache
 def _library_versions() -> dict[str, str]:
-    """Versions of the libraries a design depends on (read from their metadata, not imported)."""
+    """Versions of the libraries a design depends on (read from their metadata, not imported;
+    once per process: reading them is 4 ms, 12 ms of every controller a campaign builds)."""
     from importlib import metadata
 
     versions = {}
@@ -100,7 +103,8 @@ def key_of(kind: str, inputs: dict) -> tuple[str, dict]:
     inputs : dict
         Every input of the design, as JSON-representable values (floats stay exact).
     """
-    record = {"kind": kind, "format": FORMAT, "inputs": inputs, "libraries": _library_versions()}
+    record = {"kind": kind, "format": FORMAT, "inputs": inputs,
+              "libraries": dict(_library_versions())}
     text = json.dumps(record, sort_keys=True, allow_nan=False)
     return hashlib.sha256(text.encode()).hexdigest()[:32], record
 

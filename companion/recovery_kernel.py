@@ -50,16 +50,18 @@ import numba
 import numpy as np
 from numba.extending import register_jitable
 
-from companion.authority import ROW_COLUMNS
-from companion.authority import authority as _authority
+from companion.authority import ROW_COLUMNS, authority
 from companion.recovery import _NEAR_FLIP
 from eigenquad_core import quaternion as quat
 from eigenquad_core.compiled import hypot as _hypot
 from eigenquad_core.compiled import pow as _pow
 from eigenquad_core.compiled import remainder as _remainder
 
+_authority = numba.njit(cache=True)(authority)  # the controller's own function, compiled
+
 P0 = 28  # constants before the authority rows
 STATE = 8
+HAS_YAW, YAW, ACTIVE = 0, 1, 3  # state slots a caller reads (module docstring)
 _TWO_PI = 2.0 * math.pi
 
 # The quaternion algebra stays in its one home: the same Python functions, compiled here

@@ -1,13 +1,16 @@
-"""Campaign benchmark: flights per minute and vehicle-steps per second, per-flight loop on Dask.
+"""Campaign benchmark: flights per minute and vehicle-steps per second, per flight and batched.
 
-``eigenquad bench campaign`` (or ``python tools/bench_campaign.py``) flies a modest campaign
-(default: 40 flights of the shipped ``tumble``, 10 s each, physics 1 kHz, control 250 Hz,
-estimator and sensor noise on) three ways in one run:
+``eigenquad bench campaign`` (or ``python tools/bench_campaign.py``) flies a campaign (default:
+2000 flights of the shipped ``tumble``, 10 s each, physics 1 kHz, control 250 Hz, estimator and
+sensor noise on) in one run:
 
-- the per-flight loop in this process, no Dask, on the first ``--sample`` flights: the baseline
-  a batched many-vehicle path will be compared with;
-- a LocalCluster of 1 worker process and of 2 (one thread each), the whole campaign each time,
-  into a temporary directory (cluster start-up excluded, worker imports and gain designs included).
+- the per-flight loop (:func:`eigenquad.sim.fly`, one vehicle at a time) in this process, no
+  Dask, on the first ``--sample`` flights: the baseline;
+- the compiled closed loop (:mod:`eigenquad.closed_loop`) in this process on one batch of the
+  campaign, the same flights as the baseline first (the one-core batched figure);
+- a LocalCluster of 1 worker process and of 2 (one thread each), the whole campaign batched each
+  time, into a temporary directory (cluster start-up excluded, worker imports and gain designs
+  included).
 
 A vehicle-step is one physics step of one vehicle (with its sensors, estimator and, every fourth
 step, its controller).  Printed: flights/min, vehicle-steps/s, and the scaling efficiency of 2
@@ -40,11 +43,33 @@ def per_flight(spec, count: int) -> tuple[float, int, float]:
     flights, steps, wall_s
         Flights flown, physics steps, seconds.
     """
+    from eigenquad.campaign import fly_flight, sample_flight
+
+    t0 = time.perf_counter()
+    rows = [fly_flight(s.scenario, s.airframe, c, s.seed, spec.settings)
+            for s in (sample_flight(spec, i) for i in range(min(count, spec.flights)))
+            for c in spec.controllers]
+    return len(rows), sum(r["steps"] for r in rows), time.perf_counter() - t0
+
+
+def batched(spec) -> tuple[int, int, float]:
+    """Fly the campaign's first batch here with the compiled closed loop (one core).
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+        The campaign.
+
+    Returns
+    -------
+    flights, steps, wall_s
+        Flights flown, physics steps, seconds (compilation excluded: loaded once before).
+    """
     from eigenquad.campaign import fly_batch
 
-    one = replace(spec, batch=count, flights=min(count, spec.flights))
+    fly_batch(replace(spec, batch=1, flights=1), 0)  # numba's code loaded, gains designed
     t0 = time.perf_counter()
-    rows = fly_batch(one, 0)
+    rows = fly_batch(spec, 0)
     return len(rows), sum(r["steps"] for r in rows), time.perf_counter() - t0
 
 
@@ -85,8 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     """Run the campaign benchmark and print its figures; exit status 0."""
     p = OneLineParser(prog="eigenquad bench campaign", description=__doc__.split("\n")[0])
     p.add_argument("--campaign", default="tumble", metavar="NAME|PATH")
-    p.add_argument("--flights", type=int, default=40)
-    p.add_argument("--batch", type=int, default=5, help="flights per task (default 5)")
+    p.add_argument("--flights", type=int, default=2000)
+    p.add_argument("--batch", type=int, default=100, help="flights per task (default 100)")
     p.add_argument("--sample", type=int, default=5,
                    help="flights of the in-process per-flight baseline (default 5)")
     p.add_argument("--workers", default="1,2", help="cluster sizes to measure (default 1,2)")
@@ -116,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
     print(_line("per-flight loop, in process", flights, steps, wall))
     print(f"  baseline: {base:.0f} vehicle-steps/s per core (the batched path is compared "
           "with this)")
+    flights, steps, wall = batched(spec)
+    print(_line("batched, in process (1 core)", flights, steps, wall)
+          + f"  ({steps / wall / base:.1f}x baseline)")
     rates = {}
     for n in sizes:
         flights, steps, wall = on_cluster(spec, n)

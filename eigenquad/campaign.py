@@ -519,7 +519,6 @@ def fly_flight(scenario: Scenario, airframe: Airframe, controller: str, seed: in
         :data:`CRITERIA`, "" when passed) and ``margin`` (that criterion's margin, or the least
         relative margin of a passed flight; see :func:`judge`).
     """
-    from eigenquad.metrics import evaluate
     from eigenquad.sim import NoFix, fly
 
     try:
@@ -529,12 +528,27 @@ def fly_flight(scenario: Scenario, airframe: Airframe, controller: str, seed: in
         return dict.fromkeys(METRICS, math.nan) | {"crashed": True, "steps": 0,
                                                    "passed": False, "failed": "ground",
                                                    "margin": -1.0}
+    return judge_flight(flight, settings.criteria)
+
+
+def judge_flight(flight, criteria: Criteria) -> dict:
+    """The row of a flown flight: its metrics and its judgement (see :func:`fly_flight`).
+
+    Parameters
+    ----------
+    flight : eigenquad.sim.Flight
+        The flight, with at least time, position, velocity, attitude and rates recorded.
+    criteria : Criteria
+        The pass criteria.
+    """
+    from eigenquad.metrics import evaluate
+
     row = evaluate(flight)
     out = {k: float(row.get(k, math.nan)) for k in METRICS[:7]}
-    out.update(_criteria_metrics(flight, settings.criteria))
+    out.update(_criteria_metrics(flight, criteria))
     out["crashed"] = bool(flight.crashed)
     out["steps"] = int(flight.steps)
-    return out | judge(out, settings.criteria)
+    return out | judge(out, criteria)
 
 
 def _criteria_metrics(flight, c: Criteria) -> dict:
@@ -601,6 +615,10 @@ def judge(metrics: dict, c: Criteria) -> dict:
 def fly_batch(spec: CampaignSpec, b: int) -> list[dict]:
     """Fly batch ``b`` of a campaign with every controller: one row per flight and controller.
 
+    Flights the compiled closed loop can fly (:func:`eigenquad.closed_loop.batchable`: no events,
+    no ground start, no landing) fly together in it; the others one at a time.  Both give the
+    same flights (``tests/test_closed_loop_batch.py``).
+
     Parameters
     ----------
     spec : CampaignSpec
@@ -609,17 +627,33 @@ def fly_batch(spec: CampaignSpec, b: int) -> list[dict]:
         Batch id.
     """
     from companion import gain_cache
+    from eigenquad.closed_loop import batchable
 
-    rows = []
+    samples = [sample_flight(spec, index) for index in spec.batch_indices(b)]
+    together = [s for s in samples if batchable(s.scenario) is None]
+    results = {}
     with gain_cache.not_stored():  # each sampled airframe has designs of its own
-        for index in spec.batch_indices(b):
-            sample = sample_flight(spec, index)
+        if together:
+            results.update(_fly_together(spec, together))
+        for sample in samples:
             for controller in spec.controllers:
-                metrics = fly_flight(sample.scenario, sample.airframe, controller, sample.seed,
-                                     spec.settings)
-                rows.append({"batch": b, "index": index, "seed": sample.seed,
-                             "controller": controller, **sample.params, **metrics})
-    return rows
+                if (sample.index, controller) not in results:
+                    results[sample.index, controller] = fly_flight(
+                        sample.scenario, sample.airframe, controller, sample.seed, spec.settings)
+    return [{"batch": b, "index": s.index, "seed": s.seed, "controller": c, **s.params,
+             **results[s.index, c]} for s in samples for c in spec.controllers]
+
+
+def _fly_together(spec: CampaignSpec, samples: list[Sample]) -> dict:
+    """(index, controller) -> row for samples flown in the compiled closed loop."""
+    from eigenquad.closed_loop import fly_batch as fly_closed_loop
+
+    flights = [(s.scenario, s.airframe, c, s.seed) for s in samples for c in spec.controllers]
+    st = spec.settings
+    flown = fly_closed_loop(flights, rate=st.rate, control_every=st.control_every,
+                            noise=st.noise)
+    keys = [(s.index, c) for s in samples for c in spec.controllers]
+    return {key: judge_flight(f, st.criteria) for key, f in zip(keys, flown)}
 
 
 def param_columns(spec: CampaignSpec) -> list[str]:

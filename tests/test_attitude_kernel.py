@@ -268,6 +268,7 @@ for kind in ("eigenaxis", "euler"):
     fc = FlightController(load_airframe("default"), 0.004, ControllerConfig(kind=kind))
     p = kernel.params(fc)
     states = np.tile(kernel.state(fc.attitude), (10, 1))
+    fleet(states.copy(), p, attitudes[:2], rates[:2], targets[:2])  # numba's runtime started
     counts = []
     for n in (2, ticks):
         before = rtsys.get_allocation_stats().alloc

@@ -396,9 +396,10 @@ def test_bench_campaign_prints_its_figures():
     assert run.returncode == 0, run.stderr
     out = run.stdout
     assert "per-flight loop, in process" in out and "baseline:" in out
+    assert "batched, in process" in out
     assert "LocalCluster, 1 worker" in out and "2 flights" in out
     figures = [float(m) for m in re.findall(r"flights/min, +([0-9.]+) vehicle-steps/s", out)]
-    assert len(figures) == 2 and all(f > 0 for f in figures)  # in process, and on 1 worker
+    assert len(figures) == 3 and all(f > 0 for f in figures)  # per flight, batched, 1 worker
     bad = eigenquad("bench", "campaign", "--workers", "0")
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
 
