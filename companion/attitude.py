@@ -68,6 +68,7 @@ and with them as the tracking error 4 of 8 seeds of the tumble scenario crashed.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -87,6 +88,7 @@ class SlewLimits:
     integral_window: float = 0.2  # rad, integrate only while the tracking error is smaller
 
 
+@functools.cache  # 0.3 ms a call: once per motor, not once per controller a campaign builds
 def lag_mismatch(tau_up: float, tau_down: float) -> float:
     """Largest share of a differential step by which the rotors depart from the model's lag.
 

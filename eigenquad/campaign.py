@@ -644,14 +644,20 @@ def fly_batch(spec: CampaignSpec, b: int) -> list[dict]:
              **results[s.index, c]} for s in samples for c in spec.controllers]
 
 
+_workspace = None  # the closed loop's records, reused by the batches a worker flies
+
+
 def _fly_together(spec: CampaignSpec, samples: list[Sample]) -> dict:
     """(index, controller) -> row for samples flown in the compiled closed loop."""
-    from eigenquad.closed_loop import fly_batch as fly_closed_loop
+    from eigenquad import closed_loop
 
+    global _workspace
+    if _workspace is None:
+        _workspace = closed_loop.Workspace()
     flights = [(s.scenario, s.airframe, c, s.seed) for s in samples for c in spec.controllers]
     st = spec.settings
-    flown = fly_closed_loop(flights, rate=st.rate, control_every=st.control_every,
-                            noise=st.noise)
+    flown = closed_loop.fly_batch(flights, rate=st.rate, control_every=st.control_every,
+                                  noise=st.noise, workspace=_workspace)
     keys = [(s.index, c) for s in samples for c in spec.controllers]
     return {key: judge_flight(f, st.criteria) for key, f in zip(keys, flown)}
 

@@ -115,8 +115,30 @@ class _Vehicles:
         self.queue_len[v] += 1
 
 
-def fly_batch(flights, *, rate: float = 1000.0, control_every: int = 4,
-              noise: bool = True) -> list:
+class Workspace:
+    """Memory a process reuses from batch to batch: the records of a batch of 100 ten-second
+    flights are 104 MB, and touching fresh pages costs 0.33 s of CPU here (0.33 µs a
+    vehicle-step, a sixth of the flying), against 13 ms to overwrite pages already mapped."""
+
+    def __init__(self):
+        self._record = np.empty(0)
+
+    def record(self, vehicles: int, rows: int) -> np.ndarray:
+        """An uninitialized (vehicles, rows, :data:`RECORD_COLUMNS`) array, reused.
+
+        Parameters
+        ----------
+        vehicles, rows : int
+            Its shape's first two sizes.
+        """
+        size = vehicles * rows * RECORD_COLUMNS
+        if self._record.size < size:
+            self._record = np.empty(size)
+        return self._record[:size].reshape(vehicles, rows, RECORD_COLUMNS)
+
+
+def fly_batch(flights, *, rate: float = 1000.0, control_every: int = 4, noise: bool = True,
+              workspace: Workspace | None = None) -> list:
     """Fly N scenarios at once: one :class:`~eigenquad.sim.Flight` each, as
     :func:`~eigenquad.sim.fly` flies it.
 
@@ -131,6 +153,9 @@ def fly_batch(flights, *, rate: float = 1000.0, control_every: int = 4,
         Physics steps per control tick.
     noise : bool
         Sensor noise on (default) or off.
+    workspace : Workspace, optional
+        Memory to record into, reused: the flights' data are then views into it, valid until
+        its next use.  By default the records are the flights' own.
 
     Returns
     -------
@@ -144,7 +169,7 @@ def fly_batch(flights, *, rate: float = 1000.0, control_every: int = 4,
     batch = veh.plant
     total = max(round(s.duration * rate) for s, *_ in flights)
     steps = np.array([round(s.duration * rate) for s, *_ in flights], dtype=np.int64)
-    record = np.empty((len(flights), total + 1, RECORD_COLUMNS))
+    record = (workspace or Workspace()).record(len(flights), total + 1)
     n_v = len(flights)
     imu = np.empty((n_v, pk.IMU_COLUMNS))
     fix = np.empty((n_v, 6))
@@ -255,14 +280,15 @@ def _advance(end, position, resume, dt, control_every, steps, states, commands, 
                 s[:] = out
                 if not math.isnan(landing) and landing > CRASH_SPEED:
                     crashed[v] = True
-                _measure_delayed(v, k + 1, states, position_sigma, drift, noise, deviates,
-                                 index, timing, queue_step, queue_fix, queue_head, queue_len)
+                if timing[v, 2]:
+                    _measure_delayed(v, k + 1, states, position_sigma, drift, noise, deviates,
+                                     index, timing, queue_step, queue_fix, queue_head, queue_len)
             k += 1
         position[v] = k
     return stopped
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")  # a call with 25 arrays costs their reference counts
 def _sense(v, k, accel, states, rotors, body, load, on_ground, field, imu_sigma, imu_bias,
            position_sigma, drift, noise, deviates, index, timing, queue_step, queue_fix,
            queue_head, queue_len, declination, imu, fix, flags):
@@ -301,7 +327,7 @@ def _sense(v, k, accel, states, rotors, body, load, on_ground, field, imu_sigma,
     return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _measure_delayed(v, k, states, position_sigma, drift, noise, deviates, index, timing,
                      queue_step, queue_fix, queue_head, queue_len):
     """After a step: with a fix delay, measure a due fix and queue it

@@ -104,8 +104,9 @@ class PlantBatch:
             return
         for v in np.flatnonzero(self.noise & (self.index > self.width - count)):
             k = int(self.index[v])
-            self.deviates[v] = np.concatenate((self.deviates[v, k:],
-                                               self._rngs[v].standard_normal(k)))
+            row, unread = self.deviates[v], self.width - k
+            row[:unread] = row[k:]
+            self._rngs[v].standard_normal(out=row[unread:])  # in place: no array made
             self.index[v] = 0
         self._top = int(self.index[self.noise].max())
 
