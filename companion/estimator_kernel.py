@@ -125,7 +125,8 @@ def history_capacity(position_delay: float, imu_rate: float) -> int:
     and the oldest is more than the span ``2 (position_delay + HISTORY_MARGIN)`` old; so at the
     append it holds at most ``max(65, span x rate + 2)`` (the span's samples with both ends,
     and one for the rounding of sample times).  This allows that and :data:`SPARE_ENTRIES` more,
-    for sample times a little denser than the nominal rate.
+    for sample times a little denser than the nominal rate.  An entry is :data:`ENTRY` floats
+    (352 bytes): at 0.2 s and 1 kHz, 510 entries, 180 kB a vehicle.
 
     Parameters
     ----------
