@@ -17,6 +17,7 @@ import math
 import numba
 import numpy as np
 import pytest
+from harness import run_cli
 
 from companion import estimator_kernel as ek
 from companion.controller import ControllerConfig, FlightController
@@ -478,3 +479,17 @@ def test_params_hold_the_gains_and_the_capacity_the_delay():
     # 0.5 s of history at 1 kHz; at least the 65 the Python holds before it prunes
     assert 502 <= ek.history_capacity(0.2, 1000.0) <= 520
     assert ek.history_capacity(0.01, 100.0) >= 65
+
+
+def test_bench_estimator_prints_both_paths_per_call_and_refuses_bad_values():
+    run = run_cli("bench", "estimator", "--seconds", "1", "--repeats", "1")
+    assert run.returncode == 0, run.stderr
+    figures = [ln for ln in run.stdout.splitlines() if ln.lstrip().startswith("delay ")]
+    assert len(figures) == 4  # predict and correct_position, without and with a delay
+    for line in figures:
+        kernel_ns = float(line.split("kernel")[1].split("ns")[0])
+        python_us = float(line.split("Python")[1].split("us")[0])
+        assert kernel_ns > 0.0 and python_us > 0.0
+    bad = run_cli("bench", "estimator", "--seconds", "0")
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "--seconds" in bad.stderr and "Traceback" not in bad.stderr
