@@ -196,6 +196,8 @@ def fly_batch(flights, *, rate: float = 1000.0, control_every: int = 4, noise: b
                 flags[v, 2] = 0
         batch.top_from_index()
         step = end
+    if veh.xs[:, xk.DROPPED].any():  # sized from the delays: a full history is a bug here
+        raise RuntimeError("an estimator's fix history overflowed in the batch")
     out = []
     dt = batch.dt
     for v, (scenario, airframe, controller, _seed) in enumerate(flights):
