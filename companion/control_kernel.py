@@ -76,7 +76,7 @@ class Compiled:
         self.mp = mk.params(fc.mixer)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _spin(cs, cp):
     """h: the rotors' angular momentum about body z (N m s), from the last thrusts."""
     n = int(cp[_N])
@@ -86,7 +86,7 @@ def _spin(cs, cp):
     return h
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def reset(cs, cp, as_, ap, rs, rp, ps, pp, est):
     """:meth:`FlightController.reset` from an estimate (array of 13: attitude, rates, position,
     velocity).
@@ -105,7 +105,7 @@ def reset(cs, cp, as_, ap, rs, rp, ps, pp, est):
     pk.reset(ps)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _thrust_first(cs, cp, as_, ap, rs, rp, est, a0, a1, a2, yaw):
     """:meth:`FlightController._thrust_first`: angular acceleration, rad/s², body."""
     q = (est[0], est[1], est[2], est[3])
@@ -132,7 +132,7 @@ def _thrust_first(cs, cp, as_, ap, rs, rp, est, a0, a1, a2, yaw):
                      t[0], t[1], t[2], t[3])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def update(cs, cp, as_, ap, rs, rp, ps, pp, mp, est, target, out):
     """:meth:`FlightController.update`: motor commands (0..1 each) for one tick into ``out``.
 
@@ -211,7 +211,7 @@ def mission_table(scenario) -> np.ndarray:
     return np.array(rows, dtype=float)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def target_at(table, t):
     """The target row in force at time ``t`` (s): :meth:`Scenario.setpoint_at` (the last set-point
     with ``sp.t <= t``, the first before it starts) as :meth:`Mission.target` makes it.

@@ -17,6 +17,10 @@ first fix arrives (the estimator takes the declination at its own fix, as the si
 :class:`eigenquad_core.environment.DeclinationCache` re-evaluates only after 10 km, which no
 campaign flight moves).
 
+The loop and the controller's glue compile with numpy's error model: a division by zero gives inf
+instead of raising, which spares the reference counting a raise path keeps (15 % of the step);
+for every finite input the floats are the same.
+
 Compiled here: flights that start in the air (upsets, flips, steps from hover) without scenario
 events and without a landing; :func:`batchable` says which, and the campaign runner flies the rest
 one at a time.  Records: the true state at every physics step (the figures of
@@ -218,7 +222,7 @@ def _first_declination(veh: _Vehicles, v: int, fix) -> None:
     veh.declination[v] = cache.at(*link.ned_to_geodetic(tuple(fix[:3]), *veh.homes[v]))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model="numpy")
 def _advance(end, position, resume, dt, control_every, steps, states, commands, rotors, body,
              load, ground, on_ground, field, imu_sigma, imu_bias, position_sigma, drift, noise,
              deviates, index, bad_commands, timing, queue_step, queue_fix, queue_head, queue_len,
@@ -290,7 +294,8 @@ def _advance(end, position, resume, dt, control_every, steps, states, commands, 
     return stopped
 
 
-@numba.njit(cache=True, inline="always")  # a call with 25 arrays costs their reference counts
+# inlined: a call with 25 arrays costs their reference counts
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _sense(v, k, accel, states, rotors, body, load, on_ground, field, imu_sigma, imu_bias,
            position_sigma, drift, noise, deviates, index, timing, queue_step, queue_fix,
            queue_head, queue_len, declination, imu, fix, flags):
@@ -329,7 +334,7 @@ def _sense(v, k, accel, states, rotors, body, load, on_ground, field, imu_sigma,
     return False
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, inline="always", error_model="numpy")
 def _measure_delayed(v, k, states, position_sigma, drift, noise, deviates, index, timing,
                      queue_step, queue_fix, queue_head, queue_len):
     """After a step: with a fix delay, measure a due fix and queue it
