@@ -63,11 +63,12 @@ def batched(spec) -> tuple[int, int, float]:
     Returns
     -------
     flights, steps, wall_s
-        Flights flown, physics steps, seconds (compilation excluded: loaded once before).
+        Flights flown, physics steps, seconds: the batch's second flight, as a worker flies
+        every batch after its first (numba's code loaded, gains designed, memory mapped).
     """
     from eigenquad.campaign import fly_batch
 
-    fly_batch(replace(spec, batch=1, flights=1), 0)  # numba's code loaded, gains designed
+    fly_batch(spec, 0)
     t0 = time.perf_counter()
     rows = fly_batch(spec, 0)
     return len(rows), sum(r["steps"] for r in rows), time.perf_counter() - t0

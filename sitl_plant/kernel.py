@@ -6,10 +6,12 @@ call the same numba-compiled functions here, so one seed gives one flight in bot
 loop over vehicles around the scalar kernel, not numpy over a vehicle axis (which rounds
 differently, by ulps that a tumble amplifies).
 
-The arithmetic is written in the order of the pure-Python step it replaced, operation for
-operation (numba compiles without fast-math, so no re-association and no fused multiply-add):
-flights are bit-for-bit those of the pure-Python plant.  The equations and their derivation are
-documented in :mod:`sitl_plant.rigid_body`.
+The arithmetic was written in the order of the pure-Python step it replaced, operation for
+operation (numba compiles without fast-math, so no re-association and no fused multiply-add), and
+its flights were bit-for-bit those of the pure-Python plant; since this is the plant's only home,
+its squares are ``x * x`` rather than CPython's ``pow(x, 2)`` (an ulp apart about once in a
+thousand, 12 ns a square faster).  The equations and their derivation are documented in
+:mod:`sitl_plant.rigid_body`.
 
 The sensors' measurement (:func:`imu_sample`, :func:`position_sample`) is compiled too, drawing its
 noise from a per-vehicle buffer of standard normal deviates (``buf`` from index ``i``) that the
@@ -42,7 +44,6 @@ import numpy as np
 from numba.extending import register_jitable
 
 from eigenquad_core import quaternion as quat
-from eigenquad_core.compiled import pow as _pow
 
 N_BODY = 13  # states before the rotor speeds
 ROTOR_COLUMNS = 11
@@ -208,11 +209,12 @@ def acceleration(s, rotors, body, load, out):
     if body[6] == 0.0:
         out[0], out[1], out[2] = ex, ey, body[4] + ez
         return
-    # kT pow(ω, 2), summed from 0: the IMU's figures before compilation, kept so that flights
-    # stay bit-identical (derivative's (kT ω) ω differs by an ulp).
+    # The rotors' thrust as _rigid_body sums it (kT ω ω, from 0): the kernel is the plant's only
+    # home, so its squares need not be the C library's pow (13 ns each, x * x 1 ns).
     thrust = 0.0
     for j in range(rotors.shape[0]):
-        thrust += rotors[j, 3] * _pow(s[N_BODY + j], 2.0)
+        w = s[N_BODY + j]
+        thrust += rotors[j, 3] * w * w
     f = -thrust / m
     qw, qx, qy, qz = s[6], s[7], s[8], s[9]
     out[0] = 2.0 * (qx * qz + qw * qy) * f
@@ -275,8 +277,7 @@ def rk4_step(s, u, dt, rotors, body, load, out, work):
     h6 = dt / 6.0
     for i in range(k):
         out[i] = s[i] + h6 * (k1[i] + 2.0 * (k2[i] + k3[i]) + k4[i])
-    n = math.sqrt(_pow(out[6], 2.0) + _pow(out[7], 2.0) + _pow(out[8], 2.0)
-                  + _pow(out[9], 2.0))
+    n = math.sqrt(out[6] * out[6] + out[7] * out[7] + out[8] * out[8] + out[9] * out[9])
     for i in range(6, 10):
         out[i] /= n
     for i in range(N_BODY, k):
