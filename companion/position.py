@@ -38,8 +38,13 @@ class PositionLimits:
     max_up_accel: float = 4.0  # m/s²
     max_down_accel: float = 4.0  # m/s²
     max_error: float = 2.5  # m, position error clip (per axis)
-    integral_limit: float = 1.0  # m s
-    integral_window: float = 0.3  # m: integrate only inside this error (no windup on moves) ...
+    # The integral holds a steady disturbance (a weak motor, a crosswind's drag): it must be able
+    # to hold the largest one the loop can answer, max_horizontal_accel (k_i = 1/s² with these
+    # scales, so 5 m s), and it must start learning it: on k_p alone (4.84/s²) that disturbance
+    # leaves an offset of 5/4.84 = 1.03 m, so the window is 1.05 m.  With 0.3 m and 1 m s a 5 m/s
+    # crosswind (1.6 m/s² of drag) left 0.35 m forever: the offset sat outside the window.
+    integral_limit: float = 5.0  # m s
+    integral_window: float = 1.05  # m: integrate only inside this error (no windup on moves) ...
     integral_speed: float = 0.2  # m/s: ... and while slower than this (the trim is learnt at rest)
     arrest_speed: float = 1.0  # m/s down: sinking faster than a landing (0.7 m/s) ...
     arrest_span: float = 1.0  # m/s ... ramps the upward limit to the arrest acceleration over this

@@ -101,8 +101,9 @@ def test_half_a_motor_lost_at_hover_keeps_altitude(tmp_path):
     after = d["time"] >= 2.0
     altitude_loss = np.max(d["position"][after, 2] + 10.0)
     # The dip is the position loop's answer to 20 % less thrust than it commands (the diagonal
-    # partner throttles back to balance the weak rotor); 0.51 m with seed 1 (see the report).
-    assert altitude_loss < 0.6
+    # partner throttles back to balance the weak rotor): 0.497 m with seed 1 (0.51 m while the
+    # integral's window was 0.3 m).  The issue's figure: within 0.5 m.
+    assert altitude_loss < 0.5
     assert np.max(np.hypot(d["position"][after, 0], d["position"][after, 1])) < 0.3
     assert abs(d["rates"][-1, 2]) < 0.2  # yaw still held: the margin is there
     assert not flight.crashed
@@ -141,8 +142,9 @@ def test_stuck_motor_holds_its_command(tmp_path):
 
 def test_crosswind_step_is_rejected(tmp_path):
     """5 m/s from the west (the air moves east) at t = 2 s: the vehicle leans into it by the angle
-    whose tangent is drag over weight, and stays within 0.4 m of its point; from 2 s after the
-    step on it is at rest again (< 0.1 m/s)."""
+    whose tangent is drag over weight, and stays within 0.35 m of its point; from 2 s after the
+    step on it is at rest again (< 0.1 m/s), and the position integral then takes the offset out
+    (within 0.1 m 8 s after the step)."""
     sc = scenario(tmp_path, """
         [[event]]
         t = 2.0
@@ -155,9 +157,12 @@ def test_crosswind_step_is_rejected(tmp_path):
     t = d["time"]
     horizontal = np.hypot(d["position"][:, 0], d["position"][:, 1])
     assert np.max(horizontal[t < 2.0]) < 0.05
-    assert np.max(horizontal) < 0.4
+    # Measured (seed 1): 0.323 m at most, 0.081 m at 10 s.  With the integral's old 0.3 m window
+    # the 0.35 m offset sat outside it and stayed.
+    assert np.max(horizontal) < 0.35
     late = t >= 4.0
     assert np.max(np.linalg.norm(d["velocity"][late], axis=1)) < 0.1
+    assert horizontal[-1] < 0.1
     # Drag at rest in the wind: (c_y + k_r Σω) · 5 m/s along +east; hover Σω ≈ 4 ω_h.
     cx, cy, cz, kr = drag_coefficients(af)
     omega_h = math.sqrt(af.hover_thrust / (4 * af.rotors[0].motor.thrust_coefficient))
@@ -478,7 +483,12 @@ def test_campaign_refuses_link_events(tmp_path):
 
 def test_motor_loss_campaign_fails_below_the_thrust_margin(tmp_path):
     """Default frame, T/W 1.92: below efficiency 1/1.92 = 0.52 the yaw is given up and the
-    frame spins and tilts; flights well below fail, flights well above pass."""
+    frame spins and tilts; flights well below fail, flights well above pass.
+
+    Between about 0.33 and 0.52 the spinning frame may or may not keep its tilt within the
+    criteria's 5°: with this seed, at 0.36 it holds 4.8° and 0.39 m (it passes since the position
+    integral's window is 1.05 m; it failed at 0.51 m before), at 0.45 and 0.51 it tilts 17-23°.
+    Well below is 0.2 under the margin (0.06-0.31 here: 6.5-23° of tilt, all fail)."""
     from eigenquad import campaign
 
     af = load_airframe("default")
@@ -494,7 +504,7 @@ def test_motor_loss_campaign_fails_below_the_thrust_margin(tmp_path):
 
     rows = read_flights(out).to_pylist()
     assert sorted(r["index"] for r in rows) == list(range(12))
-    low = [r for r in rows if r["event1_efficiency"] < threshold - 0.07]
+    low = [r for r in rows if r["event1_efficiency"] < threshold - 0.2]
     high = [r for r in rows if r["event1_efficiency"] > threshold + 0.08]
     assert low and high
     assert not any(r["passed"] for r in low)
