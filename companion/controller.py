@@ -136,6 +136,7 @@ class FlightController:
         margin = sum(self.mixer.allocation.max_thrust) / af.mass - af.gravity
         self.position = PositionController(self.dt, af.gravity, config.position,
                                            config.recovery.arrest_share * margin)
+        self._upright_cos = math.cos(config.position.return_start)
         if old_pos is not None:
             self.position.integral = old_pos.integral
 
@@ -160,8 +161,12 @@ class FlightController:
         """Motor commands (0..1 each) for one tick."""
         af = self.airframe
         if target.attitude is None:
+            # While the recovery law flies the way back starts at the vehicle's state, and once
+            # upright the law flies toward it.
+            upset = self.recovery.active and self.config.priority == "thrust_first"
+            upright = quat.body_z(estimate.attitude)[2] >= self._upright_cos
             accel = self.position.update(estimate.position, estimate.velocity, target.position,
-                                         target.velocity)
+                                         target.velocity, upset=upset, upright=upright)
             thrust = desired_thrust(accel, af.gravity, af.mass, estimate.attitude,
                                     self.config.thrust_law)
             if self.config.priority == "thrust_first":

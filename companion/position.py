@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from companion import gain_cache
+from companion.return_path import ReturnPath
 
 
 @dataclass(frozen=True)
@@ -48,6 +49,13 @@ class PositionLimits:
     integral_speed: float = 0.2  # m/s: ... and while slower than this (the trim is learnt at rest)
     arrest_speed: float = 1.0  # m/s down: sinking faster than a landing (0.7 m/s) ...
     arrest_span: float = 1.0  # m/s ... ramps the upward limit to the arrest acceleration over this
+    # After an upset the way back is a path from the vehicle's state (companion.return_path):
+    return_tilt: float = math.radians(5.0)  # rad, the tilt its acceleration asks for at most
+    return_share: float = 0.5  # of that acceleration for its braking curve
+    return_done: float = 0.005  # m and m/s: it ends this close to the set-point
+    return_time: float = 1.5  # s: its acceleration stops the drift (or flies the offset) in this
+    return_start: float = math.radians(30.0)  # rad: it starts once the recovery has the vehicle
+    # this close to upright (the recovery law flies the last of it toward the way back)
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:
@@ -80,27 +88,52 @@ class PositionController:
         self.arrest_accel = max(arrest_accel, limits.max_up_accel)  # m/s², upward
         self.gains = design_position(limits)
         self.integral = [0.0, 0.0, 0.0]
+        self.path = ReturnPath(dt, self.gains[0], self.gains[1], limits.return_share,
+                               limits.return_done, limits.return_time)
 
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]
+        self.path.active = False
 
-    def update(self, position, velocity, target, target_velocity=(0.0, 0.0, 0.0),
-               integrate: bool = True) -> tuple[float, float, float]:
-        """Desired acceleration, NED, m/s²."""
+    def _axis(self, i: int, position, velocity, target, target_velocity, integrate: bool) -> float:
+        """The LQR's acceleration along NED axis i (m/s²), its integral updated."""
         lim = self.limits
         kp, kv, ki = self.gains
-        accel = []
-        for i in range(3):
-            e = min(max(position[i] - target[i], -lim.max_error), lim.max_error)
-            moving = abs(velocity[i] - target_velocity[i]) > lim.integral_speed
-            if integrate and abs(e) < lim.integral_window and not moving:
-                z = self.integral[i] + e * self.dt
-                self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
-            accel.append(-kp * e - kv * (velocity[i] - target_velocity[i])
-                         - ki * self.integral[i])
+        e = min(max(position[i] - target[i], -lim.max_error), lim.max_error)
+        moving = abs(velocity[i] - target_velocity[i]) > lim.integral_speed
+        if integrate and abs(e) < lim.integral_window and not moving:
+            z = self.integral[i] + e * self.dt
+            self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
+        return -kp * e - kv * (velocity[i] - target_velocity[i]) - ki * self.integral[i]
+
+    def update(self, position, velocity, target, target_velocity=(0.0, 0.0, 0.0),
+               integrate: bool = True, upset: bool = False,
+               upright: bool = True) -> tuple[float, float, float]:
+        """Desired acceleration, NED, m/s².
+
+        ``upset``: the recovery law flies; the way back (:mod:`companion.return_path`) starts
+        again at the vehicle's state, and the horizontal loop tracks it if ``upright`` (within
+        ``return_start`` of it), else flies the set-point as ever.  After the upset it tracks the
+        way back until that ends.
+        """
+        lim = self.limits
+        az = self._axis(2, position, velocity, target, target_velocity, integrate)
         falling = min(max((velocity[2] - lim.arrest_speed) / lim.arrest_span, 0.0), 1.0)
         up = lim.max_up_accel + (self.arrest_accel - lim.max_up_accel) * falling
-        az = min(max(accel[2], -up), lim.max_down_accel)
+        az = min(max(az, -up), lim.max_down_accel)
+        if upset:
+            self.path.start(position, velocity, target)
+        way = None
+        if self.path.active and (upright or not upset):
+            way = self.path.update(target, target_velocity,
+                                   (self.gravity - az) * math.tan(lim.return_tilt))
+        if way is None:
+            accel = [self._axis(i, position, velocity, target, target_velocity, integrate)
+                     for i in range(2)]
+        else:  # the trim learnt so far stays; it learns again at the set-point
+            ref_p, ref_v, ref_a = way
+            accel = [ref_a[i] + self._axis(i, position, velocity, ref_p, ref_v, False)
+                     for i in range(2)]
         horizontal = math.hypot(accel[0], accel[1])
         cap = min(lim.max_horizontal_accel, (self.gravity - az) * math.tan(lim.max_tilt))
         if horizontal > cap:
