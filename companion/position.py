@@ -13,6 +13,11 @@ over ``arrest_speed``) may use more of the rotors' thrust margin to stop: the up
 from ``max_up_accel`` to the ``arrest_accel`` the controller gives (a share of ``T_max/m − g``)
 over ``arrest_span`` of extra sink rate, so the limit never jumps.  A fall at 10 m/s stopped at
 7.8 m/s² (heavy-x's whole margin) instead of 4 m/s² ends 6 m higher.
+
+After an upset (``update(..., upset=True)`` while the recovery law flies) the horizontal loop
+tracks the way back of :mod:`companion.return_path`, a reference that starts at the vehicle's own
+state and returns to the set-point at a gentle tilt, instead of the set-point itself; the vertical
+loop is unchanged.
 """
 
 from __future__ import annotations
@@ -50,12 +55,12 @@ class PositionLimits:
     arrest_speed: float = 1.0  # m/s down: sinking faster than a landing (0.7 m/s) ...
     arrest_span: float = 1.0  # m/s ... ramps the upward limit to the arrest acceleration over this
     # After an upset the way back is a path from the vehicle's state (companion.return_path):
-    return_tilt: float = math.radians(5.0)  # rad, the tilt its acceleration asks for at most
-    return_share: float = 0.5  # of that acceleration for its braking curve
+    return_tilt: float = math.radians(5.0)  # rad, the tilt its acceleration may always ask for
+    return_time: float = 1.0  # s: a larger drift may use what stops it (or its offset) in this
+    return_share: float = 0.8  # of that acceleration for its braking curve
     return_done: float = 0.005  # m and m/s: it ends this close to the set-point
-    return_time: float = 1.5  # s: its acceleration stops the drift (or flies the offset) in this
-    return_start: float = math.radians(30.0)  # rad: it starts once the recovery has the vehicle
-    # this close to upright (the recovery law flies the last of it toward the way back)
+    return_start: float = math.radians(30.0)  # rad: the recovery law aims at it once this close
+    # to upright (before, at the ordinary loop's direction)
 
 
 def design_position(limits: PositionLimits) -> tuple[float, float, float]:

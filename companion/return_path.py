@@ -1,28 +1,39 @@
 """The way back after an upset: a horizontal reference from the vehicle's own state to the hold.
 
-An upset leaves the vehicle off its point and moving (a one-axis flip: 1-1.3 m/s sideways at
+An upset leaves the vehicle off its point and moving (a one-axis flip: 1.2-1.5 m/s sideways at
 upright, every thrust of the flip having pushed the same way).  The position loop's LQR, asked for
 that error at once, tilts to its 5 m/s² limit (12-15°) the moment the attitude is back, so the
-vehicle is level again only after the speed is gone.  A pilot (and PX4, whose position set-point
-after a disturbance is a smooth, acceleration-limited trajectory from the vehicle's state, not a
-step) first levels, then brakes and flies back gently.  So while the recovery law flies, and from
-its hand-back on, the horizontal position loop tracks a reference ``(p_r, v_r)`` that starts at
-the vehicle's estimated position and velocity and is flown back to the set-point by the position
-loop's own law on an ideal double integrator, with its acceleration bounded by a gentle tilt::
+vehicle was level again only after the speed was gone (1.0-1.1 s into a flip).  A pilot (and PX4,
+whose position set-point after a disturbance is a smooth, acceleration-limited trajectory from the
+vehicle's state, not a step) first levels, then brakes and flies back without hard tilts.  So
+after an upset the horizontal position loop tracks a reference ``(p_r, v_r)`` that starts at the
+vehicle's estimated position and velocity and is flown back to the set-point by the position
+loop's own law on an ideal double integrator, its acceleration bounded::
 
     e = p_r − p_sp,  ė = v_r − v_sp
-    w = −ê min(√(2 s a_r |e|), (k_p / k_v) |e|)        (a braking curve, the LQR's own ratio near 0)
-    a = sat_{a_r}(k_v (w − ė)),   a_r = (g − a_z) tan θ_r
+    w = −ê min(√(2 s a_r |e|), (k_p / k_v) |e|)        (a braking curve; the LQR's own ratio near 0)
+    a = sat_{a_r}(k_v (w − ė))
+    a_r = max((g − a_z) tan θ_r,  |v₀| / T,  4 |e₀| / T²)
 
-(θ_r: :attr:`companion.position.PositionLimits.return_tilt`; ``s`` the share of ``a_r`` for the
-braking curve, the rest left to the reference to catch it; ``a_z`` the vertical command, so that
-θ_r is a tilt whatever the thrust arresting a fall).  Near the set-point the reference is the
-LQR's own proportional-derivative law (``a = −k_p e − k_v ė``); far from it the braking curve and
-the bound keep every demand under θ_r.  The vehicle flies ``a + LQR(p − p_r, v − v_r)``: at the
-hand-back the tracking error is zero, so the command is the gentle ``a``.  The path ends (the
-set-point is the reference again, with no jump: the reference is on it) once the reference is
-within :attr:`PositionLimits.return_done` of it in position and speed, or when the set-point
-moves (a new waypoint is a move, flown by the ordinary loop).
+``θ_r`` (:attr:`companion.position.PositionLimits.return_tilt`, 5°: level, as the issue counts
+it) is the tilt the way back may always ask for, ``a_z`` the vertical command (so θ_r is a tilt
+whatever the thrust arresting a fall); a larger drift at the start (``v₀``, ``e₀``: the
+vehicle's velocity and offset then) may use what stops it in ``T`` (``return_time``) or flies the
+offset in ``T`` (bang-bang, ``e₀ = a T²/4``), so the way back takes about the same time whatever
+the upset, and a small drift is flown back at a small tilt.  ``s`` is the share of ``a_r`` the
+braking curve uses (the rest lets the reference catch the curve).  Near the set-point the
+reference is the LQR's own proportional-derivative law (``a = −k_p e − k_v ė``).
+
+The vehicle flies ``a + LQR(p − p_r, v − v_r)`` (the position integral's trim kept, not learning):
+the reference starts at the vehicle's state, so the tracking error starts at zero and the command
+is the gentle ``a``.  The controller starts the path again every tick the recovery law flies (the
+path starts where the vehicle is when the law hands back) and lets the law aim at it once the
+vehicle is within ``return_start`` (30°) of upright, so the law's last part already aims at the
+gentle direction and the hand-back does not swing the tilt over (before that the law flies the
+ordinary loop's direction, as it did: its sideways demand is what breaks the symmetry of a
+start near 180°).  The path ends (the set-point is the reference again, with no jump: the
+reference is on it) once the reference is within ``return_done`` of it in position and speed, or
+when the set-point moves (a new waypoint is a move, flown by the ordinary loop).
 """
 
 from __future__ import annotations
@@ -37,12 +48,16 @@ class ReturnPath:
     ----------
     dt : float
         Control period, s.
-    kp, kv : float
-        The position loop's LQR gains, 1/s² and 1/s.
+    kp : float
+        The position loop's LQR position gain, 1/s².
+    kv : float
+        Its velocity gain, 1/s.
     share : float
         Share of the acceleration bound used by the braking curve, 0..1.
     done : float
         The path ends within this distance (m) and relative speed (m/s) of the set-point.
+    time : float
+        T: the drift at the start may use the acceleration that stops it in T, s.
     """
 
     def __init__(self, dt: float, kp: float, kv: float, share: float, done: float,
@@ -60,8 +75,10 @@ class ReturnPath:
 
         Parameters
         ----------
-        position, velocity : sequence of 2 or 3 float
-            Vehicle position (m) and velocity (m/s), NED (the first two are used).
+        position : sequence of 2 or 3 float
+            Vehicle position, m NED (north and east are used).
+        velocity : sequence of 2 or 3 float
+            Vehicle velocity, m/s NED.
         target : sequence of 2 or 3 float
             The held set-point, m NED.
         """
@@ -71,7 +88,7 @@ class ReturnPath:
         self.target = (target[0], target[1])
         speed = math.hypot(velocity[0], velocity[1])
         distance = math.hypot(position[0] - target[0], position[1] - target[1])
-        self.drift_accel = max(speed / self.time, 4.0 * distance / self.time**2)
+        self.drift_accel = max(speed / self.time, 4.0 * distance / (self.time * self.time))
 
     def update(self, target, target_velocity, floor: float):
         """This tick's reference, then advance it one tick.

@@ -174,25 +174,20 @@ def _level_time(t, tilt) -> float:
 @pytest.mark.parametrize("axis", ("roll", "pitch"))
 def test_flip_loses_at_most_3_m(axis, airframe):
     flight, _, _ = _flip(axis, airframe)
-    # Measured (roll / pitch): default 2.33 / 2.34 m, quad-x 2.25 / 2.25 m, heavy-x 2.82 / 2.83 m
-    # (3.10, 2.38, 3.01 m before collective came before yaw in the mixer and the recovery law's
-    # braking feed-forward stopped chattering).
+    # Measured (roll / pitch): default 2.29 / 2.30 m, quad-x 2.23 / 2.22 m, heavy-x 2.80 / 2.80 m
+    # (2.33, 2.25, 2.82 m before the way back after an upset; 3.10, 2.38, 3.01 m before collective
+    # came before yaw in the mixer and the recovery law's braking feed-forward stopped chattering).
     assert evaluate(flight)["altitude_loss"] <= 3.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "measured: the flip itself is done by 0.41-0.45 s (tilt 0.1-0.4° then, handover to the "
-    "eigenaxis loop at 4-6° and 0.44-0.49 s, no overshoot), but the position loop then tilts to "
-    "12-15° (above 10° from 0.51-0.55 s to 0.74-0.94 s): the flip leaves 0.8-1.0 m/s of sideways "
-    "speed at upright (every thrust of a one-axis flip pushes the same way sideways), the LQR asks "
-    "for its 5 m/s² limit to kill it (15° at full arrest thrust), then returns from 0.4-0.5 m off; "
-    "level (5°, then within 10°) at 1.07 / 0.96-0.98 / 0.99 s (default / quad-x / heavy-x).  "
-    "Capping the position loop's tilt at 9° puts level at 0.39-0.44 s, at 12° at 0.98-1.17 s: "
-    "a threshold on this test's own 10°, not a design"))
 @pytest.mark.parametrize("airframe", AIRFRAMES)
 @pytest.mark.parametrize("axis", ("roll", "pitch"))
 def test_flip_level_by_0_8_s(axis, airframe):
     _, t, tilt = _flip(axis, airframe)
+    # Measured (seed 1, roll / pitch): level at 0.441 / 0.441 s default, 0.390 / 0.391 s quad-x,
+    # 0.408 / 0.408 s heavy-x, at most 8.5° from then on (0.39-0.44 s and at most 8.7° over noise
+    # seeds 1-8).  Before the way back (companion.return_path) the position loop tilted 12-15° to
+    # kill the flip's 1.2-1.5 m/s of drift at once and level came at 0.96-1.07 s.
     assert _level_time(t, tilt) <= 0.8  # within 5°, and within 10° from then on
 
 
