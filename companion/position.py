@@ -100,17 +100,6 @@ class PositionController:
         self.integral = [0.0, 0.0, 0.0]
         self.path.active = False
 
-    def _axis(self, i: int, position, velocity, target, target_velocity, integrate: bool) -> float:
-        """The LQR's acceleration along NED axis i (m/s²), its integral updated."""
-        lim = self.limits
-        kp, kv, ki = self.gains
-        e = min(max(position[i] - target[i], -lim.max_error), lim.max_error)
-        moving = abs(velocity[i] - target_velocity[i]) > lim.integral_speed
-        if integrate and abs(e) < lim.integral_window and not moving:
-            z = self.integral[i] + e * self.dt
-            self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
-        return -kp * e - kv * (velocity[i] - target_velocity[i]) - ki * self.integral[i]
-
     def update(self, position, velocity, target, target_velocity=(0.0, 0.0, 0.0),
                integrate: bool = True, upset: bool = False,
                upright: bool = True) -> tuple[float, float, float]:
@@ -122,23 +111,32 @@ class PositionController:
         way back until that ends.
         """
         lim = self.limits
-        az = self._axis(2, position, velocity, target, target_velocity, integrate)
+        kp, kv, ki = self.gains
+        path = self.path
+        if upset:
+            path.start(position, velocity, target)
+        way = (upright or not upset) and path.active and path.follows(target, target_velocity)
+        if way:  # the horizontal loop tracks the way back; the trim learnt so far stays
+            (rx, ry), (wx, wy) = path.position, path.velocity
+            target = (rx, ry, target[2])
+            target_velocity = (wx, wy, target_velocity[2])
+        accel = []
+        for i in range(3):
+            e = min(max(position[i] - target[i], -lim.max_error), lim.max_error)
+            moving = abs(velocity[i] - target_velocity[i]) > lim.integral_speed
+            learn = integrate and (i == 2 or not way)
+            if learn and abs(e) < lim.integral_window and not moving:
+                z = self.integral[i] + e * self.dt
+                self.integral[i] = min(max(z, -lim.integral_limit), lim.integral_limit)
+            accel.append(-kp * e - kv * (velocity[i] - target_velocity[i])
+                         - ki * self.integral[i])
         falling = min(max((velocity[2] - lim.arrest_speed) / lim.arrest_span, 0.0), 1.0)
         up = lim.max_up_accel + (self.arrest_accel - lim.max_up_accel) * falling
-        az = min(max(az, -up), lim.max_down_accel)
-        if upset:
-            self.path.start(position, velocity, target)
-        way = None
-        if self.path.active and (upright or not upset):
-            way = self.path.update(target, target_velocity,
-                                   (self.gravity - az) * math.tan(lim.return_tilt))
-        if way is None:
-            accel = [self._axis(i, position, velocity, target, target_velocity, integrate)
-                     for i in range(2)]
-        else:  # the trim learnt so far stays; it learns again at the set-point
-            ref_p, ref_v, ref_a = way
-            accel = [ref_a[i] + self._axis(i, position, velocity, ref_p, ref_v, False)
-                     for i in range(2)]
+        az = min(max(accel[2], -up), lim.max_down_accel)
+        if way:  # plus the way back's own acceleration, bounded by a tilt at this thrust
+            ax, ay = path.advance((self.gravity - az) * math.tan(lim.return_tilt))
+            accel[0] += ax
+            accel[1] += ay
         horizontal = math.hypot(accel[0], accel[1])
         cap = min(lim.max_horizontal_accel, (self.gravity - az) * math.tan(lim.max_tilt))
         if horizontal > cap:

@@ -69,6 +69,7 @@ class ReturnPath:
         self.position = (0.0, 0.0)  # m, north and east
         self.velocity = (0.0, 0.0)  # m/s
         self.target = (0.0, 0.0)  # m: the set-point the path leads to
+        self._relative = (0.0, 0.0, 0.0, 0.0)  # m, m/s: reference less set-point (follows)
 
     def start(self, position, velocity, target) -> None:
         """Start (or restart) at the vehicle's horizontal state, toward target.
@@ -90,12 +91,10 @@ class ReturnPath:
         distance = math.hypot(position[0] - target[0], position[1] - target[1])
         self.drift_accel = max(speed / self.time, 4.0 * distance / (self.time * self.time))
 
-    def update(self, target, target_velocity, floor: float):
-        """This tick's reference, then advance it one tick.
-
-        Returns ``(position, velocity, acceleration)``, each (north, east) in m, m/s and m/s², or
-        None when the path ends (``active`` False) because the set-point has moved or the
-        reference has arrived.
+    def follows(self, target, target_velocity) -> bool:
+        """Whether the path still leads (else it ends: ``active`` False): the set-point has not
+        moved and the reference is not yet within ``done`` of it.  Remembers the set-point for
+        :meth:`advance`.
 
         Parameters
         ----------
@@ -103,18 +102,29 @@ class ReturnPath:
             Set-point position, m NED.
         target_velocity : sequence of 2 or 3 float
             Set-point velocity, m/s NED.
-        floor : float
-            Reference acceleration allowed whatever the drift, m/s².
         """
         if target[0] != self.target[0] or target[1] != self.target[1]:
             self.active = False
-            return None
-        ex, ey = self.position[0] - target[0], self.position[1] - target[1]
-        vx, vy = self.velocity[0] - target_velocity[0], self.velocity[1] - target_velocity[1]
-        distance = math.hypot(ex, ey)
-        if distance < self.done and math.hypot(vx, vy) < self.done:
+            return False
+        self._relative = (self.position[0] - target[0], self.position[1] - target[1],
+                          self.velocity[0] - target_velocity[0],
+                          self.velocity[1] - target_velocity[1])
+        ex, ey, vx, vy = self._relative
+        if math.hypot(ex, ey) < self.done and math.hypot(vx, vy) < self.done:
             self.active = False
-            return None
+        return self.active
+
+    def advance(self, floor: float) -> tuple[float, float]:
+        """This tick's reference acceleration (m/s², north and east); the reference then moves
+        on one tick.  Call after :meth:`follows` returned True.
+
+        Parameters
+        ----------
+        floor : float
+            Reference acceleration allowed whatever the drift, m/s².
+        """
+        ex, ey, vx, vy = self._relative
+        distance = math.hypot(ex, ey)
         bound = max(self.drift_accel, floor)
         speed = min(math.sqrt(2.0 * self.share * bound * distance), self.kp / self.kv * distance)
         wx, wy = (-ex / distance * speed, -ey / distance * speed) if distance > 0.0 else (0.0, 0.0)
@@ -122,8 +132,7 @@ class ReturnPath:
         size = math.hypot(ax, ay)
         if size > bound:
             ax, ay = ax * bound / size, ay * bound / size
-        now = (self.position, self.velocity, (ax, ay))
         self.velocity = (self.velocity[0] + ax * self.dt, self.velocity[1] + ay * self.dt)
         self.position = (self.position[0] + self.velocity[0] * self.dt,
                          self.position[1] + self.velocity[1] * self.dt)
-        return now
+        return (ax, ay)

@@ -24,11 +24,10 @@ def _fly(path, floor, seconds=10.0):
     """Advance the reference until it ends: (north positions, accelerations, ticks)."""
     north, accel = [], []
     for tick in range(round(seconds / DT)):
-        way = path.update(HOLD, (0.0, 0.0, 0.0), floor)
-        if way is None:
+        if not path.follows(HOLD, (0.0, 0.0, 0.0)):
             return north, accel, tick
-        north.append(way[0][0])
-        accel.append(math.hypot(*way[2]))
+        north.append(path.position[0])
+        accel.append(math.hypot(*path.advance(floor)))
     return north, accel, None
 
 
@@ -65,8 +64,9 @@ def test_a_small_drift_is_flown_back_at_the_level_tilt():
 def test_a_new_set_point_ends_the_way_back():
     path = _path()
     path.start((0.5, 0.0, -10.0), (1.0, 0.0, 0.0), HOLD)
-    assert path.update(HOLD, (0.0, 0.0, 0.0), 1.0) is not None
-    assert path.update((3.0, 0.0, -10.0), (0.0, 0.0, 0.0), 1.0) is None
+    assert path.follows(HOLD, (0.0, 0.0, 0.0))
+    path.advance(1.0)
+    assert not path.follows((3.0, 0.0, -10.0), (0.0, 0.0, 0.0))
     assert not path.active
 
 
