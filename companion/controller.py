@@ -164,7 +164,7 @@ class FlightController:
             # While the recovery law flies the way back starts at the vehicle's state, and once
             # upright the law flies toward it.
             upset = self.recovery.active and self.config.priority == "thrust_first"
-            upright = quat.body_z(estimate.attitude)[2] >= self._upright_cos
+            upright = not upset or quat.body_z(estimate.attitude)[2] >= self._upright_cos
             accel = self.position.update(estimate.position, estimate.velocity, target.position,
                                          target.velocity, upset=upset, upright=upright)
             thrust = desired_thrust(accel, af.gravity, af.mass, estimate.attitude,

@@ -55,8 +55,10 @@ class PositionLimits:
     arrest_speed: float = 1.0  # m/s down: sinking faster than a landing (0.7 m/s) ...
     arrest_span: float = 1.0  # m/s ... ramps the upward limit to the arrest acceleration over this
     # After an upset the way back is a path from the vehicle's state (companion.return_path):
-    return_tilt: float = math.radians(5.0)  # rad, the tilt its acceleration may always ask for
-    return_time: float = 1.0  # s: a larger drift may use what stops it (or its offset) in this
+    return_tilt: float = math.radians(3.0)  # rad, the tilt its acceleration may always ask for
+    return_time: float = 0.8  # s, T: a drift may use what stops it in T, the way back what flies
+    # the offset in 3 T.  T is bounded by the flip (10°, its 1.3 m/s stopped in 0.8 s: 9.3° at
+    # worst) and the way back by staying within 5° once braked (flip level for good at 1.3 s)
     return_share: float = 0.8  # of that acceleration for its braking curve
     return_done: float = 0.005  # m and m/s: it ends this close to the set-point
     return_start: float = math.radians(30.0)  # rad: the recovery law aims at it once this close

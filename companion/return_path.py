@@ -13,16 +13,19 @@ loop's own law on an ideal double integrator, its acceleration bounded::
     e = p_r − p_sp,  ė = v_r − v_sp
     w = −ê min(√(2 s a_r |e|), (k_p / k_v) |e|)        (a braking curve; the LQR's own ratio near 0)
     a = sat_{a_r}(k_v (w − ė))
-    a_r = max((g − a_z) tan θ_r,  |v₀| / T,  4 |e₀| / T²)
+    a_r = max((g − a_z) tan θ_r,  4 |e| / (3T)²,  [while e · ė > 0] max(|v₀| / T, 4 |e₀| / T²))
 
-``θ_r`` (:attr:`companion.position.PositionLimits.return_tilt`, 5°: level, as the issue counts
-it) is the tilt the way back may always ask for, ``a_z`` the vertical command (so θ_r is a tilt
-whatever the thrust arresting a fall); a larger drift at the start (``v₀``, ``e₀``: the
-vehicle's velocity and offset then) may use what stops it in ``T`` (``return_time``) or flies the
-offset in ``T`` (bang-bang, ``e₀ = a T²/4``), so the way back takes about the same time whatever
-the upset, and a small drift is flown back at a small tilt.  ``s`` is the share of ``a_r`` the
-braking curve uses (the rest lets the reference catch the curve).  Near the set-point the
-reference is the LQR's own proportional-derivative law (``a = −k_p e − k_v ė``).
+``θ_r`` (:attr:`companion.position.PositionLimits.return_tilt`, 3°) is the tilt the way back
+may always ask for, ``a_z`` the vertical command (so θ_r is a tilt whatever the thrust arresting a
+fall).  While the reference still moves away, the drift at the start (``v₀``, ``e₀``: the
+vehicle's velocity and offset then) may use what stops it in ``T`` (``return_time``, 0.8 s) or
+flies that offset in ``T`` (bang-bang, ``e₀ = a T²/4``): a large upset is braked firmly, a small
+drift gently (a flip's 1.3 m/s at 1.6 m/s², 5-9° of tilt).  On the way back the bound is what
+flies the present offset in ``3T`` (at least the floor), so that the offset a flip leaves (0.9 m)
+is flown back within 5° of level and a sweep start's 3-5 m at 8-15°, decreasing as it closes.
+``s`` is the share of ``a_r`` the braking curve uses (the rest lets the reference catch the
+curve).  Near the set-point the reference is the LQR's own proportional-derivative law
+(``a = −k_p e − k_v ė``).
 
 The vehicle flies ``a + LQR(p − p_r, v − v_r)`` (the position integral's trim kept, not learning):
 the reference starts at the vehicle's state, so the tracking error starts at zero and the command
@@ -57,7 +60,8 @@ class ReturnPath:
     done : float
         The path ends within this distance (m) and relative speed (m/s) of the set-point.
     time : float
-        T: the drift at the start may use the acceleration that stops it in T, s.
+        T: the drift at the start may use the acceleration that stops it in T, the way back
+        what flies the offset in 3 T, s.
     """
 
     def __init__(self, dt: float, kp: float, kv: float, share: float, done: float,
@@ -125,7 +129,10 @@ class ReturnPath:
         """
         ex, ey, vx, vy = self._relative
         distance = math.hypot(ex, ey)
-        bound = max(self.drift_accel, floor)
+        # The drift's own bound while the reference still moves away; on the way back what flies
+        # the present offset in 3 T (bang-bang: e = a τ²/4); at least the floor.
+        away = self.drift_accel if ex * vx + ey * vy >= 0.0 else 0.0
+        bound = max(away, 4.0 * distance / (9.0 * self.time * self.time), floor)
         speed = min(math.sqrt(2.0 * self.share * bound * distance), self.kp / self.kv * distance)
         wx, wy = (-ex / distance * speed, -ey / distance * speed) if distance > 0.0 else (0.0, 0.0)
         ax, ay = self.kv * (wx - vx), self.kv * (wy - vy)

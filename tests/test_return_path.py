@@ -32,26 +32,31 @@ def _fly(path, floor, seconds=10.0):
 
 
 def test_a_drift_is_stopped_at_its_bound_and_flown_back_without_overshoot():
-    """1.5 m/s away from the point, 0.2 m off: the bound is the drift over T (1.5 m/s²), the
-    reference stops about v²/2a further out, comes back and ends within 5 mm, never crossing
-    the point by more than 1 cm."""
+    """1.5 m/s away from the point, 0.2 m off: the bound while braking is the drift over T
+    (1.9 m/s²), the reference stops about v²/2a further out, comes back at less (what flies the
+    offset in 3 T) and ends within 5 mm, never crossing the point by more than 1 cm."""
     limits = PositionLimits()
     path = _path(limits)
     path.start((0.2, 0.0, -10.0), (1.5, 0.0, 0.0), HOLD)
-    floor = G * math.tan(limits.return_tilt)  # 0.86 m/s²: level hover, no vertical demand
+    floor = G * math.tan(limits.return_tilt)  # 0.51 m/s²: level hover, no vertical demand
     north, accel, ticks = _fly(path, floor)
-    bound = max(1.5 / limits.return_time, 4.0 * 0.2 / limits.return_time**2, floor)
+    t = limits.return_time
+    bound = max(1.5 / t, 4.0 * 0.2 / t**2, floor)
     assert max(accel) <= bound + 1e-12
     assert max(accel) == pytest.approx(bound)  # braking uses it
-    assert max(north) == pytest.approx(0.2 + 1.5**2 / (2 * bound), abs=0.02)
+    out = max(north)
+    assert out == pytest.approx(0.2 + 1.5**2 / (2 * bound), abs=0.02)
+    turn = north.index(out)
+    back = max(4.0 * out / (3.0 * t) ** 2, floor)  # the way back's bound
+    assert max(accel[turn + 1:]) <= back + 1e-12
     assert min(north) > -0.01
-    assert ticks is not None and ticks * DT < 6.0 * limits.return_time  # it arrives, and ends
+    assert ticks is not None and ticks * DT < 10.0 * t  # it arrives, and ends
     assert abs(north[-1]) < limits.return_done
     assert not path.active
 
 
 def test_a_small_drift_is_flown_back_at_the_level_tilt():
-    """0.3 m/s: the drift would allow only 0.3 m/s²; the floor (5° of tilt) is what it may use."""
+    """0.3 m/s: the drift would allow 0.375 m/s²; the floor (3° of tilt) is what it may use."""
     limits = PositionLimits()
     path = _path(limits)
     path.start((0.0, 0.0, -10.0), (0.0, 0.3, 0.0), HOLD)
@@ -73,8 +78,8 @@ def test_a_new_set_point_ends_the_way_back():
 def test_after_an_upset_the_position_loop_brakes_gently_and_keeps_its_trim():
     """At the hand-back a vehicle at its point drifting 1 m/s north: the LQR alone asks
     −k_v · 1 m/s = −3.7 m/s² (21° of tilt); the way back starts at the vehicle's state (no
-    tracking error) and asks its bound, 1 m/s² (the drift over T = 1 s: 5.8°).  The trim the
-    integral has learnt stays in the command and does not learn while the path flies."""
+    tracking error) and asks its bound, 1.25 m/s² (the drift over T = 0.8 s: 7.3°).  The trim
+    the integral has learnt stays in the command and does not learn while the path flies."""
     limits = PositionLimits()
     pc = PositionController(DT, G, limits)
     pc.integral = [0.2, -0.1, 0.0]
