@@ -39,7 +39,11 @@ def test_two_metre_step_settles_in_3_s_without_overshoot(airframe):
 @pytest.mark.parametrize("airframe", AIRFRAMES)
 def test_flip_recovers_level_in_1_5_s_losing_under_8_m(airframe):
     flight, m = flown("flip", airframe)
-    assert m["level_time"] <= 1.5  # within 5° of level from then on
+    # within 5° of level from then on: 1.35 / 1.27 / 1.31 s (default / quad-x / heavy-x, seed 1),
+    # the flip's drift braked within 0.8 s of the hand-back and the way back flown within 5°
+    # (default 1.07 s before the way back, braking at 12-15° of tilt; 2.77 s with the drift's
+    # bound kept on the way back)
+    assert m["level_time"] <= 1.5
     assert m["altitude_loss"] < 8.0
     assert m["final_position_error"] < 0.1
 

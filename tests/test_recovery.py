@@ -185,9 +185,10 @@ def test_flip_loses_at_most_3_m(axis, airframe):
 def test_flip_level_by_0_8_s(axis, airframe):
     _, t, tilt = _flip(axis, airframe)
     # Measured (seed 1, roll / pitch): level at 0.441 / 0.441 s default, 0.390 / 0.391 s quad-x,
-    # 0.408 / 0.408 s heavy-x, at most 8.5° from then on (0.39-0.44 s and at most 8.7° over noise
-    # seeds 1-8).  Before the way back (companion.return_path) the position loop tilted 12-15° to
-    # kill the flip's 1.2-1.5 m/s of drift at once and level came at 0.96-1.07 s.
+    # 0.408 / 0.408 s heavy-x, at most 8.8° from then on (0.39-0.44 s and at most 9.3° over noise
+    # seeds 1-8: the drift braked in 0.8 s).  Before the way back (companion.return_path) the
+    # position loop tilted 12-15° to kill the flip's 1.2-1.5 m/s of drift at once and level came
+    # at 0.96-1.07 s.
     assert _level_time(t, tilt) <= 0.8  # within 5°, and within 10° from then on
 
 
