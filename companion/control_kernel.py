@@ -14,7 +14,8 @@ controller: ``tests/test_closed_loop_batch.py`` flies both.
 ``cp``, the controller's own constants
     priority thrust first (1.0) or one eigenaxis (0.0), composition and thrust law
     (:data:`companion.eigenaxis_kernel.COMPOSITION_CODES`, ``THRUST_LAW_CODES``), gravity
-    (m/s²), mass (kg), hover thrust (N), I_x, I_y, I_z (kg m²), n; then per rotor its spin
+    (m/s²), mass (kg), hover thrust (N), I_x, I_y, I_z (kg m²), n, the cosine of the tilt within
+    which the way back after an upset is flown (``return_start``); then per rotor its spin
     inertia ``s_j I_r`` (kg m², signed) and kT (N/(rad/s)²).
 ``cs``, the controller's own state
     the last tick's rotor thrusts (n, N), the gyroscopic feed-forward (3, N m), the collective
@@ -41,11 +42,12 @@ from mixer import kernel as mk
 
 TARGET_COLUMNS = 14
 POSITION_MODE, ATTITUDE_MODE = 0.0, 1.0
-_PRIORITY, _COMPOSITION, _LAW, _G, _MASS, _HOVER, _IX, _IY, _IZ, _N = range(10)
-_ROTORS = 10  # per rotor: spin inertia, kT
+_PRIORITY, _COMPOSITION, _LAW, _G, _MASS, _HOVER, _IX, _IY, _IZ, _N, _UPRIGHT = range(11)
+_ROTORS = 11  # per rotor: spin inertia, kT
 _THRUSTS = 0  # cs: n thrusts, then ff (3), collective, moment (3)
 
 _as_euler = numba.njit(cache=True)(quat.as_euler)
+_body_z = numba.njit(cache=True)(quat.body_z)
 
 
 class Compiled:
@@ -64,7 +66,7 @@ class Compiled:
         cp = [1.0 if cfg.priority == "thrust_first" else 0.0,
               float(ek.COMPOSITION_CODES[cfg.composition]),
               float(ek.THRUST_LAW_CODES[cfg.thrust_law]),
-              af.gravity, af.mass, af.hover_thrust, *fc.inertia, float(n)]
+              af.gravity, af.mass, af.hover_thrust, *fc.inertia, float(n), fc._upright_cos]
         for si, kt in zip(fc._spin_inertia, fc._kt):
             cp += [si, kt]
         self.cp = np.array(cp, dtype=float)
@@ -151,9 +153,13 @@ def update(cs, cp, as_, ap, rs, rp, ps, pp, mp, est, target, out):
     """
     q = (est[0], est[1], est[2], est[3])
     if target[0] == POSITION_MODE:
+        # While the recovery law flies the way back starts at the vehicle's state, and once
+        # upright the law flies toward it.
+        upset = rs[rk.ACTIVE] == 1.0 and cp[_PRIORITY] == 1.0
+        upright = not upset or _body_z(q)[2] >= cp[_UPRIGHT]
         a0, a1, a2 = pk.update(ps, pp, est[7], est[8], est[9], est[10], est[11], est[12],
                                target[1], target[2], target[3], target[11], target[12],
-                               target[13])
+                               target[13], True, upset, upright)
         thrust = ek.thrust_for(int(cp[_LAW]), a0, a1, a2, cp[_G], cp[_MASS], q[0], q[1], q[2],
                                q[3])
         if cp[_PRIORITY] == 1.0:

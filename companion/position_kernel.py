@@ -18,8 +18,17 @@ each call)::
     p[6]  integral_speed, m/s       p[14]  max_horizontal_accel, m/s²
     p[7]  integral_window, m        p[15]  tan(max_tilt)
 
+and the way back after an upset (:class:`companion.return_path.ReturnPath`)::
+
+    p[16] tan(return_tilt)          p[19] T, return_time, s
+    p[17] share of its bound        p[20] k_p / k_v, 1/s
+    p[18] done, m and m/s
+
 The state is the integral of the clipped position error, ``s[0..2]`` (m s, NED), as
-:attr:`PositionController.integral`.
+:attr:`PositionController.integral`, then the way back's: ``s[3]`` active (1.0 / 0.0), ``s[4]``
+the drift's acceleration bound (m/s²), ``s[5:7]`` its reference position (m, N and E),
+``s[7:9]`` velocity (m/s), ``s[9:11]`` the set-point it leads to (m), ``s[11:15]`` reference less
+set-point (position m, velocity m/s; what :meth:`ReturnPath.follows` remembers).
 """
 
 from __future__ import annotations
@@ -32,8 +41,8 @@ import numpy as np
 from companion.position import PositionController
 from eigenquad_core.compiled import hypot as _hypot
 
-PARAMS = 16
-STATE = 3
+PARAMS = 21
+STATE = 15
 
 
 def params(pc: PositionController) -> np.ndarray:
@@ -46,14 +55,16 @@ def params(pc: PositionController) -> np.ndarray:
 
     Returns
     -------
-    ndarray, shape (16,)
+    ndarray, shape (21,)
     """
     lim = pc.limits
     kp, kv, ki = pc.gains
+    path = pc.path
     return np.array([pc.dt, pc.gravity, kp, kv, ki, lim.max_error, lim.integral_speed,
                      lim.integral_window, lim.integral_limit, lim.arrest_speed, lim.arrest_span,
                      lim.max_up_accel, pc.arrest_accel, lim.max_down_accel,
-                     lim.max_horizontal_accel, math.tan(lim.max_tilt)], dtype=float)
+                     lim.max_horizontal_accel, math.tan(lim.max_tilt), math.tan(lim.return_tilt),
+                     path.share, path.done, path.time, path.kp / path.kv], dtype=float)
 
 
 def state(pc: PositionController) -> np.ndarray:
@@ -65,21 +76,24 @@ def state(pc: PositionController) -> np.ndarray:
 
     Returns
     -------
-    ndarray, shape (3,)
+    ndarray, shape (15,)
     """
-    return np.array(pc.integral, dtype=float)
+    w = pc.path
+    return np.array([*pc.integral, w.active, w.drift_accel, *w.position, *w.velocity, *w.target,
+                     *w._relative], dtype=float)
 
 
 @numba.njit(cache=True)
 def reset(s):
-    """Clear the integral: :meth:`PositionController.reset`.
+    """Clear the integral and end any way back: :meth:`PositionController.reset`.
 
     Parameters
     ----------
-    s : ndarray, shape (3,)
+    s : ndarray, shape (15,)
         State, written.
     """
     s[0] = s[1] = s[2] = 0.0
+    s[3] = 0.0
 
 
 @numba.njit(cache=True)
@@ -97,14 +111,61 @@ def _axis(z, e, v, integrate, dt, kp, kv, ki, max_error, speed, window, limit):
 
 
 @numba.njit(cache=True)
-def update(s, p, pn, pe, pd, vn, ve, vd, tn, te, td, tvn, tve, tvd, integrate=True):
+def _start(s, p, pn, pe, vn, ve, tn, te):
+    """:meth:`ReturnPath.start` at the vehicle's horizontal state, toward the set-point."""
+    time = p[19]
+    s[3], s[5], s[6], s[7], s[8], s[9], s[10] = 1.0, pn, pe, vn, ve, tn, te
+    speed = _hypot(vn, ve)
+    distance = _hypot(pn - tn, pe - te)
+    s[4] = max(speed / time, 4.0 * distance / (time * time))
+
+
+@numba.njit(cache=True)
+def _follows(s, p, tn, te, tvn, tve):
+    """:meth:`ReturnPath.follows`: whether the way back still leads."""
+    if tn != s[9] or te != s[10]:
+        s[3] = 0.0
+        return False
+    ex, ey, vx, vy = s[5] - tn, s[6] - te, s[7] - tvn, s[8] - tve
+    s[11], s[12], s[13], s[14] = ex, ey, vx, vy
+    if _hypot(ex, ey) < p[18] and _hypot(vx, vy) < p[18]:
+        s[3] = 0.0
+    return s[3] == 1.0
+
+
+@numba.njit(cache=True)
+def _advance(s, p, floor):
+    """:meth:`ReturnPath.advance`: this tick's reference acceleration (m/s², N and E); the
+    reference moves on one tick."""
+    dt, kv, share, time, gain = p[0], p[3], p[17], p[19], p[20]
+    ex, ey, vx, vy = s[11], s[12], s[13], s[14]
+    distance = _hypot(ex, ey)
+    away = s[4] if ex * vx + ey * vy >= 0.0 else 0.0
+    bound = max(away, 4.0 * distance / (9.0 * time * time), floor)
+    speed = min(math.sqrt(2.0 * share * bound * distance), gain * distance)
+    if distance > 0.0:
+        wx, wy = -ex / distance * speed, -ey / distance * speed
+    else:
+        wx, wy = 0.0, 0.0
+    ax, ay = kv * (wx - vx), kv * (wy - vy)
+    size = _hypot(ax, ay)
+    if size > bound:
+        ax, ay = ax * bound / size, ay * bound / size
+    s[7], s[8] = s[7] + ax * dt, s[8] + ay * dt
+    s[5], s[6] = s[5] + s[7] * dt, s[6] + s[8] * dt
+    return ax, ay
+
+
+@numba.njit(cache=True)
+def update(s, p, pn, pe, pd, vn, ve, vd, tn, te, td, tvn, tve, tvd, integrate=True,
+           upset=False, upright=True):
     """Desired acceleration (m/s², NED) for one tick: :meth:`PositionController.update`.
 
     Parameters
     ----------
-    s : ndarray, shape (3,)
+    s : ndarray, shape (15,)
         State (:func:`state`), updated.
-    p : ndarray, shape (16,)
+    p : ndarray, shape (21,)
         :func:`params`.
     pn, pe, pd : float
         Position estimate, m, NED.
@@ -116,6 +177,10 @@ def update(s, p, pn, pe, pd, vn, ve, vd, tn, te, td, tvn, tve, tvd, integrate=Tr
         Target (feed-forward) velocity, m/s, NED.
     integrate : bool
         Whether the integral may change this tick.
+    upset : bool
+        The recovery law flies: the way back starts again at the vehicle's state.
+    upright : bool
+        Within ``return_start`` of upright: the horizontal loop may track the way back.
 
     Returns
     -------
@@ -126,10 +191,16 @@ def update(s, p, pn, pe, pd, vn, ve, vd, tn, te, td, tvn, tve, tvd, integrate=Tr
                                                                 p[5], p[6], p[7], p[8])
     arrest_speed, arrest_span, max_up, arrest = p[9], p[10], p[11], p[12]
     max_down, max_horizontal, tan_tilt = p[13], p[14], p[15]
+    if upset:
+        _start(s, p, pn, pe, vn, ve, tn, te)
+    way = (upright or not upset) and s[3] == 1.0 and _follows(s, p, tn, te, tvn, tve)
+    if way:  # the horizontal loop tracks the way back; the trim learnt so far stays
+        tn, te, tvn, tve = s[5], s[6], s[7], s[8]
     zn, ze, zd = s[0], s[1], s[2]
-    an, zn = _axis(zn, pn - tn, vn - tvn, integrate, dt, kp, kv, ki, max_error, speed, window,
+    learn = integrate and not way
+    an, zn = _axis(zn, pn - tn, vn - tvn, learn, dt, kp, kv, ki, max_error, speed, window,
                    limit)
-    ae, ze = _axis(ze, pe - te, ve - tve, integrate, dt, kp, kv, ki, max_error, speed, window,
+    ae, ze = _axis(ze, pe - te, ve - tve, learn, dt, kp, kv, ki, max_error, speed, window,
                    limit)
     ad, zd = _axis(zd, pd - td, vd - tvd, integrate, dt, kp, kv, ki, max_error, speed, window,
                    limit)
@@ -137,6 +208,10 @@ def update(s, p, pn, pe, pd, vn, ve, vd, tn, te, td, tvn, tve, tvd, integrate=Tr
     falling = min(max((vd - arrest_speed) / arrest_span, 0.0), 1.0)
     up = max_up + (arrest - max_up) * falling
     az = min(max(ad, -up), max_down)
+    if way:  # plus the way back's own acceleration, bounded by a tilt at this thrust
+        wn, we = _advance(s, p, (gravity - az) * p[16])
+        an += wn
+        ae += we
     horizontal = _hypot(an, ae)
     cap = min(max_horizontal, (gravity - az) * tan_tilt)
     if horizontal > cap:

@@ -25,9 +25,12 @@ def _controller(name: str) -> FlightController:
 
 
 def _both(pc, s, p, args, integrate=True):
-    position, velocity, target, target_velocity = args
-    python = pc.update(position, velocity, target, target_velocity, integrate)
-    compiled = pk.update(s, p, *position, *velocity, *target, *target_velocity, integrate)
+    position, velocity, target, target_velocity, *flags = args
+    upset, upright = flags if flags else (False, True)  # as the controller calls it, after upsets
+    python = pc.update(position, velocity, target, target_velocity, integrate, upset=upset,
+                       upright=upright)
+    compiled = pk.update(s, p, *position, *velocity, *target, *target_velocity, integrate, upset,
+                         upright)
     return python, compiled
 
 
@@ -35,7 +38,7 @@ def _both(pc, s, p, args, integrate=True):
 def test_flown_ticks_give_the_same_accelerations_and_integral(airframe, scenario):
     pc = _controller(airframe).position
     p, s = pk.params(pc), pk.state(pc)
-    ticks = integrating = 0
+    ticks = integrating = ways = 0
     for name, args, result in recorded.calls(airframe, scenario):
         if name == "position_reset":
             pc.reset()
@@ -45,13 +48,15 @@ def test_flown_ticks_give_the_same_accelerations_and_integral(airframe, scenario
             python, compiled = _both(pc, s, p, args)
             assert recorded.identical(python, result)
             assert recorded.identical(compiled, python), args
-            assert recorded.identical(s, pc.integral)
+            assert recorded.identical(s, pk.state(pc))  # the integral and the way back
             ticks += 1
+            ways += pc.path.active
             integrating += pc.integral != before
         else:
             continue
     assert ticks > 900
     assert integrating > 0  # the flights settle: the integral's path is exercised
+    assert ways > 0  # every one of these upsets flies the way back
 
 
 @pytest.mark.parametrize("airframe", ["default", "heavy-x"])
@@ -60,15 +65,17 @@ def test_random_ticks_give_the_same_accelerations_and_integral(airframe):
     p, s = pk.params(pc), pk.state(pc)
     lim = pc.limits
     rng = np.random.default_rng(5)
-    capped = arresting = 0
+    capped = arresting = ways = 0
     for k in range(30000):
         scale = rng.choice([0.01, 0.1, 1.0, 10.0])
         args = (tuple(rng.normal(size=3) * scale), tuple(rng.normal(size=3) * scale),
                 tuple(rng.normal(size=3) * 0.1), tuple(rng.normal(size=3) * 0.1 * scale))
         integrate = bool(k % 7)
-        python, compiled = _both(pc, s, p, args, integrate)
+        flags = (k % 40 < 4, bool(k % 3))  # an upset now and then, upright or not
+        python, compiled = _both(pc, s, p, args + flags, integrate)
         assert recorded.identical(compiled, python), args
-        assert recorded.identical(s, pc.integral)
+        assert recorded.identical(s, pk.state(pc))
+        ways += pc.path.active
         an, ae, ad = compiled
         assert -pc.arrest_accel <= ad <= lim.max_down_accel
         cap = min(lim.max_horizontal_accel, (pc.gravity - ad) * math.tan(lim.max_tilt))
@@ -78,4 +85,4 @@ def test_random_ticks_give_the_same_accelerations_and_integral(airframe):
         if k % 1000 == 999:
             pc.reset()
             pk.reset(s)
-    assert capped > 1000 and arresting > 100
+    assert capped > 1000 and arresting > 100 and ways > 1000
