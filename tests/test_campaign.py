@@ -253,8 +253,10 @@ def _wait_for(predicate, proc, what):
 
 def test_stopped_campaign_resumes_and_its_worst_flight_replays(tmp_path):
     out = tmp_path / "out"
+    # 200 batches: batched flights are quick, and the stop must land while batches remain.
+    flights = 400
     proc = start(sys.executable, "-m", "eigenquad.cli", "campaign", "smoke", "--out", str(out),
-                 "--workers", "1", "--json")
+                 "--workers", "1", "--json", "--flights", str(flights))
     parts = out / "flights"
     _wait_for(lambda: parts.is_dir() and any(parts.glob("part-*.parquet")), proc, "a part file")
     proc.send_signal(signal.SIGINT)
@@ -262,18 +264,19 @@ def test_stopped_campaign_resumes_and_its_worst_flight_replays(tmp_path):
     assert proc.returncode == 130, err
     assert "interrupted" in err and "run again to resume" in err
     kept = {p.name: p.read_bytes() for p in parts.glob("part-*.parquet")}
-    assert 1 <= len(kept) < 4
+    assert 1 <= len(kept) < flights // 2
     first = rows_of(out)
-    run = eigenquad("campaign", "smoke", "--out", str(out), "--workers", "1", "--json")
+    run = eigenquad("campaign", "smoke", "--out", str(out), "--workers", "1", "--json",
+                    "--flights", str(flights))
     assert run.returncode == 0, run.stderr
     summary = json.loads(run.stdout)
     assert summary["resumed_batches"] == len(kept)
-    assert summary["flights_flown_now"] == 8 - len(first)
+    assert summary["flights_flown_now"] == flights - len(first)
     assert {p.name: p.read_bytes() for p in parts.glob("part-*.parquet")
             if p.name in kept} == kept  # what was written stays as it was
     rows = rows_of(out)
-    assert_exactly_once(rows, 8)
-    assert summary["flights"] == 8 and summary["passed"] + summary["failed"] == 8
+    assert_exactly_once(rows, flights)
+    assert summary["flights"] == flights and summary["passed"] + summary["failed"] == flights
     assert summary["passed"] == sum(r["passed"] for r in rows)
     assert summary["vehicle_steps_per_second"] > 0 and summary["wall_s"] > 0
     assert all((out / n).stat().st_size > 10000 for n in ("histograms.png", "failures.png"))
