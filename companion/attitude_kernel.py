@@ -68,10 +68,8 @@ _authority = numba.njit(cache=True)(authority)  # the controller's own function,
 
 # The Python functions themselves, compiled wherever compiled code calls them (register_jitable
 # makes the original function callable from numba; its callees are registered first).
-for _f in (quat.norm, quat.normalize, quat.mul, quat.conj, quat.from_rotation_vector,
-           quat.as_rotation_vector, quat.as_euler, quat.body_rates_from_euler_rates, quat.from_yaw,
-           _eigenaxis.shortest_error, _eigenaxis.signed_error, _attitude.euler_difference,
-           _attitude.euler_error):
+for _f in (_eigenaxis.shortest_error, _eigenaxis.signed_error, _attitude.euler_difference,
+           _attitude.euler_error):  # the quaternion functions: eigenquad_core.compiled
     register_jitable(_f)
 _shortest_error = _eigenaxis.shortest_error
 _signed_error = _eigenaxis.signed_error

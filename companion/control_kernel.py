@@ -46,8 +46,7 @@ _PRIORITY, _COMPOSITION, _LAW, _G, _MASS, _HOVER, _IX, _IY, _IZ, _N, _UPRIGHT = 
 _ROTORS = 11  # per rotor: spin inertia, kT
 _THRUSTS = 0  # cs: n thrusts, then ff (3), collective, moment (3)
 
-_as_euler = numba.njit(cache=True)(quat.as_euler)
-_body_z = numba.njit(cache=True)(quat.body_z)
+_as_euler, _body_z = quat.as_euler, quat.body_z  # compiled: eigenquad_core.compiled
 
 
 class Compiled:

@@ -22,17 +22,13 @@ from numba.extending import register_jitable
 
 import eigenquad_core.compiled  # noqa: F401 - the overload of quaternion._square
 from companion import eigenaxis
-from eigenquad_core import quaternion as quat
 
 COMPOSITION_CODES = {name: code for code, name in enumerate(eigenaxis.COMPOSITIONS)}
 THRUST_LAW_CODES = {name: code for code, name in enumerate(eigenaxis.THRUST_LAWS)}
 TILT_YAW, YAW_TILT = COMPOSITION_CODES["tilt_yaw"], COMPOSITION_CODES["yaw_tilt"]
 NORM, VERTICAL = THRUST_LAW_CODES["norm"], THRUST_LAW_CODES["vertical"]
 
-# What the eigenaxis functions call, compiled where they call it.
-for _f in (quat.mul, quat.norm, quat.normalize, quat.rotate, quat.rotate_inverse, quat.body_z,
-           quat.from_yaw, quat.from_two_vectors, eigenaxis.thrust_gate):
-    register_jitable(_f)
+register_jitable(eigenaxis.thrust_gate)  # the quaternion functions: eigenquad_core.compiled
 
 desired_thrust = numba.njit(cache=True)(eigenaxis.desired_thrust)
 desired_attitude = numba.njit(cache=True)(eigenaxis.desired_attitude)

@@ -46,7 +46,6 @@ import math
 
 import numba
 import numpy as np
-from numba.extending import register_jitable
 
 from companion.estimator import HISTORY_MARGIN, Estimator
 from eigenquad_core import quaternion as quat
@@ -75,17 +74,12 @@ OUTPUT_COLUMNS = 13  # attitude w, x, y, z; rates p, q, r; position N, E, D; vel
 PRUNE_AFTER = 64  # entries the Python keeps before it prunes its history (Estimator.predict)
 SPARE_ENTRIES = 8  # history entries beyond what the Python keeps at the nominal IMU rate
 
-# The quaternion algebra stays in its one home: the Python functions, compiled.  Registered
-# (rather than only wrapped) where other quaternion functions call them.
-for _f in (quat.norm, quat.normalize, quat.mul, quat.rotate, quat.from_rotation_vector):
-    register_jitable(_f)
-_rotate = numba.njit(cache=True)(quat.rotate)
-_rotate_inverse = numba.njit(cache=True)(quat.rotate_inverse)
-_normalize = numba.njit(cache=True)(quat.normalize)
-_mul = numba.njit(cache=True)(quat.mul)
-_from_rotation_vector = numba.njit(cache=True)(quat.from_rotation_vector)
-_from_yaw = numba.njit(cache=True)(quat.from_yaw)
-_from_two_vectors = numba.njit(cache=True)(quat.from_two_vectors)
+# The quaternion algebra stays in its one home: the Python functions, compiled where compiled code
+# calls them (registered in eigenquad_core.compiled).
+_rotate, _rotate_inverse, _normalize = quat.rotate, quat.rotate_inverse, quat.normalize
+_mul = quat.mul
+_from_rotation_vector, _from_yaw = quat.from_rotation_vector, quat.from_yaw
+_from_two_vectors = quat.from_two_vectors
 
 
 # -- building the arrays from the Python class --------------------------------------------------

@@ -48,7 +48,6 @@ import math
 
 import numba
 import numpy as np
-from numba.extending import register_jitable
 
 from companion.authority import ROW_COLUMNS, authority
 from companion.recovery import _NEAR_FLIP
@@ -64,11 +63,7 @@ STATE = 8
 HAS_YAW, YAW, ACTIVE = 0, 1, 3  # state slots a caller reads (module docstring)
 _TWO_PI = 2.0 * math.pi
 
-# The quaternion algebra stays in its one home: the same Python functions, compiled here
-# (rotate registered so that rotate_inverse, which calls it, compiles).
-register_jitable(quat.rotate)
-_rotate_inverse = numba.njit(cache=True)(quat.rotate_inverse)
-_body_z = numba.njit(cache=True)(quat.body_z)
+_rotate_inverse, _body_z = quat.rotate_inverse, quat.body_z  # compiled: eigenquad_core.compiled
 
 
 def params(fc) -> np.ndarray:

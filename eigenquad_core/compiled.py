@@ -157,3 +157,15 @@ def hypot(x, y):
     frac3 += (old - csum) + v
     v = csum - 1.0 + (frac1 + frac2 + frac3)
     return (h + v / (2.0 * h)) / scale
+
+
+# The quaternion algebra's one home, callable from compiled code: every plain-float function of
+# :mod:`eigenquad_core.quaternion` registered once, here (register_jitable compiles the Python
+# source itself where compiled code calls it), so kernels call ``quaternion.mul`` and friends as
+# Python does.  Importing this module is what makes them callable.
+for _f in (quaternion.mul, quaternion.conj, quaternion.norm, quaternion.normalize,
+           quaternion.rotate, quaternion.rotate_inverse, quaternion.from_rotation_vector,
+           quaternion.as_rotation_vector, quaternion.from_yaw, quaternion.from_euler,
+           quaternion.as_euler, quaternion.body_z, quaternion.body_rates_from_euler_rates,
+           quaternion.angle_between, quaternion.from_two_vectors):
+    register_jitable(_f)

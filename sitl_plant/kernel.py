@@ -41,8 +41,8 @@ import math
 
 import numba
 import numpy as np
-from numba.extending import register_jitable
 
+from eigenquad_core import compiled  # noqa: F401 - the quaternion functions, compiled
 from eigenquad_core import quaternion as quat
 
 N_BODY = 13  # states before the rotor speeds
@@ -54,10 +54,7 @@ DUTY, SPEED = 0.0, 1.0  # kinds as stored in ``rotors`` (mixer.motor's DUTY, SPE
 
 # The quaternion algebra stays in its one home: the same Python functions, compiled here
 # (rotate registered so that compiled code calling it, as rotate_inverse does, gets it compiled).
-register_jitable(quat.rotate)
-_as_euler = numba.njit(cache=True)(quat.as_euler)
-_from_yaw = numba.njit(cache=True)(quat.from_yaw)
-_rotate_inverse = numba.njit(cache=True)(quat.rotate_inverse)
+_as_euler, _from_yaw, _rotate_inverse = quat.as_euler, quat.from_yaw, quat.rotate_inverse
 
 @numba.njit(cache=True)
 def external_force(s, load):
