@@ -107,7 +107,7 @@ def reset(cs, cp, as_, ap, rs, rp, ps, pp, est):
 
 
 @numba.njit(cache=True, error_model="numpy")
-def _thrust_first(cs, cp, as_, ap, rs, rp, est, a0, a1, a2, yaw):
+def _thrust_first(cs, cp, as_, ap, rs, rp, est, a0, a1, a2, yaw, h):
     """:meth:`FlightController._thrust_first`: angular acceleration, rad/s², body."""
     q = (est[0], est[1], est[2], est[3])
     d0, d1, d2 = -a0, -a1, cp[_G] - a2
@@ -116,7 +116,7 @@ def _thrust_first(cs, cp, as_, ap, rs, rp, est, a0, a1, a2, yaw):
         x = as_[ak.ACCEL_STATE:ak.ACCEL_STATE + 3]
         return rk.recovery_update(rs, rp, q[0], q[1], q[2], q[3], d0, d1, d2, est[4], est[5],
                                   est[6], x[0], x[1], x[2],
-                                  cp[_IZ] * est[6] + _spin(cs, cp))
+                                  cp[_IZ] * est[6] + h)
     if was_active:  # hand back without a jump: the loop starts from the vehicle's state
         k = ak.ACCEL_STATE
         x0, x1, x2 = as_[k], as_[k + 1], as_[k + 2]
@@ -151,6 +151,7 @@ def update(cs, cp, as_, ap, rs, rp, ps, pp, mp, est, target, out):
         Receives the motor commands.
     """
     q = (est[0], est[1], est[2], est[3])
+    h = _spin(cs, cp)  # of the last tick's thrusts: the recovery law and the moment read it
     if target[0] == POSITION_MODE:
         # While the recovery law flies the way back starts at the vehicle's state, and once
         # upright the law flies toward it.
@@ -162,7 +163,7 @@ def update(cs, cp, as_, ap, rs, rp, ps, pp, mp, est, target, out):
         thrust = ek.thrust_for(int(cp[_LAW]), a0, a1, a2, cp[_G], cp[_MASS], q[0], q[1], q[2],
                                q[3])
         if cp[_PRIORITY] == 1.0:
-            v0, v1, v2 = _thrust_first(cs, cp, as_, ap, rs, rp, est, a0, a1, a2, target[4])
+            v0, v1, v2 = _thrust_first(cs, cp, as_, ap, rs, rp, est, a0, a1, a2, target[4], h)
         else:
             t = ek.attitude_for(int(cp[_COMPOSITION]), a0, a1, a2, target[4], cp[_G])
             v0, v1, v2 = ak.update(as_, ap, q[0], q[1], q[2], q[3], est[4], est[5], est[6],
@@ -175,7 +176,6 @@ def update(cs, cp, as_, ap, rs, rp, ps, pp, mp, est, target, out):
     # The moment: I v plus feed-forward of ω × (I ω + h), the gyroscopic moments (12).
     ix, iy, iz = cp[_IX], cp[_IY], cp[_IZ]
     p, qr, r = est[4], est[5], est[6]
-    h = _spin(cs, cp)
     hx, hy, hz = ix * p, iy * qr, iz * r + h
     f0, f1, f2 = qr * hz - r * hy, r * hx - p * hz, p * hy - qr * hx
     m0, m1, m2 = ix * v0 + f0, iy * v1 + f1, iz * v2 + f2

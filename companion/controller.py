@@ -161,6 +161,7 @@ class FlightController:
     def update(self, estimate, target: Target) -> list[float]:
         """Motor commands (0..1 each) for one tick."""
         af = self.airframe
+        h = self._spin()  # of the last tick's thrusts: the recovery law and the moment read it
         if target.attitude is None:
             # While the recovery law flies the way back starts at the vehicle's state, and once
             # upright the law flies toward it.
@@ -171,7 +172,7 @@ class FlightController:
             thrust = desired_thrust(accel, af.gravity, af.mass, estimate.attitude,
                                     self.config.thrust_law)
             if self.config.priority == "thrust_first":
-                v = self._thrust_first(estimate, accel, target.yaw)
+                v = self._thrust_first(estimate, accel, target.yaw, h)
             else:
                 v = self.attitude.update(estimate.attitude, estimate.rates,
                                          self._attitude_for(accel, target.yaw))
@@ -179,7 +180,7 @@ class FlightController:
             thrust = af.hover_thrust if target.thrust is None else target.thrust
             v = self.attitude.update(estimate.attitude, estimate.rates, target.attitude)
         self.accel_command = v  # rad/s², body: what the rate form (companion.rate_output) reads
-        moment = self._moment(v, estimate.rates)
+        moment = self._moment(v, estimate.rates, h)
         self.collective, self.moment = thrust, moment  # N and N m: what this tick asked for
         self.thrusts = self.mixer.allocation.thrusts(thrust, *moment)
         achieved = self.mixer.allocation.forward(self.thrusts)
@@ -193,15 +194,16 @@ class FlightController:
         command = heading_frame(accel, yaw) if composition == "yaw_tilt" else accel
         return desired_attitude(command, yaw, self.airframe.gravity, composition)
 
-    def _thrust_first(self, estimate, accel, yaw: float) -> quat.Vec3:
+    def _thrust_first(self, estimate, accel, yaw: float, h: float) -> quat.Vec3:
         """Angular acceleration (rad/s²) putting the thrust axis first: the recovery law while
-        upset, else the attitude loop toward the tilt at once and the heading at yaw's pace."""
+        upset (``h``: the rotors' angular momentum, N m s), else the attitude loop toward the tilt
+        at once and the heading at yaw's pace."""
         direction = (-accel[0], -accel[1], self.airframe.gravity - accel[2])
         was_active = self.recovery.active
         if self.recovery.engaged(estimate.attitude, direction, estimate.rates):
             return self.recovery.update(estimate.attitude, direction, estimate.rates,
                                         self.attitude.accel_state,
-                                        self.inertia[2] * estimate.rates[2] + self._spin())
+                                        self.inertia[2] * estimate.rates[2] + h)
         if was_active:  # hand back without a jump: the loop starts from the vehicle's state
             state = list(self.attitude.accel_state)
             self.attitude.reset(estimate.attitude, estimate.rates)
@@ -223,11 +225,11 @@ class FlightController:
         return sum(si * math.sqrt(max(t, 0.0) / kt)
                    for si, t, kt in zip(self._spin_inertia, self.thrusts, self._kt))
 
-    def _moment(self, accel, rates) -> tuple[float, float, float]:
-        """Body moment: I v plus feed-forward of ω × (I ω + h), the gyroscopic moments (12)."""
+    def _moment(self, accel, rates, h: float) -> tuple[float, float, float]:
+        """Body moment: I v plus feed-forward of ω × (I ω + h), the gyroscopic moments (12), with
+        h the rotors' angular momentum about body z (N m s, :meth:`_spin`)."""
         ix, iy, iz = self.inertia
         p, q, r = rates
-        h = self._spin()
         hx, hy, hz = ix * p, iy * q, iz * r + h
         self._ff = (q * hz - r * hy, r * hx - p * hz, p * hy - q * hx)
         return (ix * accel[0] + self._ff[0], iy * accel[1] + self._ff[1],

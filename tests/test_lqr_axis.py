@@ -66,5 +66,5 @@ def test_gains_follow_the_airframe_not_a_table(tmp_path):
     # Moments scale with the airframe's inertia: the same angular-acceleration command.
     heavy = dataclasses.replace(base, inertia=tuple(2 * i for i in base.inertia))
     a, b = FlightController(base, DT), FlightController(heavy, DT)
-    assert b._moment((1.0, 2.0, 3.0), (0.0, 0.0, 0.0)) == pytest.approx(
-        tuple(2 * m for m in a._moment((1.0, 2.0, 3.0), (0.0, 0.0, 0.0))))
+    assert b._moment((1.0, 2.0, 3.0), (0.0, 0.0, 0.0), b._spin()) == pytest.approx(
+        tuple(2 * m for m in a._moment((1.0, 2.0, 3.0), (0.0, 0.0, 0.0), a._spin())))
