@@ -40,8 +40,6 @@ import math
 from bisect import bisect_right
 from dataclasses import dataclass
 
-import numpy as np
-
 from eigenquad_core import quaternion as quat
 
 
@@ -161,7 +159,7 @@ class Estimator:
         if init.motors == "stopped":
             self.start_at_rest(imu, position)
         else:
-            attitude, _ = init.realize(np.random.default_rng([seed, 1]))
+            attitude, _ = init.realize_for(seed)
             self.start_at(imu.time, attitude, init.position, init.velocity)
 
     # -- prediction -----------------------------------------------------------------------------

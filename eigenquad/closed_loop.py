@@ -83,7 +83,7 @@ class _Vehicles:
             ctls.append(ck.Compiled(FlightController(airframe, dt_control,
                                                      ControllerConfig(kind=controller))))
             tables.append(ck.mission_table(scenario))
-            attitude, _ = scenario.initial.realize(np.random.default_rng([seed, 1]))
+            attitude, _ = scenario.initial.realize_for(seed)  # as Estimator.start_for
             init = scenario.initial
             starts.append((*attitude, *init.position, *init.velocity))
         self.plant = PlantBatch(plants, buffer=CHUNK * 32)
@@ -110,7 +110,6 @@ class _Vehicles:
         self.homes = [s.home for s, *_ in flights]
         self.fixed = [s.declination for s, *_ in flights]
         self.declination = np.full(len(flights), math.nan)  # rad, once known
-        self.scenarios = [s for s, *_ in flights]
 
     def _push(self, v, step, sample) -> None:
         i = (self.queue_head[v] + self.queue_len[v]) % _QUEUE

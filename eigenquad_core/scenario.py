@@ -45,6 +45,17 @@ class InitialState:
     rate_magnitude: float  # rad/s, |body_rates| (the magnitude drawn when body_rates is None)
     motors: str  # "hover" (spinning at hover speed) or "stopped" (on the ground)
 
+    def realize_for(self, seed: int) -> tuple[Quat, Vec3]:
+        """:meth:`realize` from a flight's seed: ``default_rng([seed, 1])``, the one generator the
+        plant places the vehicle with and a warm estimator starts from.
+
+        Parameters
+        ----------
+        seed : int
+            The flight's seed.
+        """
+        return self.realize(numpy.random.default_rng([seed, 1]))
+
     def realize(self, rng: numpy.random.Generator) -> tuple[Quat, Vec3]:
         """Concrete attitude and body rates.
 

@@ -132,7 +132,7 @@ class Plant:
         """
         plant = cls(airframe, rate=rate, seed=seed, noise=noise, ground=scenario.ground,
                     home=home or scenario.home, declination=scenario.declination)
-        attitude, rates = scenario.initial.realize(np.random.default_rng([seed, 1]))
+        attitude, rates = scenario.initial.realize_for(seed)
         init = scenario.initial
         plant.reset(init.position, init.velocity, attitude, rates, init.motors)
         check_events(scenario.events, plant.n, scenario.source, airframe.name)
