@@ -11,9 +11,9 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-# The shared real flight logs: shared/logs beside the checkout (as sessions and CI lay it out), or
-# the folder named by EIGENQUAD_LOGS.
-LOGS = Path(os.environ.get("EIGENQUAD_LOGS") or ROOT.parent / "shared" / "logs")
+# The real flight logs the suite replays, kept in the repository (tests/data/logs, with SOURCES.md
+# naming where each came from), so a clone passes alone; EIGENQUAD_LOGS names another folder.
+LOGS = Path(os.environ.get("EIGENQUAD_LOGS") or ROOT / "tests" / "data" / "logs")
 
 
 def run_cli(*args: str, timeout: float = 300.0) -> subprocess.CompletedProcess:

@@ -26,7 +26,6 @@ SITL = LOGS / "sitl_arducopter_guided_takeoff_ahmadkhanfar.tlog"
 ULOG = LOGS / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 BIN = LOGS / "sitl_arducopter_guided_cweekiat_00000006.BIN"
 
-pytestmark = pytest.mark.skipif(not LOGS.is_dir(), reason="shared logs not present")
 
 
 def replay_cli(*args, timeout=120):

@@ -24,7 +24,6 @@ from pymavlink.dialects.v20 import ardupilotmega as apm  # noqa: E402
 
 SITL = LOGS / "sitl_arducopter_guided_takeoff_ahmadkhanfar.tlog"
 ULOG = LOGS / "real_px4_quad_fmuv6c_battery_brownout.ulg"
-needs_logs = pytest.mark.skipif(not LOGS.is_dir(), reason="shared logs not present")
 
 
 def replay_cli(*args, timeout=120):
@@ -78,7 +77,6 @@ def test_random_bytes(tmp_path):
     one_line_no_traceback(err)
 
 
-@needs_logs
 def test_truncated_mid_packet(tmp_path, clean):
     data, f = clean
     i = len(f.start) // 2
@@ -93,7 +91,6 @@ def test_truncated_mid_packet(tmp_path, clean):
     assert d["truncated"].startswith(f"last frame cut off at byte {int(f.start[i])}")
 
 
-@needs_logs
 def test_crc_failures_are_counted_with_their_ids(tmp_path, clean):
     data, f = clean
     buf = bytearray(data)
@@ -115,7 +112,6 @@ def test_crc_failures_are_counted_with_their_ids(tmp_path, clean):
     assert "40 packets fail CRC" in err
 
 
-@needs_logs
 def test_interleaved_and_duplicated_writes(tmp_path, clean):
     recs = records(clean)
     out, inserted, dups = [], 0, 0
@@ -138,7 +134,6 @@ def test_interleaved_and_duplicated_writes(tmp_path, clean):
     assert code == 0 and "bytes skipped" in err and "duplicated records dropped" in err
 
 
-@needs_logs
 def test_timestamps_backwards_and_bogus_do_not_lose_frames(tmp_path, clean):
     recs = [bytearray(r) for r in records(clean)]
     n = len(recs)
@@ -252,7 +247,6 @@ def test_log_without_the_messages_a_mode_needs(tmp_path):
     assert "quadrotor" in out and "Traceback" not in err
 
 
-@needs_logs
 def test_stream_needs_packets_and_a_link(tmp_path):
     code, out, err = replay_cli(ULOG, "--mode", "stream", "--connect", "udpout:127.0.0.1:9",
                                 "--from", "500", "--to", "600")
@@ -284,7 +278,6 @@ def test_pymavlink_reads_the_frames_we_write(tmp_path):
 DRONEKIT = LOGS / "real_arducopter_quad_3dr_dronekit_flight_replay.tlog"
 
 
-@needs_logs
 def test_a_bogus_stamp_before_a_bad_packet_loses_nothing(tmp_path):
     """The damage that makes pymavlink's timestamp scan skip the rest of the dronekit log."""
     from eigenquad.bench_replay import bogus_stamp_copy
@@ -301,7 +294,6 @@ def test_a_bogus_stamp_before_a_bad_packet_loses_nothing(tmp_path):
 BIN = LOGS / "sitl_arducopter_guided_cweekiat_00000006.BIN"
 
 
-@needs_logs
 def test_dataflash_with_junk_and_a_cut_end(tmp_path):
     clean = read_log(str(BIN))
     data = BIN.read_bytes()

@@ -10,14 +10,11 @@ import subprocess
 import sys
 import time
 
-import pytest
-
 os.environ.setdefault("MAVLINK20", "1")
 from harness import LOGS  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 SITL = LOGS / "sitl_arducopter_guided_takeoff_ahmadkhanfar.tlog"
-pytestmark = pytest.mark.skipif(not SITL.exists(), reason="shared logs not present")
 
 
 def log_window(start=None, end=None):
