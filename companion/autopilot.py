@@ -29,12 +29,22 @@ GENERIC = "generic"
 PX4_MAIN_MODES = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
                   7: "STABILIZED", 8: "RATTITUDE"}
 PX4_OFFBOARD = 6
+PX4_SUB_MODES = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND"}  # AUTO's
+PX4_AUTO, PX4_AUTO_LOITER, PX4_AUTO_LAND = 4, 3, 6
 COPTER_MODES = {0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER",
                 6: "RTL", 7: "CIRCLE", 9: "LAND", 16: "POSHOLD", 17: "BRAKE", 20: "GUIDED_NOGPS"}
-COPTER_GUIDED = 4
+COPTER_GUIDED, COPTER_LOITER, COPTER_LAND, COPTER_POSHOLD, COPTER_BRAKE = 4, 5, 9, 16, 17
 GUID_OPTIONS_THRUST = 8  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not climb
 
 HOVER_PARAM = {PX4: "MPC_THR_HOVER", ARDUPILOT: "MOT_THST_HOVER"}  # normalized 0..1
+# Read at the handshake beside the hover thrust: how each autopilot applies what the companion
+# sends (thrust option, angle boost, airmode), its offboard-loss failsafe time, the throttle
+# stick's ends (is it centred, for LOITER).
+HANDSHAKE_PARAMS = {
+    ARDUPILOT: ("GUID_OPTIONS", "GUID_TIMEOUT", "ATC_ANGLE_BOOST", "ATC_THR_MIX_MAX", "RC3_MIN",
+                "RC3_MAX"),
+    PX4: ("COM_OF_LOSS_T", "MC_AIRMODE"),
+}
 # Asked for at the handshake; any answer means SITL.
 SIM_PARAMS = ("SIM_EMULATE", "SIM_ACT_TIMEOUT", "SIM_SPEEDUP")
 _SIM_WORDS = (b"sim", b"sitl")
@@ -136,7 +146,52 @@ def offboard_custom_mode(kind: str) -> int:
     kind : str
         PX4 or ARDUPILOT.
     """
-    return PX4_OFFBOARD << 16 if kind == PX4 else COPTER_GUIDED
+    return px4_mode(PX4_OFFBOARD) if kind == PX4 else COPTER_GUIDED
+
+
+def px4_mode(main: int, sub: int = 0) -> int:
+    """PX4's HEARTBEAT.custom_mode of a main and sub mode (px4_custom_mode.h's union)."""
+    return main << 16 | sub << 24
+
+
+def hold_mode(kind: str) -> int:
+    """custom_mode of the mode that holds the vehicle where it is whatever the sticks: ArduPilot
+    BRAKE (mode_brake.cpp: position and altitude held by the position controller, no pilot input),
+    PX4 AUTO.LOITER (Navigator's loiter at the present position).
+
+    Parameters
+    ----------
+    kind : str
+        PX4 or ARDUPILOT.
+    """
+    return px4_mode(PX4_AUTO, PX4_AUTO_LOITER) if kind == PX4 else COPTER_BRAKE
+
+
+def land_mode(kind: str) -> int:
+    """custom_mode of the autopilot's own landing: ArduPilot LAND, PX4 AUTO.LAND.
+
+    Parameters
+    ----------
+    kind : str
+        PX4 or ARDUPILOT.
+    """
+    return px4_mode(PX4_AUTO, PX4_AUTO_LAND) if kind == PX4 else COPTER_LAND
+
+
+def same_mode(kind: str, a: int, b: int) -> bool:
+    """True when two HEARTBEAT.custom_mode values are one mode (PX4: main and, for AUTO, sub).
+
+    Parameters
+    ----------
+    kind : str
+        PX4, ARDUPILOT or GENERIC.
+    a, b : int
+        HEARTBEAT.custom_mode values.
+    """
+    if kind != PX4:
+        return a == b
+    main_a, main_b = a >> 16 & 0xFF, b >> 16 & 0xFF
+    return main_a == main_b and (main_a != PX4_AUTO or a >> 24 & 0xFF == b >> 24 & 0xFF)
 
 
 def mode_name(kind: str, custom_mode: int) -> str:
@@ -150,8 +205,9 @@ def mode_name(kind: str, custom_mode: int) -> str:
         HEARTBEAT.custom_mode.
     """
     if kind == PX4:
-        main = custom_mode >> 16 & 0xFF
-        return PX4_MAIN_MODES.get(main, f"MODE {main}")
+        main, sub = custom_mode >> 16 & 0xFF, custom_mode >> 24 & 0xFF
+        name = PX4_MAIN_MODES.get(main, f"MODE {main}")
+        return f"{name}.{PX4_SUB_MODES.get(sub, sub)}" if main == PX4_AUTO and sub else name
     if kind == ARDUPILOT:
         return COPTER_MODES.get(custom_mode, f"MODE {custom_mode}")
     return f"MODE {custom_mode}"
@@ -172,15 +228,18 @@ def in_offboard(kind: str, custom_mode: int) -> bool:
     return custom_mode == COPTER_GUIDED
 
 
-def set_mode_params(kind: str) -> tuple[float, float, float]:
-    """MAV_CMD_DO_SET_MODE param1..3 asking for the companion's mode on this autopilot.
+def set_mode_params(kind: str, custom_mode: int | None = None) -> tuple[float, float, float]:
+    """MAV_CMD_DO_SET_MODE param1..3 asking for a mode (default the companion's own).
 
     Parameters
     ----------
     kind : str
         PX4 or ARDUPILOT.
+    custom_mode : int, optional
+        HEARTBEAT.custom_mode of the mode wanted (default :func:`offboard_custom_mode`).
     """
     base = float(mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+    mode = offboard_custom_mode(kind) if custom_mode is None else custom_mode
     if kind == PX4:
-        return base, float(PX4_OFFBOARD), 0.0
-    return base, float(COPTER_GUIDED), 0.0
+        return base, float(mode >> 16 & 0xFF), float(mode >> 24 & 0xFF)
+    return base, float(mode), 0.0

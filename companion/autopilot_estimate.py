@@ -6,6 +6,22 @@ Positions are the autopilot's local NED frame moved so that the first one is the
 initial position (the mission's waypoints are relative to where the flight starts, as with the
 onboard estimator's first fix).  ODOMETRY's velocity is rotated into NED when its child frame is
 the body (MAV_FRAME_BODY_FRD, PX4's choice).
+
+Resets.  An EKF moves its position when it resets it (a GPS glitch accepted again, a change of
+source): a LOCAL_POSITION_NED more than :data:`RESET_JUMP` from where the last one and its
+velocity put it, or a new ODOMETRY ``reset_counter``, is a reset; the jump goes into the offset so
+the companion's position is continuous (the vehicle is where it was: no kick), and it is counted.
+
+Health (:meth:`AutopilotEstimate.fault`).  Every message flown on carries the autopilot's clock;
+the estimate is *stale* when its attitude is older than :data:`ATTITUDE_STALE`, its position than
+:data:`POSITION_STALE` or its accelerometer than :data:`IMU_STALE` on that clock (the newest time
+any of them carries).  ArduPilot's EKF_STATUS_REPORT is *unhealthy* without the solution flags the
+position loop needs (attitude, horizontal and vertical velocity, relative and absolute horizontal
+position, absolute vertical position: :data:`EKF_NEEDED`), with constant-position mode, an
+uninitialized EKF or a GPS glitch, or with two of its velocity, horizontal position and compass
+variances at or above :data:`EKF_VARIANCE` (ArduPilot's own EKF failsafe test, ekf_check.cpp with
+FS_EKF_THRESH's default); PX4's ESTIMATOR_STATUS likewise by its flags.  An EKF report older than
+:data:`EKF_STALE` is stale too.
 """
 
 from __future__ import annotations
@@ -17,6 +33,22 @@ from eigenquad_core.link import mavlink
 
 _BODY_FRAMES = (mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_BODY_NED,
                 mavlink.MAV_FRAME_BODY_OFFSET_NED)
+
+ATTITUDE_STALE = 0.2  # s of the autopilot's clock: ten 50 Hz attitudes missed
+POSITION_STALE = 0.5  # s
+IMU_STALE = 0.5  # s
+EKF_STALE = 1.0  # s: five 5 Hz reports missed
+RESET_JUMP = 1.0  # m off where the last position and its velocity put the next
+EKF_VARIANCE = 0.8  # ArduPilot's FS_EKF_THRESH default
+# EKF_STATUS_FLAGS (ArduPilot's EKF_STATUS_REPORT.flags; values from the MAVLink definition)
+_EKF_FLAGS = {1: "ATTITUDE", 2: "VELOCITY_HORIZ", 4: "VELOCITY_VERT", 8: "POS_HORIZ_REL",
+              16: "POS_HORIZ_ABS", 32: "POS_VERT_ABS", 128: "CONST_POS_MODE",
+              1024: "UNINITIALIZED", 32768: "GPS_GLITCH"}
+EKF_NEEDED = 1 | 2 | 4 | 8 | 16 | 32
+EKF_BAD = 128 | 1024 | 32768
+# ESTIMATOR_STATUS_FLAGS (PX4's ESTIMATOR_STATUS.flags): the same solution bits, GPS_GLITCH 1024
+_PX4_NEEDED = 1 | 2 | 4 | 8 | 16 | 32
+_PX4_BAD = 128 | 1024
 
 
 def _finite(*values) -> bool:
@@ -39,6 +71,14 @@ class AutopilotEstimate:
         self.position = None  # (time s, position, velocity)
         self.accel = None  # (time s, body specific force m/s²)
         self.bad = 0  # messages with non-finite or impossible values
+        self.clock = None  # s: the newest autopilot time any message flown on carried
+        self.ekf = None  # (time s, text of what is wrong or None) from the last health report
+        self.resets = 0  # position resets taken into the offset
+        self.reset_counter = None  # ODOMETRY's, last seen
+
+    def _tick(self, t: float) -> None:
+        if self.clock is None or t > self.clock:
+            self.clock = t
 
     def attitude_quaternion(self, m) -> bool:
         """ATTITUDE_QUATERNION: attitude (w, x, y, z, body FRD to NED) and body rates; False when
@@ -54,13 +94,40 @@ class AutopilotEstimate:
             self.bad += 1
             return False
         self.attitude = (m.time_boot_ms * 1e-3, quat.normalize(q), w)
+        self._tick(self.attitude[0])
         return True
 
-    def _place(self, t: float, p, v) -> None:
+    def euler(self, m) -> bool:
+        """ATTITUDE (ZYX Euler), for autopilots that send no quaternion; False when its values
+        are bad.
+
+        Parameters
+        ----------
+        m : MAVLink_attitude_message
+        """
+        values = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
+        if not _finite(*values):
+            self.bad += 1
+            return False
+        self.attitude = (m.time_boot_ms * 1e-3, quat.from_euler(m.roll, m.pitch, m.yaw),
+                         values[3:])
+        self._tick(self.attitude[0])
+        return True
+
+    def _place(self, t: float, p, v, reset: bool = False) -> None:
         if self.offset is None:
             self.offset = tuple(self.initial[k] - p[k] for k in range(3))
         o = self.offset
+        if self.position is not None:
+            t0, p0, v0 = self.position
+            dt = max(t - t0, 0.0)
+            ahead = [p0[k] + v0[k] * dt - o[k] for k in range(3)]  # where the last one put it
+            jump = [p[k] - ahead[k] for k in range(3)]
+            if reset or math.sqrt(sum(j * j for j in jump)) > RESET_JUMP:
+                self.resets += 1
+                o = self.offset = tuple(o[k] - jump[k] for k in range(3))
         self.position = (t, (p[0] + o[0], p[1] + o[1], p[2] + o[2]), tuple(v))
+        self._tick(t)
 
     def local_position(self, m) -> None:
         """LOCAL_POSITION_NED: position (m) and velocity (m/s) NED.
@@ -91,7 +158,11 @@ class AutopilotEstimate:
             return
         if m.child_frame_id in _BODY_FRAMES:
             v = quat.rotate(quat.normalize(q), v)
-        self._place(m.time_usec * 1e-6, p, v)
+        counter = getattr(m, "reset_counter", None)
+        reset = counter is not None and self.reset_counter is not None \
+            and counter != self.reset_counter
+        self.reset_counter = counter
+        self._place(m.time_usec * 1e-6, p, v, reset)
 
     def highres_imu(self, m) -> None:
         """HIGHRES_IMU: the accelerometer (body FRD specific force, m/s²).
@@ -105,6 +176,73 @@ class AutopilotEstimate:
             self.bad += 1
             return
         self.accel = (m.time_usec * 1e-6, a)
+        self._tick(self.accel[0])
+
+    def ekf_status(self, m, t: float | None = None) -> None:
+        """ArduPilot's EKF_STATUS_REPORT: healthy or what is wrong (module docstring).
+
+        Parameters
+        ----------
+        m : MAVLink_ekf_status_report_message
+        t : float, optional
+            Its time on the autopilot's clock, s (it carries none: default the newest seen).
+        """
+        flags = int(m.flags)
+        wrong = [name for bit, name in _EKF_FLAGS.items() if bit & EKF_NEEDED and not flags & bit]
+        wrong = [f"no {name}" for name in wrong]
+        wrong += [name for bit, name in _EKF_FLAGS.items() if bit & EKF_BAD and flags & bit]
+        variances = {"velocity": m.velocity_variance, "position": m.pos_horiz_variance,
+                     "compass": m.compass_variance}
+        high = [f"{k} variance {v:.2f}" for k, v in variances.items()
+                if not math.isfinite(v) or v >= EKF_VARIANCE]
+        if len(high) >= 2:
+            wrong += high
+        self._health(t, f"EKF_STATUS_REPORT: {', '.join(wrong)}" if wrong else None)
+
+    def estimator_status(self, m) -> None:
+        """PX4's ESTIMATOR_STATUS: healthy or what is wrong, by its solution flags.
+
+        Parameters
+        ----------
+        m : MAVLink_estimator_status_message
+        """
+        flags = int(m.flags)
+        wrong = [f"no {name}" for bit, name in _EKF_FLAGS.items()
+                 if bit & _PX4_NEEDED and not flags & bit]
+        wrong += ["CONST_POS_MODE" if bit == 128 else "GPS_GLITCH"
+                  for bit in (128, 1024) if bit & _PX4_BAD and flags & bit]
+        self._health(m.time_usec * 1e-6,
+                     f"ESTIMATOR_STATUS: {', '.join(wrong)}" if wrong else None)
+
+    def _health(self, t: float | None, wrong: str | None) -> None:
+        if t is None or t <= 0.0:
+            t = self.clock if self.clock is not None else 0.0
+        self.ekf = (t, wrong)
+
+    def fault(self, health: bool) -> str | None:
+        """What makes the estimate unfit to fly on now, or None (module docstring).
+
+        Parameters
+        ----------
+        health : bool
+            The autopilot sends a health report (EKF_STATUS_REPORT or ESTIMATOR_STATUS): one must
+            have come, and be fresh and healthy.
+        """
+        now = self.clock
+        if self.attitude is None or self.position is None or now is None:
+            return "no attitude and position yet"
+        for name, sample, limit in (("attitude", self.attitude, ATTITUDE_STALE),
+                                    ("position", self.position, POSITION_STALE),
+                                    ("accelerometer", self.accel, IMU_STALE)):
+            if sample is not None and now - sample[0] > limit:
+                return f"{name} {now - sample[0]:.2f} s old (limit {limit:g} s)"
+        if not health:
+            return None
+        if self.ekf is None:
+            return "no estimator health report yet"
+        if now - self.ekf[0] > EKF_STALE:
+            return f"estimator health report {now - self.ekf[0]:.2f} s old"
+        return self.ekf[1]
 
     def estimate(self, time_s: float):
         """The Estimate at ``time_s`` (flight time, s), or None before attitude and position.

@@ -32,6 +32,8 @@ from __future__ import annotations
 import math
 
 from companion import autopilot as ap
+from companion import handback as hb
+from companion.handback import HandBack
 from companion.offboard import ACTIVE, REFUSED, TAKEN, OffboardMode
 from companion.rate_output import IGNORE_ATTITUDE, RateOutput
 from companion.vehicle_link import _ARM, VEHICLE_COMPONENT, VEHICLE_SYSTEM
@@ -42,6 +44,16 @@ from mixer.allocation import normalized_wrench
 mavlink = link.mavlink
 
 SLOW_STREAM_US = 20_000  # µs: LOCAL_POSITION_NED and HIGHRES_IMU at 50 Hz
+STATE_STREAM_US = 200_000  # µs: EXTENDED_SYS_STATE, EKF_STATUS_REPORT / ESTIMATOR_STATUS at 5 Hz
+RC_STREAM_US = 500_000  # µs: RC_CHANNELS (is the throttle centred for LOITER?) at 2 Hz
+FAILING_TICKS = 10  # failed control ticks in a row: hand back
+ESTIMATE_WAIT = 20.0  # s wall an estimate may take to become fit before the flight is refused
+HOLD_GAIN = 4.0  # 1/s: tilt to body rate of the level set-point flown while handing back
+# The autopilot's own offboard-loss failsafe when its parameter does not answer (s): ArduPilot
+# GUID_TIMEOUT 3 (mode_guided.cpp), PX4 COM_OF_LOSS_T 1 (commander_params.c).
+FAILSAFE_DEFAULT = {ap.ARDUPILOT: 3.0, ap.PX4: 1.0}
+FAILSAFE_PARAM = {ap.ARDUPILOT: "GUID_TIMEOUT", ap.PX4: "COM_OF_LOSS_T"}
+_ID_EKF_STATUS_REPORT = 193  # ardupilotmega's EKF_STATUS_REPORT
 TICK_SLACK_US = 500  # µs: a tick comes at least a control period less this after the last
 _SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 _SET_MODE_MSG = mavlink.MAVLINK_MSG_ID_SET_MODE  # ArduPilot acknowledges SET_MODE with its id
@@ -95,7 +107,20 @@ class AutopilotMixin:
                                        self.period_us * 1e-6)
         if a.kind == ap.ARDUPILOT and output == "rates":
             self._guided_thrust_option()
+            self._angle_boost_off()
         if a.has_modes:
+            self.real_rules = not a.sitl or args.real_vehicle_rules
+            name = FAILSAFE_PARAM[a.kind]
+            value = self.handshake.params.get(name)
+            self.failsafe_s = value if value is not None and value > 0 else \
+                FAILSAFE_DEFAULT[a.kind]
+            self.report(f"the autopilot's own offboard-loss failsafe: {name} "
+                        f"{self.failsafe_s:g} s" + ("" if value is not None else " (default)"))
+            if self.real_rules and not a.sitl:
+                self.report("real vehicle: the pilot selects the mode and arms "
+                            "(--engage, --arm let the companion do either)")
+            elif self.real_rules:
+                self.report("--real-vehicle-rules: the pilot selects the mode and arms")
             self.offboard = OffboardMode(a.kind)
             self._request_autopilot_streams()
         self.report(f"estimator {self.estimator_kind}, output {output} "
@@ -126,11 +151,36 @@ class AutopilotMixin:
                                                      b"GUID_OPTIONS", float(new),
                                                      mavlink.MAV_PARAM_TYPE_INT32))
 
+    def _angle_boost_off(self) -> None:
+        """ArduPilot's GUIDED divides the thrust by the cosine of the tilt (ATC_ANGLE_BOOST,
+        AC_AttitudeControl_Multi::get_throttle_boosted) on top of the companion's own tilt
+        compensation (its collective is already the thrust along the body axis): on a SITL set it
+        to 0 (said); on a real vehicle refuse, naming the setting."""
+        value = self.handshake.params.get("ATC_ANGLE_BOOST")
+        if value is None or value == 0:
+            return
+        if not self.autopilot.sitl:
+            return self._refuse(
+                f"ATC_ANGLE_BOOST is {value:g}: ArduPilot would boost the companion's "
+                "tilt-compensated thrust again; set ATC_ANGLE_BOOST to 0 on the autopilot and "
+                "try again")
+        self.report(f"SITL: setting ATC_ANGLE_BOOST {value:g} -> 0 (the companion compensates "
+                    "the tilt itself)")
+        self._send(mavlink.MAVLink_param_set_message(VEHICLE_SYSTEM, VEHICLE_COMPONENT,
+                                                     b"ATC_ANGLE_BOOST", 0.0,
+                                                     mavlink.MAV_PARAM_TYPE_INT8))
+
     def _request_autopilot_streams(self) -> None:
         """The streams an autopilot flight reads (module docstring)."""
         want = {mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self.period_us,
                 mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: SLOW_STREAM_US,
-                mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: SLOW_STREAM_US}
+                mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: SLOW_STREAM_US,
+                mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: STATE_STREAM_US}
+        if self.autopilot.kind == ap.ARDUPILOT:
+            want[_ID_EKF_STATUS_REPORT] = STATE_STREAM_US
+            want[mavlink.MAVLINK_MSG_ID_RC_CHANNELS] = RC_STREAM_US
+        else:
+            want[mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS] = STATE_STREAM_US
         for mid, us in want.items():
             self._send(interval_request(VEHICLE_SYSTEM, VEHICLE_COMPONENT, mid, us))
         if self.autopilot.kind == ap.ARDUPILOT:
@@ -141,9 +191,9 @@ class AutopilotMixin:
                     VEHICLE_SYSTEM, VEHICLE_COMPONENT, stream, rate, 1))
 
     def _may_arm(self) -> bool:
-        """Arm only a SITL plant, or any vehicle with --arm."""
+        """Arm only a SITL plant (without --real-vehicle-rules), or any vehicle with --arm."""
         a = self.autopilot
-        return (a is not None and a.sitl) or self.args.arm
+        return (a is not None and a.sitl and not self.real_rules) or self.args.arm
 
     def _no_arm_notice(self) -> None:
         self.once("no-arm", f"not arming a real vehicle ({self.autopilot.describe()}) without "
@@ -152,7 +202,8 @@ class AutopilotMixin:
     # --- the autopilot's messages ---------------------------------------------------------------
 
     def _ap_message(self, m) -> None:
-        """A vehicle message the autopilot side reads (estimate, TIMESYNC, handshake answers)."""
+        """A vehicle message the autopilot side reads (estimate, TIMESYNC, handshake answers,
+        landed state, estimator health, RC)."""
         t = m.get_type()
         hs = self.handshake
         if hs is not None and not hs.done:
@@ -160,53 +211,84 @@ class AutopilotMixin:
             if hs.done:
                 self._handshake_finished()
                 return
+        est = self.ap_est
         if t == "TIMESYNC":
             answer = self.quality.timesync(m)
             if answer is not None:
                 self._send(answer)
         elif t == "ATTITUDE_QUATERNION":
-            if self.ap_est.attitude_quaternion(m):
+            if est.attitude_quaternion(m):
                 self.ap_attitude_seen = True
                 self._ap_attitude(m.time_boot_ms)
         elif t == "ATTITUDE":
             if not self.ap_attitude_seen:
-                self._ap_euler(m)
+                if est.euler(m):
+                    self._ap_attitude(m.time_boot_ms)
+                else:
+                    self.bad_values += 1
         elif t == "LOCAL_POSITION_NED":
-            self.ap_est.local_position(m)
+            est.local_position(m)
         elif t == "ODOMETRY":
-            self.ap_est.odometry(m)
+            est.odometry(m)
         elif t == "HIGHRES_IMU":
-            self.ap_est.highres_imu(m)
+            est.highres_imu(m)
+        elif t == "EXTENDED_SYS_STATE":
+            self.landed_state = m.landed_state
+            if self.handback is not None:
+                self.handback.landed_state(m.landed_state)
+        elif t == "EKF_STATUS_REPORT":
+            est.ekf_status(m)
+        elif t == "ESTIMATOR_STATUS":
+            est.estimator_status(m)
+        elif t == "RC_CHANNELS":
+            self.throttle_raw = m.chan3_raw
+        if t in ("LOCAL_POSITION_NED", "HIGHRES_IMU", "ODOMETRY", "EKF_STATUS_REPORT",
+                 "ESTIMATOR_STATUS"):
+            self._watch_estimate()
 
-    def _ap_euler(self, m) -> None:
-        """ATTITUDE (ZYX Euler) as an attitude, for autopilots that send no quaternion."""
-        from eigenquad_core import quaternion as quat
+    def _health_reported(self) -> bool:
+        """The autopilot reports its estimator's health (ArduPilot always; PX4 once it sent
+        ESTIMATOR_STATUS)."""
+        return self.autopilot is not None and (self.autopilot.kind == ap.ARDUPILOT
+                                               or self.ap_est.ekf is not None)
 
-        values = (m.roll, m.pitch, m.yaw, m.rollspeed, m.pitchspeed, m.yawspeed)
-        if not all(math.isfinite(v) for v in values):
-            self.bad_values += 1
+    def _watch_estimate(self) -> None:
+        """While flying: hand back the moment the estimate goes stale or unhealthy (a message
+        that did not come is noticed on the clock of those that did)."""
+        f = self.flight
+        if f.fly_t0 is None or f.finished or self.handback is not None or self.taken_over:
             return
-        q = quat.from_euler(m.roll, m.pitch, m.yaw)
-        self.ap_est.attitude = (m.time_boot_ms * 1e-3, q, values[3:])
-        self._ap_attitude(m.time_boot_ms)
+        fault = self.ap_est.fault(self._health_reported())
+        if fault is not None:
+            self._hand_back(f"estimate unfit: {fault}", level=True)
 
     def _ap_heartbeat(self, m) -> None:
-        """The autopilot's HEARTBEAT: handshake start, mode changes, take-over."""
+        """The autopilot's HEARTBEAT: handshake start, mode changes, take-over, hand-back."""
         hs = self.handshake
         if hs is not None and hs.started is None:
             self._handshake_send(hs.heartbeat(m, self.now))
         o = self.offboard
         if o is None:
             return
+        armed = bool(self.vehicle_armed)
+        back = self.handback
+        if back is not None:
+            o.custom_mode = m.custom_mode
+            back.heartbeat(m.custom_mode, armed)
+            self._hand_back_poll()
+            return
+        if o.state in ("stream", "asking"):
+            if not ap.in_offboard(o.kind, m.custom_mode):
+                self.engaged_from = m.custom_mode  # the mode the pilot engages us from
         event = o.heartbeat(m.custom_mode)
         if event == ACTIVE:
             self.report(f"in {o.wanted}")
         elif event == TAKEN:
             self._take_over(f"mode changed to {o.left_to}")
-        if o.state == ACTIVE and self.flight.armed_seen and not self.vehicle_armed \
+        if o.state == ACTIVE and self.flight.armed_seen and not armed \
                 and not self.flight.finished:
             self._take_over("vehicle disarmed")
-        if self.vehicle_armed:
+        if armed:
             self.flight.armed_seen = True
 
     def _station_command(self, m) -> None:
@@ -220,7 +302,7 @@ class AutopilotMixin:
             main, sub = m.param2, m.param3
             if not (math.isfinite(main) and math.isfinite(sub)):
                 return
-            custom = (int(main) << 16 | int(sub) << 24) if o.kind == ap.PX4 else int(main)
+            custom = ap.px4_mode(int(main), int(sub)) if o.kind == ap.PX4 else int(main)
         elif t == "SET_MODE":
             custom = m.custom_mode
         else:
@@ -250,10 +332,12 @@ class AutopilotMixin:
         self.sensor_wall = self.now
         if self.wall_first is None:
             self.wall_first = self.now
+        last = self.last_sensor_us
         if self.sensor_lost:
             self.sensor_lost = False
-            self.report("link restored")
-        last = self.last_sensor_us
+            gap = (t_us - last) * 1e-6 if last is not None else 0.0
+            self.report(f"link restored after {gap:.2f} s of vehicle time")
+            self._after_gap(gap)
         if last is not None and t_us < last - 1_000_000:
             self.report("vehicle time went back: the autopilot restarted; stopping")
             self.exit_code = 1
@@ -264,27 +348,47 @@ class AutopilotMixin:
         self.log_time = t_us * 1e-6
         self._ap_tick(t_us)
 
+    def _after_gap(self, gap: float) -> None:
+        """The link is back after ``gap`` s of vehicle time: longer than the autopilot's own
+        failsafe, the autopilot has acted on its own (levelled, or its failsafe mode): hand back;
+        shorter, fly on from the present state, the references reset to it (no kick)."""
+        f = self.flight
+        if f.fly_t0 is None or f.finished or self.handback is not None or self.taken_over:
+            return
+        if gap > self.failsafe_s:
+            self._hand_back(f"link back after {gap:.2f} s, longer than the autopilot's "
+                            f"{FAILSAFE_PARAM[self.autopilot.kind]} {self.failsafe_s:g} s",
+                            level=True)
+        else:
+            f.reset_refs = True
+
     def _ap_tick(self, t_us: int) -> None:
         f, o = self.flight, self.offboard
         if f.t0_us is None:
-            if self.ap_est.estimate(0.0) is None:
-                self.once("ap-wait", "waiting for the autopilot's attitude and position")
+            if not self._estimate_fit_to_start():
                 return
             f.t0_us = t_us
             f.wall_start = self.now
-            self.report(f"autopilot estimate received at vehicle time {t_us * 1e-6:.3f} s: "
-                        f"streaming neutral set-points, then asking for {o.wanted}")
+            if self.real_rules and not self.args.engage:
+                self.report(f"autopilot estimate received at vehicle time {t_us * 1e-6:.3f} s: "
+                            f"streaming neutral set-points; waiting for the pilot to select "
+                            f"{o.wanted} and arm (--engage lets the companion switch)")
+            else:
+                self.report(f"autopilot estimate received at vehicle time {t_us * 1e-6:.3f} s: "
+                            f"streaming neutral set-points, then asking for {o.wanted}")
         t = (t_us - f.t0_us) * 1e-6
         f.sim_end = t
         if t >= f.next_heartbeat:
             f.next_heartbeat += 1.0
             self._heartbeat()
+        if self.handback is not None:
+            return self._hold_tick(t_us, t)
         if self.taken_over or o.state == REFUSED or f.finished:
             return  # nothing is commanded any more
         if o.state != ACTIVE:
             self._ap_setpoint(t_us, neutral=True)
             o.streamed_one(t)
-            if o.should_ask(t, self.now):
+            if (not self.real_rules or self.args.engage) and o.should_ask(t, self.now):
                 self._ask_mode()
             return
         if not self.vehicle_armed:
@@ -302,13 +406,36 @@ class AutopilotMixin:
             f.fc.reset(self.ap_est.estimate(t))
             self.report(f"armed in {o.wanted}: flying the scenario at vehicle time "
                         f"{t_us * 1e-6:.3f} s")
+        fault = self.ap_est.fault(self._health_reported())
+        if fault is not None:
+            self._hand_back(f"estimate unfit: {fault}", level=True)
+            return self._hold_tick(t_us, t)
         self.ticks += 1
         try:
             self._ap_fly(t_us, t - f.fly_t0)
-        except Exception as exc:  # a failed tick: neutral rates, hover thrust; counted
+            self.failing = 0
+        except Exception as exc:  # a failed tick: a level set-point; in a row, hand back
             self.safe += 1
+            self.failing += 1
             self.once(f"tick:{type(exc).__name__}", f"control tick failed: {exc!r}")
-            self._ap_setpoint(t_us, neutral=True)
+            self._level_setpoint(t_us)
+            if self.failing >= FAILING_TICKS:
+                self._hand_back(f"{self.failing} control ticks failed in a row ({exc!r})",
+                                level=True)
+
+    def _estimate_fit_to_start(self) -> bool:
+        """Before the flight starts: the autopilot's estimate must be there, fresh and healthy;
+        waited for (said once) up to :data:`ESTIMATE_WAIT` s, then the flight is refused."""
+        fault = self.ap_est.fault(self.autopilot.kind == ap.ARDUPILOT)
+        if fault is None:
+            return True
+        if self.estimate_wait_wall is None:
+            self.estimate_wait_wall = self.now
+            self.report(f"waiting for the autopilot's estimate: {fault}")
+        elif self.now - self.estimate_wait_wall > ESTIMATE_WAIT:
+            self._refuse(f"the autopilot's estimate is not fit to fly on after "
+                         f"{ESTIMATE_WAIT:g} s: {fault}")
+        return False
 
     def _ask_mode(self) -> None:
         o = self.offboard
@@ -333,7 +460,7 @@ class AutopilotMixin:
             # take-over as soon as it is known, not at the vehicle's next 1 Hz heartbeat.
             self.station_mode = None
             if m.result == mavlink.MAV_RESULT_ACCEPTED and not ap.in_offboard(o.kind, station[1]) \
-                    and o.state == ACTIVE:
+                    and o.state == ACTIVE and self.handback is None:
                 o.custom_mode = station[1]
                 o.left_to = o.mode
                 self._take_over(f"mode changed to {o.left_to} (a ground station's command)")
@@ -341,6 +468,9 @@ class AutopilotMixin:
         if (m.target_system, m.target_component) not in ((0, 0), (self.mav.srcSystem,
                                                                 self.mav.srcComponent)):
             return  # an answer to somebody else
+        if self.handback is not None:
+            self.handback.ack(m.result, self.now)
+            return self._hand_back_poll()
         if o.ack(m.result) == ACTIVE:
             self.report(f"in {o.wanted} (COMMAND_ACK accepted)")
         if o.state == REFUSED:
@@ -351,12 +481,16 @@ class AutopilotMixin:
     def _ap_fly(self, t_us: int, t: float) -> None:
         f = self.flight
         est = self.ap_est.estimate(t)
-        target = f.mission.target(t, est)
-        f.est, f.target = est, target
-        if target is None:
-            return self._ap_finish(t_us, "landed")
+        if f.reset_refs:  # back after a short gap: fly on from where the vehicle is
+            f.reset_refs = False
+            f.fc.reset(est)
+        sp = self.scenario.setpoint_at(t)
+        if sp.land and sp.attitude is None:
+            return self._hand_back("the scenario's landing", land=True)
         if t >= self.scenario.duration - 1e-9:
             return self._ap_finish(t_us, "end of the scenario")
+        target = f.mission.target(t, est)
+        f.est, f.target = est, target
         f.fc.update(est, target)
         if self.rate_out is not None and self.ap_est.accel is not None:
             dt = t - f.last_learn if f.last_learn is not None else 0.0
@@ -372,33 +506,183 @@ class AutopilotMixin:
             self._log_state(t_us)
 
     def _ap_finish(self, t_us: int, why: str) -> None:
+        """The scenario is over: on the ground (landed state, or disarmed) disarm; in the air hand
+        the vehicle back to a mode that holds it."""
         f = self.flight
+        on_ground = self.landed_state == hb.ON_GROUND or not self.vehicle_armed
+        if not on_ground:
+            return self._hand_back(why)
         f.finished = True
         f.finish_us, f.finish_wall = t_us, self.now
         self._ap_setpoint(t_us, neutral=True)
-        self.report(f"{why} at {(t_us - f.t0_us) * 1e-6:.2f} s: disarming")
+        self.report(f"{why} at {(t_us - f.t0_us) * 1e-6:.2f} s, on the ground: disarming")
         self._command_long(_ARM, 0.0)
+
+    # --- handing back ---------------------------------------------------------------------------
+
+    def _can_hand_back(self) -> bool:
+        """True when the companion is flying the vehicle (armed, in its mode): then it must hand
+        it back before it stops."""
+        o = self.offboard
+        return (o is not None and o.state == ACTIVE and bool(self.vehicle_armed)
+                and not self.taken_over and self.flight.fly_t0 is not None)
+
+    def _hand_back(self, why: str, land: bool = False, level: bool = False) -> bool:
+        """Start handing the vehicle back to the autopilot (once); False when there is nothing to
+        hand back (not flying it).
+
+        Parameters
+        ----------
+        why : str
+            What ended the flight, for the user.
+        land : bool
+            A landing through the autopilot's LAND.
+        level : bool
+            Until the autopilot holds it, fly level set-points (the estimate or the tick cannot
+            be trusted), not the controller holding its last target.
+        """
+        if self.handback is not None:
+            return True
+        if not self._can_hand_back():
+            return False
+        kind = self.autopilot.kind
+        if land:
+            back = HandBack.landing(kind, why)
+        else:
+            centred = hb.throttle_centred(self.throttle_raw, self.handshake.params.get(
+                "RC3_MIN", 1000.0), self.handshake.params.get("RC3_MAX", 2000.0))
+            modes = hb.hold_modes(kind, self.engaged_from, self.args.hold == "loiter", centred)
+            if self.args.hold == "loiter" and not centred and kind == ap.ARDUPILOT:
+                self.report("--hold loiter: RC_CHANNELS does not show the throttle centred "
+                            f"(chan3 {self.throttle_raw}): BRAKE instead")
+            back = HandBack(kind, modes, why)
+        self.handback = back
+        self.hold_level = level
+        f = self.flight
+        tgt = f.target
+        if not level and tgt is not None and tgt.position is not None:
+            from companion.controller import Target
+            self.hold_target = Target(position=tuple(tgt.position), yaw=tgt.yaw)
+        else:
+            self.hold_level = True
+        self.report(f"{why}: handing the vehicle back to {back.wanted_name}")
+        self._statustext(mavlink.MAV_SEVERITY_NOTICE, f"companion: to {back.wanted_name}")
+        self._hand_back_poll()
+        return True
+
+    def _hand_back_poll(self) -> None:
+        """Send what the hand-back asks for now (DO_SET_MODE, a disarm), and end when done."""
+        back = self.handback
+        if back is None or self.exit_code is not None:
+            return
+        if back.done:
+            return self._handed_back()
+        params = back.due(self.now)
+        if params is not None:
+            self._send(commands.command_long(VEHICLE_SYSTEM, VEHICLE_COMPONENT, _SET_MODE,
+                                             *params, confirmation=back.tries - 1))
+        if back.disarm_due(self.now):
+            self._send(commands.command_long(VEHICLE_SYSTEM, VEHICLE_COMPONENT, _ARM, 0.0,
+                                             confirmation=min(back.disarm_tries - 1, 255)))
+            if back.disarm_tries == 1:
+                self.report("on the ground (EXTENDED_SYS_STATE): disarming")
+        if back.done:
+            self._handed_back()
+
+    def _handed_back(self) -> None:
+        back, f = self.handback, self.flight
+        f.finished = True
+        if f.finish_us is None:
+            f.finish_us, f.finish_wall = self.last_sensor_us, self.now
+        self.report(back.describe())
+        if back.state == hb.FAILED:
+            self.report("the autopilot's own failsafe "
+                        f"({FAILSAFE_PARAM[self.autopilot.kind]}) is all that is left")
+        if self.exit_code is None:
+            code = 0 if back.state != hb.FAILED else 1
+            self.exit_code = self.stop_code if self.stop_code is not None else code
+
+    def _hold_tick(self, t_us: int, t: float) -> None:
+        """A tick while handing back: keep the vehicle where it is until the autopilot holds it
+        (the controller on its last target, or level set-points when it cannot be trusted)."""
+        back = self.handback
+        self._hand_back_poll()
+        if back.done or back.state in (hb.LANDING, hb.DISARMING) or self.taken_over:
+            return  # the autopilot flies it: no set-point (a LAND is not to be fought)
+        if not self.hold_level:
+            try:
+                est = self.ap_est.estimate(t)
+                self.flight.est = est
+                self.flight.fc.update(est, self.hold_target)
+                self._ap_setpoint(t_us, neutral=False)
+                return
+            except Exception as exc:
+                self.hold_level = True
+                self.once("hold-tick", f"holding tick failed ({exc!r}): level set-points")
+        self._level_setpoint(t_us)
+
+    def _level_setpoint(self, t_us: int) -> None:
+        """Level with the present heading at hover thrust: rates that level the attitude the
+        autopilot reports (no yaw rate), or zero rates without one; PX4 group 0 hover."""
+        if self.message_kind != "rates":
+            return self._ap_setpoint(t_us, neutral=True)
+        from companion.eigenaxis import shortest_error
+        from eigenquad_core import quaternion as quat
+
+        rates = (0.0, 0.0, 0.0)
+        if self.ap_est.attitude is not None:
+            q = self.ap_est.attitude[1]
+            level = quat.from_euler(0.0, 0.0, quat.as_euler(q)[2])
+            e = shortest_error(q, level)
+            rates = (HOLD_GAIN * e[0], HOLD_GAIN * e[1], 0.0)
+        self._send_rates(t_us, rates, self.rate_out.hover)
+
+    def stop_requested(self, why: str, code: int) -> bool:
+        """Ctrl-C, SIGTERM or a fatal error: hand back first when flying (True: the loop goes on
+        until the hand-back is done), else stop now (False).
+
+        Parameters
+        ----------
+        why : str
+            For the user.
+        code : int
+            The exit status once handed back.
+        """
+        if self.handback is not None:
+            return not self.handback.done
+        if self.autopilot is None or self.offboard is None or not self._hand_back(why,
+                                                                                  level=False):
+            return False
+        self.stop_code = code
+        return True
+
+    # --- set-points -----------------------------------------------------------------------------
+
+    def _send_rates(self, t_us: int, rates, thrust: float) -> None:
+        msg = mavlink.MAVLink_set_attitude_target_message(
+            (t_us // 1000) & 0xFFFFFFFF, VEHICLE_SYSTEM, VEHICLE_COMPONENT, IGNORE_ATTITUDE,
+            [1.0, 0.0, 0.0, 0.0], rates[0], rates[1], rates[2], thrust)
+        self._send(msg)
+        self.setpoints += 1
 
     def _ap_setpoint(self, t_us: int, neutral: bool) -> None:
         """One set-point: neutral (zero rates and thrust / zero controls) or this tick's."""
         fc = self.flight.fc
+        in_air = self.vehicle_armed and self.landed_state != hb.ON_GROUND
         if self.message_kind == "rates":
-            if neutral:  # nothing to fly; hover thrust for a vehicle already armed (in the air)
+            if neutral:  # nothing to fly; hover thrust for a vehicle armed in the air
                 rates = (0.0, 0.0, 0.0)
-                thrust = self.rate_out.hover if self.vehicle_armed and not self.flight.finished \
-                    else 0.0
+                thrust = self.rate_out.hover if self.vehicle_armed and (
+                    in_air or not self.flight.finished) else 0.0
             else:
                 rates, thrust = self.rate_out.update(fc, self.flight.est)
-            msg = mavlink.MAVLink_set_attitude_target_message(
-                (t_us // 1000) & 0xFFFFFFFF, VEHICLE_SYSTEM, VEHICLE_COMPONENT, IGNORE_ATTITUDE,
-                [1.0, 0.0, 0.0, 0.0], rates[0], rates[1], rates[2], thrust)
-        else:
-            hover = self.airframe.hover_thrust / self.full_thrust
-            controls = (0.0, 0.0, 0.0, hover if self.vehicle_armed and not self.flight.finished
-                        else 0.0) if neutral else normalized_wrench(
-                fc.mixer.allocation, fc.collective, fc.mixer.allocation.forward(fc.thrusts)[1:])
-            msg = link.set_actuator_control_target(t_us * 1e-6, list(controls), VEHICLE_SYSTEM,
-                                                   VEHICLE_COMPONENT, group=0)
+            return self._send_rates(t_us, rates, thrust)
+        hover = self.airframe.hover_thrust / self.full_thrust
+        controls = (0.0, 0.0, 0.0, hover if self.vehicle_armed and (
+            in_air or not self.flight.finished) else 0.0) if neutral else normalized_wrench(
+            fc.mixer.allocation, fc.collective, fc.mixer.allocation.forward(fc.thrusts)[1:])
+        msg = link.set_actuator_control_target(t_us * 1e-6, list(controls), VEHICLE_SYSTEM,
+                                               VEHICLE_COMPONENT, group=0)
         self._send(msg)
         self.setpoints += 1
 
@@ -413,6 +697,12 @@ class AutopilotMixin:
         est = self.flight.est
         where = f", {-est.position[2]:.1f} m up (scenario frame)" if est is not None else ""
         after = ""
-        if self.offboard is not None and self.offboard.state == ACTIVE and self.vehicle_armed:
-            after = " (set-points stopped: the autopilot's offboard-loss failsafe takes over)"
+        back = self.handback
+        if back is not None and back.state == hb.HELD:
+            after = f" (handed back: {back.why}; the autopilot holds it in {mode})"
+        elif back is not None and back.state == hb.DISARMED:
+            after = f" (landed in {back.wanted_name}: {back.why})"
+        elif self.offboard is not None and self.offboard.state == ACTIVE and self.vehicle_armed:
+            after = (" (not handed back: set-points stopped, the autopilot's offboard-loss "
+                     "failsafe takes over)")
         return f"vehicle left {armed}, mode {mode}{where}{after}"

@@ -42,6 +42,16 @@ def add_parser(subparsers) -> None:
     p.add_argument("--arm", action="store_true",
                    help="allow the companion to arm a vehicle that is not a SITL plant (without "
                         "it, a real vehicle must be armed by its pilot)")
+    p.add_argument("--engage", action="store_true",
+                   help="let the companion switch a vehicle that is not a SITL into GUIDED / "
+                        "OFFBOARD itself (without it the pilot selects the mode)")
+    p.add_argument("--real-vehicle-rules", action="store_true",
+                   help="apply the real-vehicle rules to a SITL too: no mode change without "
+                        "--engage, no arming without --arm (the pilot does both)")
+    p.add_argument("--hold", choices=("brake", "loiter"), default="brake",
+                   help="ArduPilot: the mode a flight is handed back to (default BRAKE; LOITER "
+                        "only when RC_CHANNELS shows the throttle centred, else BRAKE); PX4 "
+                        "always AUTO.LOITER; LAND where the hold mode is refused")
     p.add_argument("--log", metavar="FILE.tlog",
                    help="write every message received and sent, the vehicle's true state "
                         "(asked for at 50 Hz) and the companion's estimate and set-points")

@@ -60,6 +60,15 @@ class CommandsMixin:
 
     def _command_ack(self, m) -> None:
         self._mode_ack(m)
+        back = self.handback
+        if back is not None and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and \
+                getattr(m, "target_component", 0) in (0, COMPANION_COMPONENT):
+            back.disarm_ack(m.result)
+            if m.result != mavlink.MAV_RESULT_ACCEPTED:
+                self.once(f"disarm-refused-{m.result}", f"disarm refused (MAV_RESULT "
+                                                        f"{m.result}): trying again")
+            self._hand_back_poll()
+            return
         c = self.command
         if c is None or m.command != c["command"]:
             return

@@ -3,8 +3,9 @@
 It starts at the first HEARTBEAT from the vehicle's autopilot component (1) and asks, by
 COMMAND_LONG MAV_CMD_REQUEST_MESSAGE (512), for AUTOPILOT_VERSION (148), and by
 PARAM_REQUEST_READ for the ``SIM_*`` parameters of :data:`companion.autopilot.SIM_PARAMS` and, on
-PX4 or ArduPilot, for the hover-thrust parameter (MPC_THR_HOVER / MOT_THST_HOVER) and ArduPilot's
-GUID_OPTIONS.  Requests are repeated every :data:`RETRY` s (wall) until answered; what has not been
+PX4 or ArduPilot, for the hover-thrust parameter (MPC_THR_HOVER / MOT_THST_HOVER) and the others of
+:data:`companion.autopilot.HANDSHAKE_PARAMS` (GUID_OPTIONS, GUID_TIMEOUT, the angle boost, ...).
+Requests are repeated every :data:`RETRY` s (wall) until answered; what has not been
 answered after :data:`TIMEOUT` s is taken as absent (a parameter that does not exist is never
 answered, by the parameter protocol; an autopilot that does not know REQUEST_MESSAGE answers it
 UNSUPPORTED).  A ``SIM_*`` parameter that answers settles "simulator" on its own, so the
@@ -76,8 +77,7 @@ class Handshake:
         wanted = list(ap.SIM_PARAMS)
         if kind in ap.HOVER_PARAM:
             wanted.append(ap.HOVER_PARAM[kind])
-        if kind == ap.ARDUPILOT:
-            wanted.append("GUID_OPTIONS")
+        wanted.extend(ap.HANDSHAKE_PARAMS.get(kind, ()))
         self.wanted = tuple(wanted)
         return self._requests(now)
 

@@ -162,6 +162,19 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.last_timesync = -math.inf
         self.held_sensor = None  # the first HIL_SENSOR, answered once the handshake is done
         self.taken_over = False
+        # Ending a flight through an autopilot (companion.handback): the hand-back under way, what
+        # it holds to, and what the autopilot said of the ground, its estimator and its sticks.
+        self.handback = None
+        self.hold_level = False
+        self.hold_target = None
+        self.stop_code: int | None = None  # exit status once handed back (a signal's)
+        self.landed_state: int | None = None  # EXTENDED_SYS_STATE.landed_state
+        self.throttle_raw: int | None = None  # RC_CHANNELS.chan3_raw, µs
+        self.engaged_from: int | None = None  # custom_mode before the companion's mode
+        self.real_rules = False  # a real vehicle (or --real-vehicle-rules): the pilot engages
+        self.failsafe_s = 3.0  # s: the autopilot's own offboard-loss failsafe
+        self.failing = 0  # control ticks failed in a row
+        self.estimate_wait_wall: float | None = None
         self.station_mode = None  # ((system, component), custom_mode): a station's mode change
         self.hil_ticks = False  # the vehicle streams HIL_SENSOR: ticks come from it
         self.mode_command_sent = False

@@ -52,7 +52,9 @@ _AUTOPILOT_IDS = frozenset((
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink.MAVLINK_MSG_ID_ATTITUDE,
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY,
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_TIMESYNC,
-    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE))
+    mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE,
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS,
+    mavlink.MAVLINK_MSG_ID_RC_CHANNELS, 193))  # 193: ardupilotmega's EKF_STATUS_REPORT
 _BAD_IDS = (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN)
 _ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 _ARMED_BASE_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
@@ -112,47 +114,71 @@ class LinkMixin:
         self.report(f"link {self.vehicle.url} (local {self.vehicle.local}), protocol "
                     f"{self.protocol}, control {self.args.control_rate:g} Hz, scenario "
                     f"{self.scenario.name}, estimator {self.args.estimator or 'by the vehicle'}")
+        stopping = None  # what asked to stop while a hand-back finishes
         try:
-            while self.exit_code is None and self.stop_signal is None:
-                self.now = time.monotonic()
-                self._wall_duties()
-                links = [t for t in (self.vehicle, self.gcs) if t is not None]
-                fds, owner = [], {}
-                for t in links:
-                    fd = t.fileno()
-                    if fd is not None:
-                        fds.append(fd)
-                        owner[fd if isinstance(fd, int) else fd.fileno()] = t
-                if not fds:
-                    time.sleep(0.05)
-                    continue
+            while self.exit_code is None:
                 try:
-                    ready, _, _ = select.select(fds, [], [], 0.05)
-                except (OSError, ValueError):
-                    time.sleep(0.01)
-                    continue
-                if not ready:
-                    continue
-                self.now = time.monotonic()
-                for fd in ready:
-                    t = owner[fd if isinstance(fd, int) else fd.fileno()]
-                    for data, addr in t.read():
-                        if self.exit_code is not None:
-                            break  # done: what comes after the disarm's ACK is not ours to log
-                        self._chunk(t, data, addr)
-                    if getattr(t, "lost", False):  # a new connection starts a new byte stream
-                        t.lost = False
-                        reset_parser(t.parser)
-        except KeyboardInterrupt:
-            self.exit_code = 130
-        except Exception as exc:  # a fatal error: stop streaming, say how the vehicle was left
-            self.report(f"fatal error, stopping: {exc!r}\n{traceback.format_exc()}")
-            self.exit_code = 1
+                    if self.stop_signal is not None and stopping is None:
+                        stopping = f"signal {self.stop_signal}"
+                        if not self._stop_for(stopping, 128 + self.stop_signal):
+                            break
+                    self._loop_once()
+                except KeyboardInterrupt:
+                    if stopping is not None or not self._stop_for("Ctrl-C", 130):
+                        self.exit_code = 130
+                        break
+                    stopping = "Ctrl-C"
+                except Exception as exc:  # a fatal error: hand back if flying, then stop
+                    self.report(f"fatal error: {exc!r}\n{traceback.format_exc()}")
+                    if stopping is not None or not self._stop_for("a fatal error", 1):
+                        self.exit_code = 1
+                        break
+                    stopping = "a fatal error"
         finally:
             self._close()
         if self.stop_signal is not None and self.exit_code is None:
             return 128 + self.stop_signal
         return self.exit_code if self.exit_code is not None else 1
+
+    def _loop_once(self) -> None:
+        """One pass of the select loop: wall duties, then what every ready link brought."""
+        self.now = time.monotonic()
+        self._wall_duties()
+        links = [t for t in (self.vehicle, self.gcs) if t is not None]
+        fds, owner = [], {}
+        for t in links:
+            fd = t.fileno()
+            if fd is not None:
+                fds.append(fd)
+                owner[fd if isinstance(fd, int) else fd.fileno()] = t
+        if not fds:
+            time.sleep(0.05)
+            return
+        try:
+            ready, _, _ = select.select(fds, [], [], 0.05)
+        except (OSError, ValueError):
+            time.sleep(0.01)
+            return
+        self.now = time.monotonic()
+        for fd in ready:
+            t = owner[fd if isinstance(fd, int) else fd.fileno()]
+            for data, addr in t.read():
+                if self.exit_code is not None:
+                    break  # done: what comes after the disarm's ACK is not ours to log
+                self._chunk(t, data, addr)
+            if getattr(t, "lost", False):  # a new connection starts a new byte stream
+                t.lost = False
+                reset_parser(t.parser)
+
+    def _stop_for(self, why: str, code: int) -> bool:
+        """Asked to stop (a signal, Ctrl-C, a fatal error): True when a hand-back to the
+        autopilot is under way and the loop must go on until it is done (said), False to stop
+        now."""
+        if not self.stop_requested(why, code):
+            return False
+        self.report(f"{why}: the companion stops once the autopilot holds the vehicle "
+                    f"(Ctrl-C again stops at once)")
+        return True
 
     def _close(self) -> None:
         f = self.flight
@@ -178,8 +204,12 @@ class LinkMixin:
         state = self.vehicle_state()  # the last line says how the vehicle was left
         if stopped:
             how = f"signal {self.stop_signal}" if self.stop_signal is not None else "Ctrl-C"
-            state = (f"stopped by {how}: no more commands (the vehicle's own failsafe takes "
-                     f"over); {self.vehicle.url} closed; {state}")
+            back = getattr(self, "handback", None)
+            if back is not None and back.done:
+                state = f"stopped by {how}: {back.describe()}; {self.vehicle.url} closed; {state}"
+            else:
+                state = (f"stopped by {how}: no more commands (the vehicle's own failsafe takes "
+                         f"over); {self.vehicle.url} closed; {state}")
         if stopped or not self.px4:
             self.report(state)
         if self.tlog is not None:
@@ -235,6 +265,8 @@ class LinkMixin:
             if now - self.last_hb_sent >= interval:
                 self._heartbeat()
         self._retry_command(now)
+        if getattr(self, "handback", None) is not None:
+            self._hand_back_poll()
         hs = self.handshake
         if hs is not None and not hs.done:
             self._handshake_send(hs.poll(now))
