@@ -35,6 +35,10 @@ COPTER_GUIDED = 4
 GUID_OPTIONS_THRUST = 8  # GUID_OPTIONS bit 3: SET_ATTITUDE_TARGET's thrust is thrust, not climb
 
 HOVER_PARAM = {PX4: "MPC_THR_HOVER", ARDUPILOT: "MOT_THST_HOVER"}  # normalized 0..1
+# The --output values each kind takes: rates (SET_ATTITUDE_TARGET) needs an autopilot's
+# offboard mode; motors is HIL_ACTUATOR_CONTROLS on a generic vehicle and
+# SET_ACTUATOR_CONTROL_TARGET group 0 on PX4; ArduPilot takes no motor commands from a companion.
+OUTPUTS = {PX4: ("motors", "rates"), ARDUPILOT: ("rates",), GENERIC: ("motors",)}
 # Asked for at the handshake; any answer means SITL.
 SIM_PARAMS = ("SIM_EMULATE", "SIM_ACT_TIMEOUT", "SIM_SPEEDUP")
 _SIM_WORDS = (b"sim", b"sitl")

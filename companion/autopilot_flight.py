@@ -68,14 +68,15 @@ class AutopilotMixin:
             self.log_only = frozenset()  # its attitude and position are the estimate: decoded
         output = args.output or ("rates" if a.has_modes else "motors")
         if a.has_modes and self.estimator_kind != "autopilot":
-            return self._refuse(f"--estimator {self.estimator_kind} needs HIL_SENSOR, which "
-                                f"{a.kind} does not send: use --estimator autopilot")
-        if output == "rates" and not a.has_modes:
-            return self._refuse("--output rates needs PX4 OFFBOARD or ArduPilot GUIDED; this "
-                                "vehicle is generic: use --output motors")
-        if output == "motors" and a.kind == ap.ARDUPILOT:
-            return self._refuse("ArduPilot takes no motor commands from a companion: use "
-                                "--output rates")
+            return self._refuse_vehicle(f"--estimator {self.estimator_kind} needs HIL_SENSOR, "
+                                        f"which {a.kind} does not send: use --estimator "
+                                        "autopilot")
+        takes = ap.OUTPUTS[a.kind]
+        if output not in takes:
+            why = ("ArduPilot takes no motor commands from a companion" if a.kind == ap.ARDUPILOT
+                   else "it needs PX4 OFFBOARD or ArduPilot GUIDED, and this vehicle is generic")
+            return self._refuse_vehicle(f"--output {output} refused: {why}; the outputs {a.kind} "
+                                        f"takes: {', '.join(takes)}")
         self.output = output
         self.message_kind = ("rates" if output == "rates" else
                              "sact" if a.kind == ap.PX4 else "hil")
@@ -104,8 +105,15 @@ class AutopilotMixin:
         if held is not None and self.exit_code is None:
             self._sensor(held)
 
-    def _refuse(self, text: str) -> None:
+    def _refuse_vehicle(self, text: str) -> None:
+        """Refuse to fly this vehicle as asked: one line, exit status 2, nothing commanded.
+
+        (Not ``_refuse``: that name is the command dispatcher's, in
+        :class:`companion.commands.CommandsMixin`, which comes first in the Node's bases and
+        once hid this method, so a refused output waited silently instead of exiting.)
+        """
         self.report(text)
+        self.refused = True
         self.exit_code = 2
 
     def _guided_thrust_option(self) -> None:
@@ -114,7 +122,7 @@ class AutopilotMixin:
         if value is not None and int(value) & bit:
             return
         if not self.autopilot.sitl:
-            return self._refuse(
+            return self._refuse_vehicle(
                 "GUID_OPTIONS bit 3 (SetAttitudeTarget thrust as thrust) is not set"
                 + ("" if value is not None else " (GUID_OPTIONS not answered)")
                 + ": without it ArduPilot reads the thrust as a climb rate; set GUID_OPTIONS to "

@@ -215,6 +215,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.vehicle_armed: bool | None = None
         self.command: dict | None = None  # the COMMAND_LONG waiting for its ACK
         self.exit_code: int | None = None
+        self.refused = False  # refused at the handshake: its one line is the last said
         self.stop_signal: int | None = None
         self.reported: set[str] = set()
         self.signing_refused_wall: float | None = None  # the first refused vehicle message

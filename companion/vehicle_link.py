@@ -155,6 +155,8 @@ class LinkMixin:
         return self.exit_code if self.exit_code is not None else 1
 
     def _close(self) -> None:
+        if self.refused:  # nothing was flown or commanded: the refusal's line says it all
+            return self._close_links()
         f = self.flight
         sim = self.sim_total + f.sim_end
         wall = (time.monotonic() - self.wall_first) if self.wall_first is not None else 0.0
@@ -182,6 +184,9 @@ class LinkMixin:
                      f"over); {self.vehicle.url} closed; {state}")
         if stopped or not self.px4:
             self.report(state)
+        self._close_links()
+
+    def _close_links(self) -> None:
         if self.tlog is not None:
             try:
                 self.tlog.close()
