@@ -79,11 +79,14 @@ or an unsigned vehicle) and exits 1.
 
 Robustness: every message of every read is handled and no exception escapes one; a UDP datagram is
 parsed on its own (a broken packet never swallows the next datagram); vehicle data is taken only
-from the vehicle's address.  Bad packets (CRC, framing, unknown ids) and bad values (non-finite
-fields, refused parameters) are counted, stale samples too, and all reported in a summary line on
-exit.  Link loss (no sensor data for 0.2 s, no vehicle heartbeat for 3 s, wall clock) is reported
-once and the companion keeps waiting; when data returns it says so and goes on (references reset
-if simulated time went on meanwhile).  Sensor time going back after a silence (or for 25 samples
+from the vehicle's address.  Bad packets (CRC, framing) and bad values (non-finite fields, refused
+parameters) are counted, stale samples too, and frames of an id the dialect (ardupilotmega, which
+includes common) does not know apart ("unknown id": no crc_extra, so no CRC to check, and no
+damage either), all reported in a summary line on exit; the link quality line after it gives the
+loss per sender from every whole frame's sequence number (:mod:`companion.link_quality`).
+Link loss (no sensor data for 0.2 s, no vehicle heartbeat for 3 s, wall clock) is reported once
+and the companion keeps waiting; when data returns it says so and goes on (references reset if
+simulated time went on meanwhile).  Sensor time going back after a silence (or for 25 samples
 in a row) means the plant restarted: the flight starts again.
 
 Where each part lives (the :class:`Node` here holds the state and combines them):
@@ -158,7 +161,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.rate_out = None  # companion.rate_output.RateOutput for rates
         self.ap_est = AutopilotEstimate(scenario.initial.position)
         self.ap_attitude_seen = False
-        self.quality = LinkQuality()
+        self.quality = LinkQuality(VEHICLE_SYSTEM)
         self.last_timesync = -math.inf
         self.held_sensor = None  # the first HIL_SENSOR, answered once the handshake is done
         self.taken_over = False
@@ -199,6 +202,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         # counters
         self.ticks = self.safe = self.bad_packets = self.bad_values = self.stale = 0
         self.ignored = self.errors = self.restarts = self.losses = 0
+        self.unknown_ids = 0  # whole frames of an id the dialect lacks (not bad)
         self.sensors = 0
         # link state
         self.now = time.monotonic()

@@ -53,7 +53,8 @@ _AUTOPILOT_IDS = frozenset((
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY,
     mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, mavlink.MAVLINK_MSG_ID_TIMESYNC,
     mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION, mavlink.MAVLINK_MSG_ID_PARAM_VALUE))
-_BAD_IDS = (mavlink.MAVLINK_MSG_ID_BAD_DATA, mavlink.MAVLINK_MSG_ID_UNKNOWN)
+_ID_BAD_DATA = mavlink.MAVLINK_MSG_ID_BAD_DATA  # framing, CRC or signature failures
+_ID_UNKNOWN = mavlink.MAVLINK_MSG_ID_UNKNOWN  # a whole frame of an id the dialect lacks
 _ARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
 _ARMED_BASE_MODE = mavlink.MAV_MODE_FLAG_SAFETY_ARMED | mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
 
@@ -143,6 +144,8 @@ class LinkMixin:
                     if getattr(t, "lost", False):  # a new connection starts a new byte stream
                         t.lost = False
                         reset_parser(t.parser)
+                        if t is self.vehicle:  # and new sequence numbers
+                            self.quality.new_link()
         except KeyboardInterrupt:
             self.exit_code = 130
         except Exception as exc:  # a fatal error: stop streaming, say how the vehicle was left
@@ -162,9 +165,10 @@ class LinkMixin:
         wall = (time.monotonic() - self.wall_first) if self.wall_first is not None else 0.0
         rtf = f"{sim / wall:.1f}x" if wall > 0 else "-"
         self.report(f"summary: {self.ticks} ticks, {self.safe} safe commands, {self.bad_packets} "
-                    f"bad packets, {self.bad_values} bad values, {self.stale} stale samples, "
-                    f"{self.errors} handler errors, {self.ignored} ignored, {self.losses} link "
-                    f"losses, {self.restarts} restarts{self._rejected()}; sim {sim:.2f} s in "
+                    f"bad packets, {self.unknown_ids} unknown id, {self.bad_values} bad values, "
+                    f"{self.stale} stale samples, {self.errors} handler errors, {self.ignored} "
+                    f"ignored, {self.losses} link losses, {self.restarts} "
+                    f"restarts{self._rejected()}; sim {sim:.2f} s in "
                     f"{wall:.2f} s wall ({rtf} real time)")
         self.report(self.link_stats())
         if not self.px4:
@@ -287,7 +291,7 @@ class LinkMixin:
                     # (the log's reader checks its CRC).
                     self.log_time = self._stamp(data)  # what follows is of that step too
                     self.tlog.write_bytes(self.log_time, data)
-                    self.quality.sequence(data[5], data[6], data[4], self.now)  # not lost
+                    self._count_frame(data[5], data[6], data[4], addr)  # not lost
                     return
                 # One unsigned MAVLink 2 packet, the whole datagram (what a vehicle sends):
                 # decode it without the byte-wise framing.
@@ -344,8 +348,14 @@ class LinkMixin:
         return sent if now <= sent <= now + LOG_STAMP_AHEAD else now
 
     def _intake(self, m) -> bool:
-        """Count a bad packet, or log a good one; True for a message to handle."""
-        if m.get_msgId() in _BAD_IDS:
+        """Count a bad packet or a frame of an unknown id, or log a good one; True for a message
+        to handle.  (An unknown id is no damage: its CRC cannot be checked without the
+        message's crc_extra, so it is counted apart and not handled.)"""
+        mid = m.get_msgId()
+        if mid == _ID_UNKNOWN:
+            self.unknown_ids += 1
+            return False
+        if mid == _ID_BAD_DATA:
             if not signing.is_rejection(getattr(m, "reason", "")):  # refusals: signing counts
                 self.bad_packets += 1
             return False
@@ -353,7 +363,20 @@ class LinkMixin:
             self.tlog.write_bytes(self.log_time, m.get_msgbuf())
         return True
 
+    def _count_frame(self, system: int, component: int, seq: int, addr) -> None:
+        """A whole frame on the vehicle link, for its sender's sequence (link_quality): every
+        sender on the vehicle's address but the companion itself (an echo is not the
+        vehicle's)."""
+        v = self.vehicle
+        if v.datagram and v.peer is not None and addr != v.peer:
+            return  # another endpoint, not this link
+        if system == COMPANION_SYSTEM and component == COMPANION_COMPONENT:
+            return
+        self.quality.frame(system, component, seq, self.now)
+
     def _vehicle_message(self, m, addr) -> None:
+        if m.get_msgId() != _ID_BAD_DATA:  # a whole frame, known id or not: its sequence counts
+            self._count_frame(*link.frame_header(m.get_msgbuf()), addr)
         if not self._intake(m):
             return
         mid = m.get_msgId()
@@ -370,7 +393,6 @@ class LinkMixin:
         if not from_vehicle:  # only the autopilot belongs on the vehicle link
             self._ignore(self.vehicle_counts, FROM_OTHERS)
             return
-        self.quality.packet(m, self.now)  # every packet of the autopilot's, for its sequence
         target = target_of(m)[0]
         station = self.station.system if self.gcs is not None else None
         if target not in (0, COMPANION_SYSTEM) and (station is None or target != station):

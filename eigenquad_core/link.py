@@ -25,7 +25,12 @@ from typing import BinaryIO
 
 os.environ.setdefault("MAVLINK20", "1")
 
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+# The dialect of both processes and every link: ardupilotmega, which includes common (each common
+# message the same id, fields and crc_extra), so one parser decodes what PX4, ArduPilot and the
+# plant send, ArduPilot's own messages (SIMSTATE, AHRS2, EKF_STATUS_REPORT, ...) included: with
+# common alone those are frames of an unknown id, which cannot be CRC-checked.  The one home of
+# the choice (the log readers take it from here too); it costs 10 ms more to import than common.
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 from eigenquad_core.quaternion import as_euler  # noqa: E402
 
@@ -47,6 +52,7 @@ __all__ = [
     "decode_hil_gps",
     "decode_hil_sensor",
     "decode_hil_state_quaternion",
+    "frame_header",
     "geodetic_to_ned",
     "geodetic_to_ned_array",
     "heartbeat",
@@ -149,6 +155,24 @@ def pack(mav: mavlink.MAVLink, msg: mavlink.MAVLink_message) -> bytes:
     buf = msg.pack(mav)
     mav.seq = (mav.seq + 1) & 0xFF
     return buf
+
+
+def frame_header(buf: bytes | bytearray) -> tuple[int, int, int]:
+    """The sender and sequence number of a whole MAVLink 1 or 2 frame, from its header alone.
+
+    Parameters
+    ----------
+    buf : bytes or bytearray
+        The frame, from its start byte (``msg.get_msgbuf()``; a ``MAVLink_unknown``'s too).
+
+    Returns
+    -------
+    tuple of int
+        ``(system, component, seq)``.
+    """
+    if buf[0] == 0xFD:  # MAVLink 2: STX, len, incompat, compat, seq, sysid, compid
+        return buf[5], buf[6], buf[4]
+    return buf[3], buf[4], buf[2]  # MAVLink 1: STX, len, seq, sysid, compid
 
 
 def _ticks(time_s: float, per_second: float) -> int:

@@ -25,15 +25,12 @@ Payloads are decoded per message type with numpy structured dtypes built from py
 
 from __future__ import annotations
 
-import os
 import re
 from dataclasses import dataclass, field
 
 import numpy as np
 
-os.environ.setdefault("MAVLINK20", "1")
-
-from pymavlink.dialects.v20 import ardupilotmega as dialect  # noqa: E402
+from eigenquad_core.link import mavlink as dialect  # the links' dialect: ardupilotmega
 
 STX_V1, STX_V2 = 0xFE, 0xFD
 HEADER_V1, HEADER_V2 = 6, 10

@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
 from companion import autopilot as ap  # noqa: E402
 from companion.controller import FlightController, Target  # noqa: E402
 from companion.estimator import Estimate  # noqa: E402
-from companion.link_quality import LinkQuality  # noqa: E402
+from companion.link_quality import SILENCE_RESET, LinkQuality  # noqa: E402
 from companion.rate_output import RateOutput  # noqa: E402
 from eigenquad_core import quaternion as quat  # noqa: E402
 from mixer.airframe import load_airframe  # noqa: E402
@@ -110,26 +110,20 @@ def test_group0_normalization():
     assert normalized_wrench(alloc, 1e6, (2 * mx, float("nan"), -3 * mz)) == (1.0, 0.0, -1.0, 1.0)
 
 
-def _packet(seq: int, comp: int = 1):
-    m = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 3, 3)
-    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=comp)
-    mav.seq = seq
-    return mav.decode(bytearray(m.pack(mav)))
-
-
 def test_loss_from_sequence_numbers():
     """250..255, 0..9 with 3 and 7 missing: 2 lost of 16 sent, across the wrap; a second
-    component's own counter is its own; a sender silent for 2 s starts afresh."""
+    component's own counter is its own; a sender silent for longer than SILENCE_RESET starts
+    afresh.  (The crafted frames on a real socket: tests/test_link_quality.py.)"""
     q = LinkQuality()
     now = 0.0
     for seq in [*range(250, 256), *range(0, 10)]:
         if seq in (3, 7):
             continue
         now += 0.01
-        q.packet(_packet(seq), now)
-        q.packet(_packet((seq * 7) % 256 if seq < 0 else 100, comp=191), now)
+        q.frame(1, 1, seq, now)
+        q.frame(1, 191, 100, now)  # duplicates: nothing lost
     assert q.lost == 2 and abs(q.loss - 2 / 30) < 1e-12  # 14 + 14 arrived, 2 lost
-    q.packet(_packet(200), now + 2.0)
+    q.frame(1, 1, 200, now + SILENCE_RESET + 0.1)
     assert q.lost == 2
 
 

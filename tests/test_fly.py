@@ -74,7 +74,7 @@ def test_two_lockstep_missions_at_once_land_and_repeat_exactly(tmp_path):
         assert re.search(r"real-time factor [0-9.]+", r.stdout), r.stdout
         assert "mission" in r.stdout.splitlines()[1]  # the metrics table
         # Loopback in lockstep loses nothing: every sequence number counted, the log's too.
-        assert re.search(r"link quality: \d+ packets from the vehicle, 0 lost", r.stderr), r.stderr
+        assert re.search(r"link quality: \d+ frames from the vehicle, 0 lost", r.stderr), r.stderr
     a, b = payloads(logs[0]), payloads(logs[1])
     types = {t for t, _ in a}
     assert {"HIL_SENSOR", "HIL_GPS", "HIL_ACTUATOR_CONTROLS", "COMMAND_LONG",
