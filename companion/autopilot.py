@@ -45,6 +45,10 @@ HANDSHAKE_PARAMS = {
                 "RC3_MAX"),
     PX4: ("COM_OF_LOSS_T", "MC_AIRMODE"),
 }
+# The --output values each kind takes: rates (SET_ATTITUDE_TARGET) needs an autopilot's
+# offboard mode; motors is HIL_ACTUATOR_CONTROLS on a generic vehicle and
+# SET_ACTUATOR_CONTROL_TARGET group 0 on PX4; ArduPilot takes no motor commands from a companion.
+OUTPUTS = {PX4: ("motors", "rates"), ARDUPILOT: ("rates",), GENERIC: ("motors",)}
 # Asked for at the handshake; any answer means SITL.
 SIM_PARAMS = ("SIM_EMULATE", "SIM_ACT_TIMEOUT", "SIM_SPEEDUP")
 _SIM_WORDS = (b"sim", b"sitl")

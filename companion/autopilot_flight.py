@@ -53,7 +53,6 @@ HOLD_GAIN = 4.0  # 1/s: tilt to body rate of the level set-point flown while han
 # GUID_TIMEOUT 3 (mode_guided.cpp), PX4 COM_OF_LOSS_T 1 (commander_params.c).
 FAILSAFE_DEFAULT = {ap.ARDUPILOT: 3.0, ap.PX4: 1.0}
 FAILSAFE_PARAM = {ap.ARDUPILOT: "GUID_TIMEOUT", ap.PX4: "COM_OF_LOSS_T"}
-_ID_EKF_STATUS_REPORT = 193  # ardupilotmega's EKF_STATUS_REPORT
 TICK_SLACK_US = 500  # µs: a tick comes at least a control period less this after the last
 _SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
 _SET_MODE_MSG = mavlink.MAVLINK_MSG_ID_SET_MODE  # ArduPilot acknowledges SET_MODE with its id
@@ -80,14 +79,15 @@ class AutopilotMixin:
             self.log_only = frozenset()  # its attitude and position are the estimate: decoded
         output = args.output or ("rates" if a.has_modes else "motors")
         if a.has_modes and self.estimator_kind != "autopilot":
-            return self._refuse(f"--estimator {self.estimator_kind} needs HIL_SENSOR, which "
-                                f"{a.kind} does not send: use --estimator autopilot")
-        if output == "rates" and not a.has_modes:
-            return self._refuse("--output rates needs PX4 OFFBOARD or ArduPilot GUIDED; this "
-                                "vehicle is generic: use --output motors")
-        if output == "motors" and a.kind == ap.ARDUPILOT:
-            return self._refuse("ArduPilot takes no motor commands from a companion: use "
-                                "--output rates")
+            return self._refuse_vehicle(f"--estimator {self.estimator_kind} needs HIL_SENSOR, "
+                                        f"which {a.kind} does not send: use --estimator "
+                                        "autopilot")
+        takes = ap.OUTPUTS[a.kind]
+        if output not in takes:
+            why = ("ArduPilot takes no motor commands from a companion" if a.kind == ap.ARDUPILOT
+                   else "it needs PX4 OFFBOARD or ArduPilot GUIDED, and this vehicle is generic")
+            return self._refuse_vehicle(f"--output {output} refused: {why}; the outputs {a.kind} "
+                                        f"takes: {', '.join(takes)}")
         self.output = output
         self.message_kind = ("rates" if output == "rates" else
                              "sact" if a.kind == ap.PX4 else "hil")
@@ -129,8 +129,15 @@ class AutopilotMixin:
         if held is not None and self.exit_code is None:
             self._sensor(held)
 
-    def _refuse(self, text: str) -> None:
+    def _refuse_vehicle(self, text: str) -> None:
+        """Refuse to fly this vehicle as asked: one line, exit status 2, nothing commanded.
+
+        (Not ``_refuse``: that name is the command dispatcher's, in
+        :class:`companion.commands.CommandsMixin`, which comes first in the Node's bases and
+        once hid this method, so a refused output waited silently instead of exiting.)
+        """
         self.report(text)
+        self.refused = True
         self.exit_code = 2
 
     def _guided_thrust_option(self) -> None:
@@ -139,7 +146,7 @@ class AutopilotMixin:
         if value is not None and int(value) & bit:
             return
         if not self.autopilot.sitl:
-            return self._refuse(
+            return self._refuse_vehicle(
                 "GUID_OPTIONS bit 3 (SetAttitudeTarget thrust as thrust) is not set"
                 + ("" if value is not None else " (GUID_OPTIONS not answered)")
                 + ": without it ArduPilot reads the thrust as a climb rate; set GUID_OPTIONS to "
@@ -160,7 +167,7 @@ class AutopilotMixin:
         if value is None or value == 0:
             return
         if not self.autopilot.sitl:
-            return self._refuse(
+            return self._refuse_vehicle(
                 f"ATC_ANGLE_BOOST is {value:g}: ArduPilot would boost the companion's "
                 "tilt-compensated thrust again; set ATC_ANGLE_BOOST to 0 on the autopilot and "
                 "try again")
@@ -177,7 +184,7 @@ class AutopilotMixin:
                 mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: SLOW_STREAM_US,
                 mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: STATE_STREAM_US}
         if self.autopilot.kind == ap.ARDUPILOT:
-            want[_ID_EKF_STATUS_REPORT] = STATE_STREAM_US
+            want[mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT] = STATE_STREAM_US
             want[mavlink.MAVLINK_MSG_ID_RC_CHANNELS] = RC_STREAM_US
         else:
             want[mavlink.MAVLINK_MSG_ID_ESTIMATOR_STATUS] = STATE_STREAM_US
@@ -433,7 +440,7 @@ class AutopilotMixin:
             self.estimate_wait_wall = self.now
             self.report(f"waiting for the autopilot's estimate: {fault}")
         elif self.now - self.estimate_wait_wall > ESTIMATE_WAIT:
-            self._refuse(f"the autopilot's estimate is not fit to fly on after "
+            self._refuse_vehicle(f"the autopilot's estimate is not fit to fly on after "
                          f"{ESTIMATE_WAIT:g} s: {fault}")
         return False
 
