@@ -64,7 +64,9 @@ class CommandsMixin:
         if back is not None and m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM and \
                 getattr(m, "target_component", 0) in (0, COMPANION_COMPONENT):
             back.disarm_ack(m.result)
-            if m.result != mavlink.MAV_RESULT_ACCEPTED:
+            if m.result == mavlink.MAV_RESULT_ACCEPTED:
+                self.vehicle_armed = False  # before its next heartbeat says so
+            else:
                 self.once(f"disarm-refused-{m.result}", f"disarm refused (MAV_RESULT "
                                                         f"{m.result}): trying again")
             self._hand_back_poll()
