@@ -4,9 +4,12 @@ simulator, and records every message the companion sends it.
 
 It answers what a real autopilot answers at a companion's handshake: HEARTBEAT (1 Hz, component
 1, its own custom_mode), AUTOPILOT_VERSION on MAV_CMD_REQUEST_MESSAGE, PARAM_VALUE for the
-parameters it has (MPC_THR_HOVER or MOT_THST_HOVER and GUID_OPTIONS; never a SIM_*), COMMAND_ACK
-for every command (DO_SET_MODE accepted and applied, ARM accepted and applied), TIMESYNC; and it
-streams ATTITUDE_QUATERNION, LOCAL_POSITION_NED and HIGHRES_IMU at 50 Hz of wall time.
+parameters it has (MPC_THR_HOVER, COM_OF_LOSS_T, MC_AIRMODE or MOT_THST_HOVER, GUID_OPTIONS,
+GUID_TIMEOUT, ATC_ANGLE_BOOST 0, ...; never a SIM_*), COMMAND_ACK for every command (DO_SET_MODE
+accepted and applied with its sub mode, ARM accepted and applied), TIMESYNC; and it streams
+ATTITUDE_QUATERNION, LOCAL_POSITION_NED and HIGHRES_IMU at 50 Hz of wall time, and at 5 Hz
+EXTENDED_SYS_STATE (in the air while armed) and a healthy estimator's report (ArduPilot's
+EKF_STATUS_REPORT, PX4's ESTIMATOR_STATUS).
 """
 
 from __future__ import annotations
@@ -17,7 +20,7 @@ import threading
 import time
 
 os.environ.setdefault("MAVLINK20", "1")
-from pymavlink.dialects.v20 import common as mavlink  # noqa: E402
+from pymavlink.dialects.v20 import ardupilotmega as mavlink  # noqa: E402
 
 PX4_POSCTL = 3 << 16
 PX4_OFFBOARD = 6 << 16
@@ -69,8 +72,10 @@ class FakeAutopilot:
 
     def _params(self) -> dict:
         if self.kind == "px4":
-            return {"MPC_THR_HOVER": 0.42}
-        return {"MOT_THST_HOVER": 0.42, "GUID_OPTIONS": 8.0}
+            return {"MPC_THR_HOVER": 0.42, "COM_OF_LOSS_T": 1.0, "MC_AIRMODE": 0.0}
+        return {"MOT_THST_HOVER": 0.42, "GUID_OPTIONS": 8.0, "GUID_TIMEOUT": 3.0,
+                "ATC_ANGLE_BOOST": 0.0, "ATC_THR_MIX_MAX": 0.5, "RC3_MIN": 1000.0,
+                "RC3_MAX": 2000.0}
 
     def _handle(self, m) -> None:
         t = m.get_type()
@@ -85,7 +90,8 @@ class FakeAutopilot:
                 return
             if m.command == mavlink.MAV_CMD_DO_SET_MODE:
                 self._ack(m, result)
-                mode = int(m.param2) << 16 if self.kind == "px4" else int(m.param2)
+                mode = (int(m.param2) << 16 | int(m.param3) << 24 if self.kind == "px4"
+                        else int(m.param2))
                 self.set_mode(mode)
                 return
             if m.command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -105,7 +111,7 @@ class FakeAutopilot:
                                                        m.get_srcSystem(), m.get_srcComponent()))
 
     def _run(self) -> None:
-        next_hb = next_stream = time.monotonic()
+        next_hb = next_stream = next_state = time.monotonic()
         while not self.stop:
             try:
                 data, addr = self.sock.recvfrom(4096)
@@ -122,6 +128,17 @@ class FakeAutopilot:
             if now >= next_hb:
                 next_hb = now + 1.0
                 self._heartbeat()
+            if now >= next_state:
+                next_state = now + 0.2
+                landed = (mavlink.MAV_LANDED_STATE_IN_AIR if self.armed
+                          else mavlink.MAV_LANDED_STATE_ON_GROUND)
+                self._send(mavlink.MAVLink_extended_sys_state_message(0, landed))
+                if self.kind == "px4":
+                    self._send(mavlink.MAVLink_estimator_status_message(
+                        int((now - self.t0) * 1e6), 63, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1))
+                else:
+                    self._send(mavlink.MAVLink_ekf_status_report_message(63, 0.1, 0.1, 0.1, 0.1,
+                                                                         0.0))
             if now >= next_stream:
                 next_stream = now + 0.02
                 ms = int((now - self.t0) * 1e3)

@@ -1,7 +1,9 @@
 """The companion against an autopilot that is not a simulator (tests/fake_autopilot.py: a real
 UDP socket, no physics, no SIM_* anywhere), the companion a real process: the handshake finds a
-real PX4 / ArduPilot, never arms it without --arm, sends nothing but neutral set-points while
-disarmed, flies once the pilot arms it, and stops at once, for good, when the mode is taken over.
+real PX4 / ArduPilot, never switches its mode without --engage nor arms it without --arm, sends
+nothing but neutral set-points until the pilot has selected the mode and armed, flies then, hands
+the vehicle back to a hold mode when it stops, and stops at once, for good, when the mode is taken
+over.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ def test_real_autopilot_is_never_armed_without_arm(fake, kind, mode_name, wanted
     DO_SET_MODE with the autopilot's own number after > 2 Hz of neutral set-points, no arm command
     ever, and every set-point sent while disarmed is neutral; SIGTERM says how it was left."""
     ap = fake(kind)
-    comp = companion(ap.port)
+    comp = companion(ap.port, "--engage")
     try:
         comp.wait_for(rf"vehicle: {kind} .*real vehicle", 60)
         comp.wait_for(rf"in {mode_name}", 60)
@@ -90,7 +92,7 @@ def test_take_over_stops_commanding_for_good(fake):
     (non-neutral, finite, in-range set-points); the pilot switches to POSCTL: no set-point after
     the companion saw the switch, it says so, and it never asks for OFFBOARD again."""
     ap = fake("px4", armed=True)
-    comp = companion(ap.port)
+    comp = companion(ap.port, "--engage")
     try:
         comp.wait_for(r"flying: first set-point", 60)
         n = len(ap.messages("SET_ATTITUDE_TARGET"))
@@ -130,7 +132,7 @@ def test_take_over_stops_commanding_for_good(fake):
 def test_arm_flag_arms_a_real_vehicle(fake):
     """With --arm the companion may arm a real PX4: one arm command, after OFFBOARD."""
     ap = fake("px4")
-    comp = companion(ap.port, "--arm")
+    comp = companion(ap.port, "--arm", "--engage")
     try:
         comp.wait_for(r"flying: first set-point", 60)
     finally:
@@ -140,6 +142,41 @@ def test_arm_flag_arms_a_real_vehicle(fake):
     first_arm = min(t for t, m in ap.messages("COMMAND_LONG") if m.command == ARM)
     in_offboard = ap.mode_log[0][0]
     assert first_arm > in_offboard
+
+
+@pytest.mark.parametrize("kind,offboard,hold,hold_params", [
+    ("px4", PX4_OFFBOARD, 4 << 16 | 3 << 24, (4.0, 3.0)),
+    ("ardupilot", 4, 17, (17.0, 0.0)),
+])
+def test_pilot_engages_and_sigterm_hands_back(fake, kind, offboard, hold, hold_params):
+    """Without --engage and --arm: no DO_SET_MODE and no arm ever; the pilot selects the mode and
+    arms (the fake's own switch): the companion flies; SIGTERM: DO_SET_MODE for the hold mode
+    (PX4 AUTO.LOITER, ArduPilot BRAKE: the pilot's POSCTL / LOITER does not hold without sticks),
+    confirmed by the ACK and the heartbeat before the companion stops, and said."""
+    ap = fake(kind)
+    comp = companion(ap.port)
+    try:
+        comp.wait_for(r"waiting for the pilot to select", 60)
+        n = len(ap.messages("SET_ATTITUDE_TARGET"))
+        wait_until(lambda: len(ap.messages("SET_ATTITUDE_TARGET")) > n + 50, 60,
+                   "neutral set-points")
+        assert commands_of(ap, SET_MODE) == [] and commands_of(ap, ARM) == []
+        engaged = time.monotonic()
+        ap.set_mode(offboard)
+        ap.armed = True
+        comp.wait_for(r"flying: first set-point", 60)
+    finally:
+        code = comp.terminate(30)
+    assert code == 128 + 15, comp.text
+    assert commands_of(ap, ARM) == []
+    modes = commands_of(ap, SET_MODE)
+    assert modes and all((m.param2, m.param3) == hold_params for m in modes), modes
+    assert ap.custom_mode == hold and ap.armed
+    name = "AUTO.LOITER" if kind == "px4" else "BRAKE"
+    last = comp.text.splitlines()[-1]
+    assert f"handed back to {name}" in last and f"mode {name}" in last, comp.text
+    before = [m for t, m in ap.messages("SET_ATTITUDE_TARGET") if t < engaged]
+    assert before and all(neutral(m) for m in before)
 
 
 os.environ.setdefault("MAVLINK20", "1")

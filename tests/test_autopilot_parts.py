@@ -168,4 +168,8 @@ def test_handshake_settles_a_simulator_without_waiting_for_autopilot_version():
     px4.message(param("SIM_EMULATE", 1.0))
     assert not px4.done  # MPC_THR_HOVER still to come
     px4.message(param("MPC_THR_HOVER", 0.52))
+    assert not px4.done  # COM_OF_LOSS_T and MC_AIRMODE still to come
+    px4.message(param("COM_OF_LOSS_T", 1.0))
+    px4.message(param("MC_AIRMODE", 0.0))
     assert px4.done and px4.hover_thrust() == pytest.approx(0.52)
+    assert px4.params["COM_OF_LOSS_T"] == 1.0
