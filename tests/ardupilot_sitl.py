@@ -619,11 +619,13 @@ class ArduPilotSITL:
             j.request_rates(FLIGHT_RATES)
             self.ready_vehicle = j.t
         except BaseException as exc:
+            status = self.proc.poll()
             tail = self.log_tail()
             self.stop()
             if isinstance(exc, Exception):
-                raise RuntimeError(f"ArduPilot SITL boot failed: {exc}\n--- arducopter.log "
-                                   f"tail ---\n{tail}") from exc
+                why = f"arducopter exited with status {status}" if status is not None else exc
+                raise RuntimeError(f"ArduPilot SITL boot failed (instance {self.instance}): {why}"
+                                   f"\n--- {self.log_path} tail ---\n{tail}") from exc
             raise
         self.boot_wall = time.monotonic() - t0
         return self

@@ -78,8 +78,10 @@ def _seq_gaps(msgs) -> int:
 
 def test_relay_drops_and_cuts_and_serial_port_carries_mavlink(tmp_path):
     with serial_ends(tmp_path) as (ap_tty, companion_tty, _cable), \
-            ArduPilotSITL(tmp_path / "sitl", serial1=f"uart:{ap_tty}:921600") as s, \
+            ArduPilotSITL(tmp_path / "sitl", serial1=f"uart:{ap_tty}:921600",
+                          params={"DISARM_DELAY": 8}) as s, \
             Relay(s.serial0_port) as relay:
+        assert s.judge.set_param("DISARM_DELAY", 8) == 8.0  # s: what boot set, confirmed again
         mav = apm.MAVLink(None, srcSystem=251, srcComponent=190)
         mav.robust_parsing = True
         att = apm.MAVLINK_MSG_ID_ATTITUDE
@@ -129,6 +131,14 @@ def test_relay_drops_and_cuts_and_serial_port_carries_mavlink(tmp_path):
         kinds = [m.get_type() for m in msgs]
         assert "HEARTBEAT" in kinds and kinds.count("ATTITUDE") >= 0.3 * 50
         assert "BAD_DATA" not in kinds
+        # the companion on the pty by its device path: identified, GUIDED accepted
+        args = ["--connect", companion_tty, "--baud", "921600", "--output", "rates",
+                "--scenario", "hover-ground"]
+        with run_companion(args, log=tmp_path / "companion.log") as companion:
+            companion.wait_line(r"vehicle: ardupilot .*SITL", 30)
+            companion.wait_line(r"in GUIDED \(COMMAND_ACK accepted\)", 30)
+            s.judge.wait_until(lambda: s.judge.mode()[1] == "GUIDED", 10, "GUIDED")
+            assert companion.stop() == 128 + 15  # SIGTERM: its clean stop
 
 
 def test_guided_hover_holds_5_m_within_10_cm_rms(sitl, tmp_path):
