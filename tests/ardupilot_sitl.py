@@ -684,9 +684,11 @@ def split_frames(buf: bytearray) -> tuple[list[tuple[bytes, int | None]], bytear
     """Cut a byte stream into MAVLink frames.
 
     A frame starts at a v1 (0xFE) or v2 (0xFD) magic byte; its length comes from its header
-    (v2: +13 signature bytes when incompat flag 1 is set) and, for a message id the
-    ardupilotmega dialect knows, its CRC (with the id's CRC_EXTRA) must match, else the magic
-    byte is taken as noise.  Unknown ids are taken whole at their header's length.
+    (v2: +13 signature bytes when incompat flag 1 is set, no other flag allowed); its message id
+    must be one the ardupilotmega dialect knows, its payload no longer than that message's, and
+    its CRC (with the id's CRC_EXTRA) must match,
+    else the magic byte is taken as noise (passed on, but never counted or dropped as a frame:
+    without a CRC to check, noise could swallow the real frames behind it).
 
     Parameters
     ----------
@@ -722,14 +724,16 @@ def split_frames(buf: bytearray) -> tuple[list[tuple[bytes, int | None]], bytear
             total = 8 + length
             mid = buf[i + 5]
             body_end = i + 6 + length
+        cls = apm.mavlink_map.get(mid)
+        if cls is None or length > cls.unpacker.size or (b == 0xFD and buf[i + 2] & ~0x01):
+            i += 1  # an id no CRC can check, too long a payload, unknown incompat flags: noise
+            continue
         if n - i < total:
             break
-        cls = apm.mavlink_map.get(mid)
-        if cls is not None:
-            crc = apm.x25crc(bytes(buf[i + 1:body_end]) + bytes([cls.crc_extra])).crc
-            if crc != (buf[body_end] | buf[body_end + 1] << 8):
-                i += 1
-                continue
+        crc = apm.x25crc(bytes(buf[i + 1:body_end]) + bytes([cls.crc_extra])).crc
+        if crc != (buf[body_end] | buf[body_end + 1] << 8):
+            i += 1
+            continue
         if noise_from < i:
             out.append((bytes(buf[noise_from:i]), None))
         out.append((bytes(buf[i:i + total]), mid))

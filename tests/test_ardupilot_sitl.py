@@ -18,9 +18,14 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
-from tests.ardupilot_sitl import ArduPilotSITL, Relay, needs_ardupilot, run_companion, serial_ends
-
-pytestmark = needs_ardupilot
+from tests.ardupilot_sitl import (
+    ArduPilotSITL,
+    Relay,
+    needs_ardupilot,
+    run_companion,
+    serial_ends,
+    split_frames,
+)
 
 # hover-ground.toml: on the ground at (0, 0, 0), then from t = 0.5 s hold (0, 0, -5) m NED, yaw 0
 HOLD = np.array([0.0, 0.0, -5.0])  # m NED, scenario frame = where the vehicle started
@@ -40,6 +45,43 @@ def sitl(tmp_path):
         s.stop()
 
 
+def _v1_frame(msg_id: int, payload: bytes, seq: int = 0) -> bytes:
+    """A MAVLink 1 frame of the ardupilotmega dialect (header, payload, CRC with CRC_EXTRA)."""
+    body = bytes([len(payload), seq, 1, 1, msg_id]) + payload
+    crc = apm.x25crc(body + bytes([apm.mavlink_map[msg_id].crc_extra])).crc
+    return b"\xfe" + body + crc.to_bytes(2, "little")
+
+
+def test_split_frames_cuts_whole_frames_and_passes_every_byte():
+    """The relay's framing, without an autopilot: v1, v2 and signed frames among noise, fed in
+    random chunks, come out whole with their ids, and the bytes joined are the bytes fed."""
+    rng = np.random.default_rng(3)
+    mav = apm.MAVLink(None, srcSystem=1, srcComponent=1)
+    att = [apm.MAVLink_attitude_message(i, 0.1, 0.2, 0.3, 0, 0, 0).pack(mav) for i in range(3)]
+    heartbeat = apm.MAVLink_heartbeat_message(2, 3, 0, 0, 0, 3).pack(mav)
+    signed = bytearray(att[0][:-2])
+    signed[2] |= 0x01  # incompat flag 1: a 13-byte signature follows the CRC
+    crc = apm.x25crc(bytes(signed[1:]) + bytes([apm.MAVLink_attitude_message.crc_extra])).crc
+    signed = bytes(signed) + crc.to_bytes(2, "little") + bytes(range(13))
+    bad = bytearray(att[1])
+    bad[-1] ^= 0xFF  # a wrong CRC: not a frame; its bytes pass as noise
+    v1 = _v1_frame(0, bytes(9))  # HEARTBEAT, 9-byte payload
+    parts = [(b"\x00\xfd\x01", None), (att[0], 30), (bytes(bad), None), (att[2], 30),
+             (b"\xfe", None), (heartbeat, 0), (signed, 30), (v1, 0), (b"xyz", None)]
+    stream = b"".join(p for p, _ in parts)
+    for _ in range(20):  # 20 random ways to cut the stream into chunks
+        pieces, buf = [], bytearray()
+        cuts = np.sort(rng.integers(0, len(stream), int(rng.integers(1, 40))))
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(stream)]):
+            buf += stream[a:b]
+            out, buf = split_frames(buf)
+            pieces += out
+        assert b"".join(p for p, _ in pieces) + bytes(buf) == stream  # every byte, in order
+        frames = [(p, mid) for p, mid in pieces if mid is not None]
+        assert frames == [(p, mid) for p, mid in parts if mid is not None]
+
+
+@needs_ardupilot
 def test_boot_ekf_on_gps_then_real_time(sitl):
     j = sitl.judge
     ekf = j.latest("EKF_STATUS_REPORT")
@@ -76,6 +118,7 @@ def _seq_gaps(msgs) -> int:
     return int(sum((b - a - 1) % 256 for a, b in zip(seqs, seqs[1:])))
 
 
+@needs_ardupilot
 def test_relay_drops_and_cuts_and_serial_port_carries_mavlink(tmp_path):
     with serial_ends(tmp_path) as (ap_tty, companion_tty, _cable), \
             ArduPilotSITL(tmp_path / "sitl", serial1=f"uart:{ap_tty}:921600",
@@ -141,6 +184,7 @@ def test_relay_drops_and_cuts_and_serial_port_carries_mavlink(tmp_path):
             assert companion.stop() == 128 + 15  # SIGTERM: its clean stop
 
 
+@needs_ardupilot
 def test_guided_hover_holds_5_m_within_10_cm_rms(sitl, tmp_path):
     j = sitl.judge
     args = ["--connect", sitl.companion_url, "--output", "rates", "--scenario", "hover-ground"]
