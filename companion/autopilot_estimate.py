@@ -35,7 +35,7 @@ _BODY_FRAMES = (mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_BODY_NED,
                 mavlink.MAV_FRAME_BODY_OFFSET_NED)
 
 ATTITUDE_STALE = 0.2  # s of the autopilot's clock: ten 50 Hz attitudes missed
-POSITION_STALE = 0.5  # s
+POSITION_STALE = 0.3  # s: fifteen 50 Hz positions missed
 IMU_STALE = 0.5  # s
 EKF_STALE = 1.0  # s: five 5 Hz reports missed
 RESET_JUMP = 1.0  # m off where the last position and its velocity put the next

@@ -572,7 +572,9 @@ class AutopilotMixin:
             self.hold_target = Target(position=tuple(tgt.position), yaw=tgt.yaw)
         else:
             self.hold_level = True
-        self.report(f"{why}: handing the vehicle back to {back.wanted_name}")
+        clock = self.ap_est.clock
+        when = f" at vehicle time {clock:.3f} s" if clock is not None else ""
+        self.report(f"{why}: handing the vehicle back to {back.wanted_name}{when}")
         self._statustext(mavlink.MAV_SEVERITY_NOTICE, f"companion: to {back.wanted_name}")
         self._hand_back_poll()
         return True

@@ -43,10 +43,9 @@ import pytest
 
 os.environ.setdefault("MAVLINK20", "1")
 
+from harness import ROOT  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import ardupilotmega as apm  # noqa: E402
-
-from tests.harness import ROOT  # noqa: E402
 
 ARDUPILOT_DIR = Path(os.environ.get("EIGENQUAD_ARDUPILOT")
                      or ROOT.parent / "shared" / "autopilots" / "ardupilot")
@@ -921,7 +920,7 @@ def serial_ends(folder: Path, **faults) -> Iterator[tuple[str, str, object]]:
     cable : SerialCable
         For unplugging an end, or counting bytes.
     """
-    from tests.serial_cable import SerialCable
+    from serial_cable import SerialCable
 
     cable = SerialCable(folder, **faults)
     try:

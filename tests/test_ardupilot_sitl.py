@@ -16,9 +16,7 @@ import tty
 
 import numpy as np
 import pytest
-from pymavlink.dialects.v20 import ardupilotmega as apm
-
-from tests.ardupilot_sitl import (
+from ardupilot_sitl import (
     ArduPilotSITL,
     Relay,
     needs_ardupilot,
@@ -26,6 +24,7 @@ from tests.ardupilot_sitl import (
     serial_ends,
     split_frames,
 )
+from pymavlink.dialects.v20 import ardupilotmega as apm
 
 # hover-ground.toml: on the ground at (0, 0, 0), then from t = 0.5 s hold (0, 0, -5) m NED, yaw 0
 HOLD = np.array([0.0, 0.0, -5.0])  # m NED, scenario frame = where the vehicle started

@@ -146,8 +146,8 @@ def test_estimate_stale_on_the_autopilots_clock():
         e.local_position(_pos(10.0 + 0.01 * k))
     assert e.fault(False).startswith("attitude 0.24 s old")
     e.attitude_quaternion(_att(10.24))
-    e.attitude_quaternion(_att(10.80))
-    assert e.fault(False).startswith("position 0.56 s old")
+    e.attitude_quaternion(_att(10.60))
+    assert e.fault(False).startswith("position 0.36 s old")
 
 
 def test_ekf_health_flags_variances_and_age():

@@ -1,0 +1,201 @@
+"""Never dropped: the companion against the real ArduPilot Copter SITL ends every flight by handing
+the vehicle back to the autopilot, judged on ArduPilot's own telemetry (SERIAL2, the judge, which
+sends no HEARTBEAT) and the simulator's truth (SIM_STATE).
+
+* the scenario's end in the air: BRAKE, confirmed before the companion exits; 15 s of vehicle time
+  later still armed, in BRAKE, within 0.5 m of where it was handed back; the companion's traffic
+  holds no zero-thrust set-point and no disarm while ArduPilot says IN_AIR;
+* the mission's landing: ArduPilot LAND, touchdown within 1 m/s vertical, 0.5 m/s horizontal, 10°
+  of tilt; disarmed, and said, before the companion exits;
+* a ground station's disarm mid-hover is refused by ArduPilot and the companion flies on; SIGTERM
+  then hands back to BRAKE, holding;
+* the autopilot's position stops reaching the companion (a relay drops LOCAL_POSITION_NED): handed
+  back within 0.5 s of vehicle time, the vehicle holding.
+
+Every figure is in vehicle time.  The scenarios are the shipped ones; the hover is
+``hover-ground`` cut to 30 s (its 65 s would only make the suite longer, not the test stronger).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import signal
+
+import numpy as np
+import pytest
+from ardupilot_sitl import ArduPilotSITL, Relay, needs_ardupilot, run_companion
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import ardupilotmega as apm
+
+pytestmark = needs_ardupilot
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+HOLD = np.array([0.0, 0.0, -5.0])  # m NED: hover-ground's set-point from t = 0.5 s
+BRAKE, GUIDED, LAND = 17, 4, 9
+IN_AIR = apm.MAV_LANDED_STATE_IN_AIR
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    s = ArduPilotSITL(tmp_path / "sitl")
+    try:
+        s.boot()
+        yield s
+    finally:
+        s.stop()
+
+
+def short_hover(tmp_path, duration: float = 30.0) -> str:
+    """hover-ground.toml with a shorter duration, as a scenario file of the test's."""
+    src = os.path.join(ROOT, "eigenquad_core", "scenarios", "hover-ground.toml")
+    with open(src) as f:
+        text = f.read()
+    text, n = re.subn(r"^duration = [0-9.]+", f"duration = {duration}", text, flags=re.M)
+    assert n == 1
+    path = tmp_path / "hover-short.toml"
+    path.write_text(text)
+    return str(path)
+
+
+def traffic(tlog) -> list:
+    """Every message of the companion's log, in order."""
+    log = mavutil.mavlink_connection(str(tlog), dialect="ardupilotmega")
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out
+
+
+def no_drop_in_the_air(msgs) -> None:
+    """No zero-thrust SET_ATTITUDE_TARGET and no disarm from the companion (component 191) while
+    the last EXTENDED_SYS_STATE before it said IN_AIR."""
+    landed = None
+    for m in msgs:
+        t = m.get_type()
+        if t == "EXTENDED_SYS_STATE" and m.get_srcComponent() == 1:
+            landed = m.landed_state
+        elif m.get_srcComponent() == 191 and landed == IN_AIR:
+            assert not (t == "SET_ATTITUDE_TARGET" and m.thrust == 0.0), "zero thrust in the air"
+            assert not (t == "COMMAND_LONG" and m.command == apm.MAV_CMD_COMPONENT_ARM_DISARM
+                        and m.param1 == 0.0), "a disarm in the air"
+
+
+def hand_back_time(companion) -> float:
+    """Vehicle time (s) the companion said it started handing back."""
+    m = companion.wait_line(r"handing the vehicle back to \w+ at vehicle time ([0-9.]+) s", 60)
+    return float(m.group(1))
+
+
+def at(truth, t: float) -> np.ndarray:
+    """The true position (m NED) at vehicle time t."""
+    k = int(np.searchsorted(truth["t"], t))
+    k = min(k, truth["t"].size - 1)
+    return np.array([truth["n"][k], truth["e"][k], truth["d"][k]])
+
+
+def test_end_of_hover_hands_back_to_brake_and_it_holds(sitl, tmp_path):
+    j = sitl.judge
+    tlog = tmp_path / "companion.tlog"
+    args = ["--connect", sitl.companion_url, "--output", "rates", "--scenario",
+            short_hover(tmp_path), "--log", str(tlog)]
+    with run_companion(args, log=tmp_path / "companion.txt") as companion:
+        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
+        t_fly = float(armed.group(1))
+        t_back = hand_back_time(companion)
+        assert companion.wait(60) == 0, companion.output()
+        t_exit = j.vehicle_time()
+        out = companion.output()
+    last = out.splitlines()[-1]
+    assert "handed back to BRAKE" in out and "mode BRAKE" in last and "left armed" in last, out
+    assert abs(t_back - t_fly - 30.0) < 0.5
+    j.wait_vehicle(15.0)
+    assert j.mode() == (BRAKE, "BRAKE") and j.armed() is True
+    assert j.landed_state() == IN_AIR
+    truth = j.truth_ned()
+    t = truth["t"]
+    p = np.stack([truth["n"], truth["e"], truth["d"]])
+    hover = (t >= t_fly + 10.0) & (t < t_back)
+    rms = math.sqrt(np.mean(np.sum((p[:, hover] - HOLD[:, None]) ** 2, axis=0)))
+    assert hover.sum() > 100 and rms < 0.1, f"hover {rms:.3f} m RMS"
+    handed = at(truth, t_back)
+    after = (t >= t_exit) & (t <= t_exit + 15.0)
+    drift = np.sqrt(np.sum((p[:, after] - handed[:, None]) ** 2, axis=0))
+    assert after.sum() > 100 and drift.max() < 0.5, f"drifted {drift.max():.2f} m in BRAKE"
+    no_drop_in_the_air(traffic(tlog))
+
+
+def test_mission_lands_through_land_and_disarms(sitl, tmp_path):
+    j = sitl.judge
+    tlog = tmp_path / "companion.tlog"
+    args = ["--connect", sitl.companion_url, "--output", "rates", "--scenario", "mission",
+            "--log", str(tlog)]
+    with run_companion(args, log=tmp_path / "companion.txt") as companion:
+        companion.wait_line(r"flying the scenario at vehicle time", 90)
+        companion.wait_line(r"handing the vehicle back to LAND", 90)
+        assert companion.wait(120) == 0, companion.output()
+        out = companion.output()
+    assert re.search(r"landed in LAND and disarmed by (the companion's disarm|the autopilot "
+                     r"itself)", out), out
+    assert "vehicle left disarmed, mode LAND" in out.splitlines()[-1], out
+    j.wait_until(lambda: j.armed() is False, 10, "a disarmed heartbeat")
+    truth = j.truth_ned()
+    d, vd = truth["d"], truth["vd"]
+    ground = d[0]  # the first SIM_STATE: at rest on the ground
+    contact = np.flatnonzero((np.arange(d.size) > np.argmin(d)) & (d > ground - 0.05))
+    assert contact.size, "never came back to the ground"
+    k = contact[0]
+    horizontal = math.hypot(truth["vn"][k], truth["ve"][k])
+    tilt = math.degrees(math.acos(min(1.0, math.cos(truth["roll"][k]) * math.cos(
+        truth["pitch"][k]))))
+    assert vd[k] <= 1.0 and horizontal <= 0.5 and tilt <= 10.0, (vd[k], horizontal, tilt)
+    no_drop_in_the_air(traffic(tlog))
+
+
+def test_station_disarm_refused_then_sigterm_hands_back(sitl, tmp_path):
+    j = sitl.judge
+    args = ["--connect", sitl.companion_url, "--output", "rates", "--scenario",
+            short_hover(tmp_path, 60.0)]
+    with run_companion(args, log=tmp_path / "companion.txt") as companion:
+        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
+        j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+        result = j.arm(False)  # a ground station's disarm, in the air
+        assert result == apm.MAV_RESULT_FAILED
+        j.wait_vehicle(2.0)
+        assert j.armed() is True and j.mode() == (GUIDED, "GUIDED")
+        assert companion.returncode is None
+        companion.send_signal(signal.SIGTERM)
+        t_back = hand_back_time(companion)
+        assert companion.wait(30) == 128 + signal.SIGTERM, companion.output()
+        out = companion.output()
+    assert "stopped by signal 15: handed back to BRAKE" in out.splitlines()[-1], out
+    j.wait_vehicle(5.0)
+    assert j.mode() == (BRAKE, "BRAKE") and j.armed() is True
+    truth = j.truth_ned()
+    handed = at(truth, t_back)
+    after = truth["t"] > t_back + 1.0
+    p = np.stack([truth["n"], truth["e"], truth["d"]])[:, after]
+    assert np.sqrt(np.sum((p - handed[:, None]) ** 2, axis=0)).max() < 0.5
+
+
+def test_lost_position_hands_back_within_half_a_second(sitl, tmp_path):
+    j = sitl.judge
+    with Relay(sitl.serial0_port) as relay:
+        args = ["--connect", relay.url, "--output", "rates", "--scenario",
+                short_hover(tmp_path, 60.0)]
+        with run_companion(args, log=tmp_path / "companion.txt") as companion:
+            armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
+            j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+            t_drop = j.vehicle_time()
+            relay.drop_ids = {apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
+            t_back = hand_back_time(companion)
+            assert companion.wait(30) == 0, companion.output()
+            out = companion.output()
+    assert "estimate unfit: position" in out and "handed back to BRAKE" in out, out
+    assert t_back - t_drop <= 0.5, f"handed back {t_back - t_drop:.2f} s after the drop"
+    j.wait_vehicle(5.0)
+    assert j.mode() == (BRAKE, "BRAKE") and j.armed() is True
+    truth = j.truth_ned()
+    after = truth["t"] > t_back
+    assert np.abs(truth["d"][after] - HOLD[2]).max() < 0.5
