@@ -39,6 +39,14 @@ HOVER_PARAM = {PX4: "MPC_THR_HOVER", ARDUPILOT: "MOT_THST_HOVER"}  # normalized 
 # offboard mode; motors is HIL_ACTUATOR_CONTROLS on a generic vehicle and
 # SET_ACTUATOR_CONTROL_TARGET group 0 on PX4; ArduPilot takes no motor commands from a companion.
 OUTPUTS = {PX4: ("motors", "rates"), ARDUPILOT: ("rates",), GENERIC: ("motors",)}
+# What an autopilot that refuses MAV_CMD_SET_MESSAGE_INTERVAL for a message the companion reads is
+# asked instead, by REQUEST_DATA_STREAM: ArduCopter's stream groups (ArduCopter/GCS_Mavlink.cpp,
+# STREAM_*_msgs).  ATTITUDE_QUATERNION is in none, but EXTRA1 carries ATTITUDE, which the companion
+# reads in its place; LOCAL_POSITION_NED is in POSITION; HIGHRES_IMU is in none.  PX4 has no
+# stream groups.
+DATA_STREAM_FALLBACK = {ARDUPILOT: {
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: mavlink.MAV_DATA_STREAM_EXTRA1,
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: mavlink.MAV_DATA_STREAM_POSITION}}
 # Asked for at the handshake; any answer means SITL.
 SIM_PARAMS = ("SIM_EMULATE", "SIM_ACT_TIMEOUT", "SIM_SPEEDUP")
 _SIM_WORDS = (b"sim", b"sitl")

@@ -12,10 +12,15 @@ After the handshake (:mod:`companion.handshake`) the companion knows the vehicle
   roll, pitch, yaw moments −1..1 and thrust 0..1, :func:`mixer.allocation.normalized_wrench`) on
   PX4, as PX4 ≤ 1.13 reads it; ArduPilot takes neither, and is refused.
 
-Streams: SET_MESSAGE_INTERVAL for ATTITUDE_QUATERNION at the control rate, LOCAL_POSITION_NED and
-HIGHRES_IMU at 50 Hz (and ArduPilot's REQUEST_DATA_STREAM for EXTRA1 and POSITION, for versions
-that ignore SET_MESSAGE_INTERVAL; ATTITUDE serves as attitude where ATTITUDE_QUATERNION does not
-come).
+Streams: MAV_CMD_SET_MESSAGE_INTERVAL for exactly the messages flown, ATTITUDE_QUATERNION at the
+control rate, LOCAL_POSITION_NED and HIGHRES_IMU at 50 Hz, one command at a time (each ACK names
+only its command).  Only where that is refused (COMMAND_ACK not ACCEPTED, or no answer) is
+ArduPilot asked by REQUEST_DATA_STREAM for the stream group that carries it
+(:data:`companion.autopilot.DATA_STREAM_FALLBACK`: EXTRA1, whose ATTITUDE serves as attitude, and
+POSITION), said once; a group brings other messages too (EXTRA1: SIMSTATE, AHRS2, PID_TUNING),
+which is why it is not asked for first.  ArduPilot accepts SET_MESSAGE_INTERVAL for every message
+id it can send (GCS_Common.cpp, ``set_message_interval``: FAILED only for an id it has no
+message for, or no free bucket).
 
 On PX4 and ArduPilot a control tick is an ATTITUDE_QUATERNION (or ATTITUDE) at least a control
 period after the last tick's, by the autopilot's clock.  The set-point answers it, stamped with its
@@ -36,7 +41,6 @@ from companion.offboard import ACTIVE, REFUSED, TAKEN, OffboardMode
 from companion.rate_output import IGNORE_ATTITUDE, RateOutput
 from companion.vehicle_link import _ARM, VEHICLE_COMPONENT, VEHICLE_SYSTEM
 from eigenquad_core import commands, link
-from eigenquad_core.streams import interval_request
 from mixer.allocation import normalized_wrench
 
 mavlink = link.mavlink
@@ -135,18 +139,31 @@ class AutopilotMixin:
                                                      mavlink.MAV_PARAM_TYPE_INT32))
 
     def _request_autopilot_streams(self) -> None:
-        """The streams an autopilot flight reads (module docstring)."""
+        """The streams an autopilot flight reads, by SET_MESSAGE_INTERVAL (module docstring)."""
         want = {mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self.period_us,
                 mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: SLOW_STREAM_US,
                 mavlink.MAVLINK_MSG_ID_HIGHRES_IMU: SLOW_STREAM_US}
         for mid, us in want.items():
-            self._send(interval_request(VEHICLE_SYSTEM, VEHICLE_COMPONENT, mid, us))
-        if self.autopilot.kind == ap.ARDUPILOT:
-            hz = max(1, round(1e6 / self.period_us))
-            for stream, rate in ((mavlink.MAV_DATA_STREAM_EXTRA1, hz),
-                                 (mavlink.MAV_DATA_STREAM_POSITION, 50)):
-                self._send(mavlink.MAVLink_request_data_stream_message(
-                    VEHICLE_SYSTEM, VEHICLE_COMPONENT, stream, rate, 1))
+            self._queue_command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (mid, us),
+                                lambda result, mid=mid, us=us: self._interval_answer(mid, us,
+                                                                                     result))
+
+    def _interval_answer(self, mid: int, interval_us: int, result: int | None) -> None:
+        """SET_MESSAGE_INTERVAL answered: where refused, the stream group that carries the
+        message, if the autopilot has one."""
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            return
+        name = mavlink.mavlink_map[mid].msgname
+        why = (f"refused (MAV_RESULT {result})" if result is not None else
+               "not answered")
+        stream = ap.DATA_STREAM_FALLBACK.get(self.autopilot.kind, {}).get(mid)
+        if stream is None:
+            return self.report(f"SET_MESSAGE_INTERVAL {name} {why}: flying without it")
+        hz = max(1, round(1e6 / interval_us))
+        self.report(f"SET_MESSAGE_INTERVAL {name} {why}: asking REQUEST_DATA_STREAM "
+                    f"{mavlink.enums['MAV_DATA_STREAM'][stream].name} at {hz} Hz instead")
+        self._send(mavlink.MAVLink_request_data_stream_message(
+            VEHICLE_SYSTEM, VEHICLE_COMPONENT, stream, hz, 1))
 
     def _may_arm(self) -> bool:
         """Arm only a SITL plant, or any vehicle with --arm."""

@@ -1,5 +1,11 @@
 """The companion's commands: the COMMAND_LONGs it sends the vehicle (arm, disarm, stream
 intervals), retried until their COMMAND_ACK, and the answers to commands addressed to it.
+
+Commands to the autopilot go one at a time, each retried (confirmation counting up) until its
+COMMAND_ACK or :data:`COMMAND_TRIES` sends: COMMAND_ACK names the command but not its
+parameters, so with two SET_MESSAGE_INTERVAL in flight nobody could tell which one was refused
+(MAVLink command protocol).  The others wait in order; each has a function told its result
+(``None``: never answered).
 """
 
 from __future__ import annotations
@@ -31,8 +37,48 @@ class CommandsMixin:
     """The Node's command protocol, both ways."""
 
     def _command_long(self, command: int, p1: float) -> None:
-        self.command = {"command": command, "p1": p1, "tries": 1, "sent": self.now}
-        self._send(commands.command_long(VEHICLE_SYSTEM, VEHICLE_COMPONENT, command, p1))
+        """Arm (p1 1) or disarm (p1 0) the vehicle: MAV_CMD_COMPONENT_ARM_DISARM, in turn."""
+        self._queue_command(command, (p1,), lambda result: self._arm_answer(p1, result))
+
+    def _queue_command(self, command: int, params: tuple, done) -> None:
+        """Send a COMMAND_LONG to the autopilot now, or after the ones before it are answered.
+
+        Parameters
+        ----------
+        command : int
+            MAV_CMD.
+        params : tuple of float
+            param1.. (the rest 0).
+        done : callable
+            Called with the COMMAND_ACK's result, or None when it was never answered.
+        """
+        self.commands_waiting.append({"command": command, "params": params, "done": done})
+        if self.command is None:
+            self._next_command()
+
+    def _next_command(self) -> None:
+        self.command = self.commands_waiting.pop(0) if self.commands_waiting else None
+        c = self.command
+        if c is not None:
+            c["tries"], c["sent"] = 1, self.now
+            self._send(commands.command_long(VEHICLE_SYSTEM, VEHICLE_COMPONENT, c["command"],
+                                             *c["params"]))
+
+    def _drop_commands(self) -> None:
+        """Forget the commands in flight and waiting (the plant restarted: a new flight)."""
+        self.command = None
+        self.commands_waiting = []
+
+    def _arm_answer(self, p1: float, result: int | None) -> None:
+        what = "arm" if p1 else "disarm"
+        if result is None:
+            self.report(f"no COMMAND_ACK for {what} after {COMMAND_TRIES} tries")
+        elif result != mavlink.MAV_RESULT_ACCEPTED:
+            self.report(f"{what} refused by the vehicle (MAV_RESULT {result})")
+        else:
+            self.vehicle_armed = bool(p1)  # before its next heartbeat says so
+        if not p1 and (result is None or self.flight.finished):
+            self.exit_code = 0
 
     def _make_dispatcher(self) -> commands.CommandDispatcher:
         """The commands the companion answers: MAV_CMD_REQUEST_MESSAGE of HEARTBEAT (by
@@ -66,14 +112,8 @@ class CommandsMixin:
         if getattr(m, "target_system", 0) not in (0, COMPANION_SYSTEM) or getattr(
                 m, "target_component", 0) not in (0, COMPANION_COMPONENT):
             return  # somebody else's command (a ground station's)
-        self.command = None
-        what = "arm" if c["p1"] else "disarm"
-        if m.result != mavlink.MAV_RESULT_ACCEPTED:
-            self.report(f"{what} refused by the vehicle (MAV_RESULT {m.result})")
-        elif c["command"] == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
-            self.vehicle_armed = bool(c["p1"])  # before its next heartbeat says so
-        if not c["p1"] and self.flight.finished:
-            self.exit_code = 0
+        self._next_command()
+        c["done"](m.result)
 
     def _request_streams(self) -> None:
         """Ask for the streams the companion needs and stop the telemetry nobody reads (less to
@@ -115,13 +155,10 @@ class CommandsMixin:
         c = self.command
         if c is not None and now - c["sent"] >= COMMAND_RETRY:
             if c["tries"] >= COMMAND_TRIES:
-                self.command = None
-                what = "arm" if c["p1"] else "disarm"
-                self.report(f"no COMMAND_ACK for {what} after {COMMAND_TRIES} tries")
-                if not c["p1"]:
-                    self.exit_code = 0
+                self._next_command()
+                c["done"](None)
             elif not self.sensor_lost:
                 c["tries"] += 1
                 c["sent"] = now
                 self._send(commands.command_long(VEHICLE_SYSTEM, VEHICLE_COMPONENT, c["command"],
-                                                 c["p1"], confirmation=c["tries"] - 1))
+                                                 *c["params"], confirmation=c["tries"] - 1))

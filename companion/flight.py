@@ -198,7 +198,7 @@ class FlightMixin:
             (usec, PositionSample(0.0, self._fix_position(*geo.position), geo.velocity))
             for usec, geo in sorted(self.orphans, key=lambda fix: fix[0]) if usec <= t_us]
         self.orphans = []
-        self.command = None
+        self._drop_commands()
         self.last_sensor_us = None
         self.backward_run = 0
         self.backward_last = None

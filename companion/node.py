@@ -218,6 +218,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.orphans: list[tuple[int, PositionSample]] = []
         self.vehicle_armed: bool | None = None
         self.command: dict | None = None  # the COMMAND_LONG waiting for its ACK
+        self.commands_waiting: list[dict] = []  # the ones after it, in order
         self.exit_code: int | None = None
         self.refused = False  # refused at the handshake: its one line is the last said
         self.stop_signal: int | None = None
