@@ -1,0 +1,104 @@
+"""The companion against a real ArduPilot Copter SITL over TCP loopback (ArduPilot's own firmware,
+../shared/autopilots/ardupilot): spoken in ArduPilot's dialect, nothing is a bad packet and
+nothing is lost; an output ArduPilot cannot take is refused at the handshake."""
+
+from __future__ import annotations
+
+import re
+import socket
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from test_companion_node import Proc
+
+ROOT = Path(__file__).resolve().parent.parent
+ARDUCOPTER = ROOT.parent / "shared" / "autopilots" / "ardupilot" / "arducopter"
+PARAMS = ARDUCOPTER.parent / "copter.parm"
+SPEEDUP = 10  # vehicle time 10x the wall: the EKF's ~40 s before take-off pass in ~4 s
+
+pytestmark = pytest.mark.skipif(not ARDUCOPTER.exists(),
+                                reason=f"no ArduPilot SITL at {ARDUCOPTER}")
+
+
+def _free_instance() -> int:
+    """An instance number N >= 5 whose SERIAL0 port (TCP 5760 + 10 N) nothing holds now."""
+    for n in range(5, 60):
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", 5760 + 10 * n))
+            except OSError:
+                continue
+            return n
+    pytest.skip("no free ArduPilot SITL instance number")
+
+
+@pytest.fixture(scope="module")
+def ardupilot(tmp_path_factory):
+    """ArduCopter SITL from a wiped start in its own folder; yields its SERIAL0 URL."""
+    folder = tmp_path_factory.mktemp("arducopter")
+    n = _free_instance()
+    # Started from this process (it exits when its parent does), simulating at once (tcp:0).
+    proc = subprocess.Popen([str(ARDUCOPTER), "--model", "+", "--speedup", str(SPEEDUP),
+                             "--defaults", str(PARAMS), "-I", str(n), "--wipe",
+                             "--serial0", "tcp:0"], cwd=folder, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        for line in proc.stdout:  # its own word that SERIAL0 listens
+            if "SERIAL0 on TCP port" in line:
+                break
+        else:
+            pytest.fail(f"ArduPilot SITL exited with {proc.wait()} before listening")
+        # What it says later is read and dropped, so that a full pipe never stops it.
+        threading.Thread(target=proc.stdout.read, daemon=True).start()
+        yield f"tcp:127.0.0.1:{5760 + 10 * n}"
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(10)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5)
+
+
+def test_output_motors_refused_at_the_handshake(ardupilot):
+    """--output motors: one line naming the outputs ArduPilot takes, exit 2, within 5 s of the
+    handshake's identification, and nothing after it."""
+    comp = Proc("companion", "--connect", ardupilot, "--scenario", "hover-ground",
+                "--output", "motors")
+    try:
+        comp.wait_for(r"companion: vehicle: ardupilot", 60)
+        identified = time.monotonic()
+        code = comp.wait(60)
+        waited = time.monotonic() - identified
+    finally:
+        comp.kill()
+    assert code == 2, comp.text
+    assert waited < 5.0, comp.text
+    refused = [line for line in comp.lines if "--output motors refused" in line]
+    assert len(refused) == 1 and refused[0] == comp.lines[-1], comp.text
+    assert refused[0].endswith("the outputs ardupilot takes: rates"), comp.text
+
+
+def test_hover_ground_no_bad_packets_nothing_lost(ardupilot):
+    """A short hover-ground through GUIDED: 0 bad packets, 0 unknown ids, 0 frames lost for each
+    of the vehicle's components over TCP loopback."""
+    comp = Proc("companion", "--connect", ardupilot, "--scenario", "hover-ground")
+    try:
+        comp.wait_for(r"armed in GUIDED: flying the scenario", 300)
+        comp.wait_for(r"companion: link quality:", 300)
+        comp.wait(60)
+    finally:
+        comp.kill()
+    text = comp.text
+    summary = next(line for line in comp.lines if "companion: summary:" in line)
+    assert re.search(r" 0 bad packets, 0 unknown id,", summary), text
+    quality = next(line for line in comp.lines if "companion: link quality:" in line)
+    components = re.findall(r"component (\d+): (\d+) frames, (\d+) lost", quality.split(
+        "; routed")[0])
+    assert components and components[0][0] == "1", quality  # the autopilot, at least
+    assert all(int(frames) > 1000 and lost == "0" for _, frames, lost in components), quality
+    assert re.search(r"\d+ frames from the vehicle, 0 lost \(0\.00 %\)", quality), quality
+    assert "SET_MESSAGE_INTERVAL" not in text, text  # every stream asked for was accepted
