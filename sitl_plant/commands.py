@@ -7,8 +7,9 @@ are reserved and may be NaN (as MAVSDK sends them):
 
 * MAV_CMD_COMPONENT_ARM_DISARM (400): param1 1 arm / 0 disarm (other values invalid); param2
   21196 (or ArduPilot's 2989) forces arming past the pre-arm check (a 3D position fix, see
-  ARMING_CHECK), anything else (NaN included: not given) does not.  Disarming is never refused:
-  a simulator has no reason to keep motors turning.
+  ARMING_CHECK), anything else (NaN included: not given) does not.  Disarming is never refused,
+  but by the emulated ArduPilot in the air (not landed): MAV_RESULT_FAILED unless param2 is
+  21196 (:meth:`sitl_plant.emulation.Emulation.disarm_refused`).
 * MAV_CMD_SET_MESSAGE_INTERVAL (511): param1 message id, param2 interval µs (-1 off, 0 default).
 * MAV_CMD_REQUEST_MESSAGE (512): param1 message id (one the plant can encode).
 * MAV_CMD_GET_HOME_POSITION (410, deprecated, all reserved): HOME_POSITION after the ACK.
@@ -79,6 +80,12 @@ class CommandsMixin:
         if arm and not self.armed and not self.prearm_ok() and not forced:
             return commands.DENIED, lambda: self._say(
                 M.MAV_SEVERITY_WARNING, "arming refused: pre-arm: no 3D position fix")
+        if (not arm and self.emulation is not None
+                and self.emulation.disarm_refused(forced and round(m.param2) == FORCE[0])):
+            # as the SITL: FAILED and no STATUSTEXT; a line on stderr for the log
+            return M.MAV_RESULT_FAILED, lambda: print(
+                f"eigenquad plant: t={self.plant.time:.3f} s: disarm refused: flying (not "
+                "landed)", file=self.out, flush=True)
         return commands.ACCEPTED, lambda: self._set_armed(arm)
 
     def _on_set_interval(self, m, addr):

@@ -123,7 +123,7 @@ from eigenquad_core import commands, link
 from eigenquad_core import quaternion as quat
 from eigenquad_core.params import Param
 from mixer.allocation import Mixer
-from sitl_plant import hold
+from sitl_plant import copter, hold
 from sitl_plant.rate_loop import Normalization, RateLoop, attitude_rates
 
 M = link.mavlink
@@ -141,6 +141,8 @@ GUIDED = "guided"  # ArduPilot GUIDED: set-points, else a hold
 POSITION = "position"  # hold position and heading
 ALTITUDE = "altitude"  # hold height, level
 LAND = "land"  # descend where it is, disarm on touch-down
+PILOT_POSITION = "loiter"  # ArduPilot: hold position, climb as the throttle stick asks
+PILOT_ALTITUDE = "alt_hold"  # ArduPilot: level, climb as the throttle stick asks
 
 LOOP_RATE = 250.0  # Hz, the emulated rate, attitude and hold loops (PX4 SITL's gyro rate)
 STREAM_GAP = 0.5  # s: set-points further apart than this are not a > 2 Hz stream
@@ -156,7 +158,7 @@ class Mode:
 
     name: str  # as that autopilot's ground stations name it
     custom_mode: int  # HEARTBEAT custom_mode
-    flies: str  # SETPOINTS, GUIDED, POSITION, ALTITUDE or LAND
+    flies: str  # SETPOINTS, GUIDED, POSITION, ALTITUDE, LAND, PILOT_POSITION or PILOT_ALTITUDE
 
 
 def _px4(main: int, sub: int, name: str, flies: str) -> tuple[tuple[int, int], Mode]:
@@ -175,22 +177,40 @@ PX4_MODES = dict([
 PX4_LOSS_ACTIONS = {0: (3, 0), 1: (2, 0), 2: (1, 0), 3: (4, 5), 4: (4, 6), 5: (4, 3)}
 
 ARDUPILOT_MODES = {n: Mode(name, n, flies) for n, name, flies in (
-    (0, "STABILIZE", ALTITUDE), (1, "ACRO", ALTITUDE), (2, "ALT_HOLD", ALTITUDE),
-    (3, "AUTO", POSITION), (4, "GUIDED", GUIDED), (5, "LOITER", POSITION), (6, "RTL", LAND),
-    (9, "LAND", LAND), (16, "POSHOLD", POSITION), (17, "BRAKE", POSITION),
+    (0, "STABILIZE", ALTITUDE), (1, "ACRO", ALTITUDE), (2, "ALT_HOLD", PILOT_ALTITUDE),
+    (3, "AUTO", POSITION), (4, "GUIDED", GUIDED), (5, "LOITER", PILOT_POSITION), (6, "RTL", LAND),
+    (9, "LAND", LAND), (16, "POSHOLD", PILOT_POSITION), (17, "BRAKE", POSITION),
     (20, "GUIDED_NOGPS", GUIDED))}
 # Copter mode numbers that exist but are not emulated (FAILED "Mode N not emulated").
 ARDUPILOT_OTHER = (7, 11, 13, 14, 15, 18, 19, 21, 22, 23, 24, 25, 26, 27, 28, 29)
 
 
+# ArduPilot parameters kept as values (name: default, min, max), each read where it acts; the
+# copter.parm / firmware defaults, as the SITL reports them (measured).
+ARDUPILOT_PARAMS = {
+    "LAND_SPEED": (50.0, 30.0, 200.0),  # cm/s, LAND's last stage (mode_land / mode.cpp)
+    "LAND_SPEED_HIGH": (0.0, 0.0, 2500.0),  # cm/s above LAND_ALT_LOW; 0: WPNAV_SPEED_DN
+    "LAND_ALT_LOW": (1000.0, 100.0, 10000.0),  # cm
+    "PILOT_SPEED_UP": (250.0, 50.0, 500.0),  # cm/s, throttle stick at its maximum
+    "PILOT_SPEED_DN": (0.0, 0.0, 500.0),  # cm/s at its minimum; 0: PILOT_SPEED_UP
+    "THR_DZ": (100.0, 0.0, 300.0),  # throttle dead band round the middle (of 0..1000)
+    "DISARM_DELAY": (10.0, 0.0, 127.0),  # s landed, throttle low, before the auto disarm
+    "MOT_SPOOL_TIME": (0.5, 0.05, 2.0),  # s: LAND disarms once spooled down to ground idle
+    "ATC_ANGLE_BOOST": (1.0, 0.0, 1.0),  # 1: GUIDED's thrust divided by cos(tilt target)
+    "ATC_THR_MIX_MAX": (0.5, 0.5, 0.9),  # kept, not flown: the mixer's priority is its own
+    "RC_OVERRIDE_TIME": (3.0, -1.0, 120.0),  # s an RC_CHANNELS_OVERRIDE lasts (<= 0 forever)
+}
+
 # REQUEST_DATA_STREAM groups (ArduPilot's GCS_MAVLink stream tables, the messages we have).
 ARDUPILOT_DATA_STREAMS = {
     M.MAV_DATA_STREAM_RAW_SENSORS: (M.MAVLINK_MSG_ID_HIGHRES_IMU,),
     M.MAV_DATA_STREAM_EXTENDED_STATUS: (M.MAVLINK_MSG_ID_SYS_STATUS,),
-    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,),
+    M.MAV_DATA_STREAM_RC_CHANNELS: (M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW,
+                                    M.MAVLINK_MSG_ID_RC_CHANNELS),
     M.MAV_DATA_STREAM_POSITION: (M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
                                  M.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
     M.MAV_DATA_STREAM_EXTRA1: (M.MAVLINK_MSG_ID_ATTITUDE,),
+    M.MAV_DATA_STREAM_EXTRA3: (copter.EKF_STATUS_REPORT,),
 }
 
 
@@ -289,6 +309,12 @@ class Emulation:
         self.guided_flying = False  # ArduPilot: set-points fly GUIDED now
         self.guided_level = False  # ArduPilot: GUIDED after a set-point timeout (level)
         self.failsafes = 0
+        # ArduPilot: its parameters kept as values, the RC input, the land detector
+        self.ap = {name: d[0] for name, d in ARDUPILOT_PARAMS.items()}
+        self.rc = copter.RcInput()
+        self.detector = copter.LandDetector(landed=server.plant.on_ground or not server.armed)
+        self.landed_since = 0.0 if self.detector.landed else None  # sim s, for the disarms
+        self.target_tilt = 0.0  # rad, tilt of the last attitude target flown
         self.modes = PX4_MODES if self.px4 else ARDUPILOT_MODES
         self.mode = self.modes[(3, 0)] if self.px4 else self.modes[0]
         self._hold_here()
@@ -346,7 +372,15 @@ class Emulation:
                   lambda v: setattr(self, "speed_up", v), 10.0, 1000.0),
             Param("WPNAV_SPEED_DN", lambda: self.speed_down,
                   lambda v: setattr(self, "speed_down", v), 10.0, 500.0),
+        ] + [Param(name, (lambda n=name: self.ap[n]), (lambda v, n=name: self._set_ap(n, v)),
+                   lo, hi) for name, (_, lo, hi) in ARDUPILOT_PARAMS.items()] + [
+            Param("MAV_GCS_SYSID", lambda: float(copter.GCS_SYSID)),
         ]
+
+    def _set_ap(self, name: str, value: float) -> None:
+        self.ap[name] = value
+        if name == "RC_OVERRIDE_TIME":
+            self.rc.timeout = value
 
     # -- modes -----------------------------------------------------------------------------------
 
@@ -456,6 +490,8 @@ class Emulation:
             A non-finite rate, thrust or (when used) quaternion: counted as a bad value.
         """
         mask = m.type_mask
+        if not self.px4:
+            return self._ardupilot_attitude_target(m)
         if mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
             self.ignored += 1
             return False
@@ -474,16 +510,50 @@ class Emulation:
             if quat.norm(q) < 0.5:
                 raise link.LinkError("SET_ATTITUDE_TARGET: quaternion not unit")
             q = quat.normalize(q)
-        if not self.px4 and self.mode.flies != GUIDED:
+        self._stamp()
+        self.sp_rates, self.sp_q, self.sp_controls = rates, q, None
+        self.sp_thrust = float(m.thrust)
+        return True
+
+    def _ardupilot_attitude_target(self, m) -> bool:
+        """SET_ATTITUDE_TARGET as GCS_MAVLINK_Copter::handle_message_set_attitude_target takes it.
+
+        Outside GUIDED: ignored.  Thrust ignored (type_mask bit 64), a quaternion (used) whose
+        squared norm is off 1 by 1e-3 or more (Quaternion::is_unit_length), or body-rate ignore
+        bits neither all set nor all clear: ``mode_guided.init(true)``, silently (no ACK, no
+        text): GUIDED starts again, stopping and holding the position where it is.  Otherwise
+        the attitude (or none: rates only) and the body rates (all three, or zero) are the
+        target, advanced by those rates at every loop until the next message (set_angle and
+        AC_AttitudeControl::input_quaternion), and the thrust a climb rate or, with GUID_OPTIONS
+        bit 3, thrust.
+        """
+        mask = m.type_mask
+        if self.mode.flies != GUIDED:
             self.ignored += 1  # ArduPilot takes it only in GUIDED
+            return False
+        rate_bits = [bool(mask & bit) for bit in (
+            M.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE,
+            M.ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE,
+            M.ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)]
+        rates = (0.0, 0.0, 0.0) if all(rate_bits) else (
+            float(m.body_roll_rate), float(m.body_pitch_rate), float(m.body_yaw_rate))
+        q = None
+        if not mask & M.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            q = tuple(float(v) for v in m.q)
+        if not all(math.isfinite(v) for v in (*rates, float(m.thrust), *(q or ()))):
+            raise link.LinkError("SET_ATTITUDE_TARGET: non-finite field")
+        if (mask & M.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE or any(rate_bits) != all(rate_bits)
+                or (q is not None and abs(sum(v * v for v in q) - 1.0) >= 1e-3)):
+            self.ignored += 1
+            self.guided_flying = self.guided_level = False  # mode_guided.init(true)
+            self._hold_here()
             return False
         self._stamp()
         self.sp_rates, self.sp_q, self.sp_controls = rates, q, None
         self.sp_thrust = float(m.thrust)
-        if not self.px4:
-            if not self.guided_flying:
-                self.rates.reset()
-            self.guided_flying, self.guided_level = True, False
+        if not self.guided_flying:
+            self.rates.reset()
+        self.guided_flying, self.guided_level = True, False
         return True
 
     def on_actuator_target(self, m) -> bool:
@@ -531,9 +601,19 @@ class Emulation:
             self._guided_timeout()
         if not s.armed:
             self.rates.reset()
+            if not self.px4:
+                self._set_landed(True)  # disarmed is landed (land_detector.cpp)
             return
         if p.steps % self.every:
             return  # the loops run at LOOP_RATE; the motors hold their commands in between
+        if self.px4:
+            self._px4_loop(p, flies)
+        else:
+            self._ardupilot_loop(p, flies)
+
+    def _px4_loop(self, p, flies) -> None:
+        """PX4: the mode's loops; on the ground a hold idles, LAND disarms on touch-down."""
+        s = self.server
         if p.on_ground and (flies == LAND or (flies in (POSITION, ALTITUDE) or
                                               (flies == GUIDED and not self.guided_flying))):
             self.rates.reset()
@@ -547,11 +627,96 @@ class Emulation:
             mx, my, mz = self.scale.max_moment
             self._output(thrust * self.scale.max_thrust, (r * mx, pi * my, y * mz))
             return
-        if flies == SETPOINTS or (flies == GUIDED and self.guided_flying):
-            q_sp, ff, thrust = self._from_setpoint(p)
+        if flies == SETPOINTS:
+            q_sp, ff, thrust, _ = self._from_setpoint(p)
         else:
-            q_sp, thrust = self._holding(p, flies)
+            q_sp, thrust, _ = self._holding(p, flies)
             ff = (0.0, 0.0, 0.0)
+        self._fly(p, q_sp, ff, thrust)
+
+    def _ardupilot_loop(self, p, flies) -> None:
+        """ArduPilot Copter: the mode's demand; landed (the land detector), it idles until the
+        mode demands a climb (a take-off), LAND disarms once spooled down (ModeLand::gps_run),
+        and any mode disarms after DISARM_DELAY landed with the throttle stick low
+        (Copter::auto_disarm_check, motors.cpp)."""
+        s = self.server
+        t = p.time
+        if flies == GUIDED and self.guided_flying:
+            q_sp, ff, thrust, climb = self._from_setpoint(p)
+        else:
+            q_sp, thrust, climb = self._holding(p, flies)
+            ff = (0.0, 0.0, 0.0)
+        if self.detector.landed:
+            if climb > 0.0:
+                self._set_landed(False)  # the mode takes off
+            else:
+                self.rates.reset()
+                self._output(0.0, (0.0, 0.0, 0.0))  # make_safe_ground_handling
+                self.detector.update(self.dt, True, 0.0, 0.0, p.acceleration(), p.velocity[2])
+                landed_for = t - self.landed_since
+                if flies == LAND and landed_for >= self.ap["MOT_SPOOL_TIME"] - 1e-9:
+                    s._say(M.MAV_SEVERITY_INFO, f"{self.mode.name}: landed, disarming")
+                    s._set_armed(False)
+                elif (0 < self.ap["DISARM_DELAY"] <= landed_for + 1e-9
+                      and self.rc.pwm(t)[2] <= copter.RC3_MIN):
+                    s._say(M.MAV_SEVERITY_INFO, "auto disarm: landed, throttle low")
+                    s._set_armed(False)
+                return
+        if p.on_ground and climb < 0.0:
+            # Pressed on the ground while descending: the vertical loop's integrator winds the
+            # throttle down to its minimum (emulated as at once).
+            thrust = 0.0
+        self._fly(p, q_sp, ff, thrust)
+        target = q_sp if q_sp is not None else p.attitude
+        self.target_tilt = math.acos(min(1.0, max(-1.0, quat.body_z(target)[2])))
+        error = quat.angle_between(target, p.attitude)
+        low = thrust <= copter.THROTTLE_LOW * self.mass * self.gravity
+        if self.detector.update(self.dt, low, self.target_tilt, error, p.acceleration(),
+                                p.velocity[2]):
+            self._set_landed(True)
+            s._say(M.MAV_SEVERITY_INFO, f"{self.mode.name}: landed")
+
+    def _set_landed(self, landed: bool) -> None:
+        if landed == self.detector.landed and (self.landed_since is not None) == landed:
+            return
+        self.detector.set(landed)
+        self.landed_since = self.server.plant.time if landed else None
+
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE as GCS_MAVLINK_Copter::landed_state gives it (ArduPilot emulation).
+
+        Returns
+        -------
+        int
+            ON_GROUND (1) when landed, LANDING (4) in LAND and RTL (RTL descends where it is
+            here), IN_AIR (2) otherwise; TAKEOFF (3) is never sent: no take-off is emulated.
+        """
+        if self.detector.landed:
+            return M.MAV_LANDED_STATE_ON_GROUND
+        if self.mode.flies == LAND:
+            return M.MAV_LANDED_STATE_LANDING
+        return M.MAV_LANDED_STATE_IN_AIR
+
+    def disarm_refused(self, forced: bool) -> bool:
+        """A MAVLink disarm is refused (AP_Arming_Copter::disarm: "do not allow disarm via mavlink
+        if we think we are flying"; GCS_Common.cpp answers MAV_RESULT_FAILED, measured 4).
+
+        Parameters
+        ----------
+        forced : bool
+            param2 was 21196 (GCS_Common.cpp's magic force-disarm value).
+
+        Returns
+        -------
+        bool
+            ArduPilot, armed, not landed and not forced.  PX4: never.
+        """
+        return (not self.px4 and self.server.armed and not self.detector.landed
+                and not forced)
+
+    def _fly(self, p, q_sp, ff, thrust) -> None:
+        """The attitude and rate loops to the motors: attitude set-point (or None), rate
+        feed-forward (rad/s) and collective (N)."""
         rate_sp = ff
         if q_sp is not None:
             att = attitude_rates(p.attitude, q_sp)
@@ -565,36 +730,73 @@ class Emulation:
         self.server.plant.set_commands(self.commands)
 
     def _from_setpoint(self, p):
-        """Attitude set-point (or None), rate feed-forward and collective (N) of the set-point."""
+        """The set-point's attitude (or None), rate feed-forward (rad/s), collective (N) and
+        the climb rate it asks for (m/s up; ArduPilot: a positive thrust counts as a climb).
+
+        ArduPilot (mode_guided.cpp angle_control_run): the attitude target is advanced by the
+        body rates at every loop (input_quaternion rotates it by ``ω dt``); the thrust is a climb
+        rate (GCS_MAVLINK_Copter: 0.5 holds, 1 climbs at WPNAV_SPEED_UP, 0 descends at
+        WPNAV_SPEED_DN) flown by the vertical speed loop, or with GUID_OPTIONS bit 3 thrust
+        (0..1 of the collective at full thrust) with angle boost when ATC_ANGLE_BOOST is 1
+        (set_throttle_out(thrust, true): :func:`sitl_plant.copter.angle_boost`, capped at full
+        thrust).
+        """
         thrust = self.sp_thrust
-        if self.px4 or self.guided_options & THRUST_AS_THRUST:
-            collective = min(max(thrust, 0.0), 1.0) * self.scale.max_thrust
-        else:  # ArduPilot: thrust is a climb rate (GCS_MAVLINK_Copter), up positive, cm/s
+        if self.px4:
+            return self.sp_q, self.sp_rates, min(max(thrust, 0.0), 1.0) * self.scale.max_thrust, 0.0
+        if self.sp_q is not None:
+            w = self.sp_rates
+            self.sp_q = quat.normalize(quat.mul(self.sp_q, quat.from_rotation_vector(
+                (w[0] * self.dt, w[1] * self.dt, w[2] * self.dt))))
+        if self.guided_options & THRUST_AS_THRUST:
             thrust = min(max(thrust, 0.0), 1.0)
-            climb = ((thrust - 0.5) * 2.0 * self.speed_up if thrust >= 0.5
-                     else (thrust - 0.5) * 2.0 * self.speed_down) * 0.01
-            az = hold.vertical_accel(self.hold_gains, p.position[2], p.velocity[2], None, -climb)
-            collective = hold.collective(self.mass, self.gravity, az, p.attitude)
-        return self.sp_q, self.sp_rates, collective
+            if self.ap["ATC_ANGLE_BOOST"]:
+                target = self.sp_q if self.sp_q is not None else p.attitude
+                tilt = math.acos(min(1.0, max(-1.0, quat.body_z(target)[2])))
+                thrust = min(copter.angle_boost(thrust, quat.body_z(p.attitude)[2], tilt), 1.0)
+            return self.sp_q, self.sp_rates, thrust * self.scale.max_thrust, thrust
+        thrust = min(max(thrust, 0.0), 1.0)
+        climb = ((thrust - 0.5) * 2.0 * self.speed_up if thrust >= 0.5
+                 else (thrust - 0.5) * 2.0 * self.speed_down) * 0.01
+        az = hold.vertical_accel(self.hold_gains, p.position[2], p.velocity[2], None, -climb)
+        return self.sp_q, self.sp_rates, hold.collective(self.mass, self.gravity, az,
+                                                         p.attitude), climb
 
     def _holding(self, p, flies):
-        """Attitude set-point and collective (N) of a hold, level, or landing."""
+        """Attitude set-point, collective (N) and climb rate (m/s up) of a hold, level, pilot's
+        climb or landing."""
         g = self.hold_gains
         pos, vel = p.position, p.velocity
+        climb = 0.0
         if flies == GUIDED:  # before the first set-point: hold the position; after a timeout:
             flies = ALTITUDE if self.guided_level else POSITION  # level at that height
-        if flies == ALTITUDE:
-            az = hold.vertical_accel(g, pos[2], vel[2], self.hold_point[2])
+        if flies in (PILOT_POSITION, PILOT_ALTITUDE):
+            a = self.ap
+            climb = copter.pilot_climb_rate(self.rc.pwm(p.time)[2], a["PILOT_SPEED_UP"],
+                                            a["PILOT_SPEED_DN"], a["THR_DZ"])
+        elif flies == LAND:
+            climb = -(PX4_LAND_SPEED if self.px4 else self._land_speed(p))
+        if flies in (ALTITUDE, PILOT_ALTITUDE):
+            az = (hold.vertical_accel(g, pos[2], vel[2], self.hold_point[2]) if climb == 0.0
+                  else hold.vertical_accel(g, pos[2], vel[2], None, -climb))
             q_sp = hold.level_attitude(self.hold_yaw)
         else:
             ax, ay = hold.horizontal_accel(g, pos, vel, self.hold_point[:2])
-            if flies == LAND:
-                speed = PX4_LAND_SPEED if self.px4 else ARDUPILOT_LAND_SPEED
-                az = hold.vertical_accel(g, pos[2], vel[2], None, speed)
+            if climb != 0.0 or flies == LAND:
+                az = hold.vertical_accel(g, pos[2], vel[2], None, -climb)
             else:
                 az = hold.vertical_accel(g, pos[2], vel[2], self.hold_point[2])
             q_sp = hold.attitude_for((ax, ay, az), self.hold_yaw, self.gravity, g.max_tilt)
-        return q_sp, hold.collective(self.mass, self.gravity, az, p.attitude)
+        if climb != 0.0:
+            self.hold_point = (self.hold_point[0], self.hold_point[1], pos[2])  # stick released
+        return q_sp, hold.collective(self.mass, self.gravity, az, p.attitude), climb
+
+    def _land_speed(self, p) -> float:
+        """ArduPilot LAND's descent rate here, m/s (:func:`sitl_plant.copter.land_descent_rate`;
+        the height is above the ground plane, where home is)."""
+        a = self.ap
+        return copter.land_descent_rate(p.ground - p.position[2], a["LAND_SPEED"],
+                                        a["LAND_SPEED_HIGH"], self.speed_down, a["LAND_ALT_LOW"])
 
     # -- failsafes -------------------------------------------------------------------------------
 
@@ -607,9 +809,15 @@ class Emulation:
         self.enter(mode)
 
     def _guided_timeout(self) -> None:
+        """mode_guided.cpp angle_control_run, no set-point for GUID_TIMEOUT: the attitude
+        target levelled at its own heading, rates zero, climb rate zero (the height held where
+        the timeout hit; thrust becomes a climb rate again); no horizontal hold: it drifts."""
+        target_yaw = quat.as_euler(self.sp_q)[2] if self.sp_q is not None else None
         self.guided_flying = False
         self.failsafes += 1
         self.server.failsafe_events += 1
         self.guided_level = True
         self._hold_here()
+        if target_yaw is not None:
+            self.hold_yaw = target_yaw
         self.server._say(M.MAV_SEVERITY_CRITICAL, "Guided: set-point timeout, holding level")

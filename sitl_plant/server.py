@@ -82,6 +82,7 @@ from eigenquad_core import link, signing
 from eigenquad_core.config import UsageError
 from eigenquad_core.streams import Streams
 from eigenquad_core.transport import reset_parser
+from sitl_plant import copter
 from sitl_plant.actuators import _ARMED_BIT, ActuatorsMixin
 from sitl_plant.clock import DEFAULT_CONTROL_RATE, ClockMixin
 from sitl_plant.command_line import add_parser, run_plant  # noqa: F401 (the subcommand)
@@ -152,6 +153,7 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.hil_peer = False  # a flight controller heard (not only ground stations): HIL flows
         self.fix_sent = False  # a 3D fix has been sent (the pre-arm check)
         self.arming_check = True  # ARMING_CHECK: arming needs the pre-arm check
+        self.gps_disabled = False  # SIM_GPS_DISABLE: no position fix delivered
         self.last_fix = link.hil_gps(0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), None, None, fix_type=0,
                                      satellites=0)  # the latest HIL_GPS, sent or not
         self._refusals: dict[str, float] = {}  # refusal text -> simulated s it was last said
@@ -220,6 +222,9 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
             self._handlers[M.MAVLINK_MSG_ID_SET_MODE] = self._on_set_mode
             if emulate == "ardupilot":
                 self._handlers[M.MAVLINK_MSG_ID_REQUEST_DATA_STREAM] = self._on_data_stream
+                self._handlers[M.MAVLINK_MSG_ID_RC_CHANNELS_OVERRIDE] = self._on_rc_override
+                self._encoders[M.MAVLINK_MSG_ID_RC_CHANNELS] = self._rc_channels
+                self._encoders[copter.EKF_STATUS_REPORT] = self._ekf_status
         self.param_table = self._make_param_table()
         self.dispatcher = self._make_dispatcher()
         # recording
@@ -358,6 +363,11 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         if self.px4 and m.type != M.MAV_TYPE_GCS:
             self._set_armed(bool(m.base_mode & _ARMED_BIT))
 
+
+    def _on_rc_override(self, m, addr) -> None:
+        """RC_CHANNELS_OVERRIDE (70, ArduPilot emulation): the ground station's sticks."""
+        if m.target_system in (0, self.sysid):
+            self.emulation.rc.on_override(m, self.plant.time)
 
     def _on_timesync(self, m, addr) -> None:
         if m.tc1 == 0:

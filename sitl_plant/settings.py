@@ -36,6 +36,12 @@ class SettingsMixin:
                   lambda v: self._set_fix_timing(delay=v), 0.0, 1.0),
             Param("SIM_GPS_FIRSTFIX", lambda: plant.first_fix,
                   lambda v: self._set_fix_timing(first_fix=v), 0.0, 600.0),
+            # The position fix removed (1) or back (0): a dropout in force while set; ArduPilot's
+            # SITL name before 4.7, and SIM_GPS1_ENABLE (the inverse) as 4.7 names it.
+            Param("SIM_GPS_DISABLE", lambda: 1.0 if self.gps_disabled else 0.0,
+                  lambda v: self._set_gps_disabled(v != 0.0), 0.0, 1.0),
+            Param("SIM_GPS1_ENABLE", lambda: 0.0 if self.gps_disabled else 1.0,
+                  lambda v: self._set_gps_disabled(v == 0.0), 0.0, 1.0),
             Param("SIM_PHYS_RATE", lambda: plant.rate),
             Param("SIM_CTRL_RATE", lambda: self.control_rate),
             Param("SIM_LOCKSTEP", lambda: 1.0 if self.lockstep else 0.0),
@@ -75,6 +81,14 @@ class SettingsMixin:
             raise link.LinkError(f"PARAM_SET {self.param_table.params[i].name} = "
                                  f"{m.param_value!r}")
         self._reply(self.param_table.value_message(i), addr)
+
+    def _set_gps_disabled(self, disabled: bool) -> None:
+        """SIM_GPS_DISABLE / SIM_GPS1_ENABLE: no position fix is delivered while disabled (one
+        more fix dropout in force, as a scenario's dropout event)."""
+        if disabled != self.gps_disabled:
+            self.gps_disabled = disabled
+            self.plant.dropouts += 1 if disabled else -1
+            self._say(M.MAV_SEVERITY_WARNING, "position fix " + ("off" if disabled else "on"))
 
     def _set_timeout(self, value: float) -> None:
         self.actuator_timeout = value

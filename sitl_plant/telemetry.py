@@ -19,6 +19,7 @@ import time
 
 from eigenquad_core import link
 from eigenquad_core import quaternion as quat
+from sitl_plant import copter
 from sitl_plant.emulation import autopilot_version
 
 M = link.mavlink
@@ -54,6 +55,8 @@ STREAMS = {
     M.MAVLINK_MSG_ID_SERVO_OUTPUT_RAW: (0, 0),
     M.MAVLINK_MSG_ID_HOME_POSITION: (0, 0),
     M.MAVLINK_MSG_ID_AUTOPILOT_VERSION: (0, 0),
+    M.MAVLINK_MSG_ID_RC_CHANNELS: (0, 0),  # the emulated ArduPilot only, on request
+    copter.EKF_STATUS_REPORT: (0, 0),  # the emulated ArduPilot only, on request
 }
 # Sent by schedule of the airframe's sensors, not changeable by SET_MESSAGE_INTERVAL.
 FIXED = (M.MAVLINK_MSG_ID_HIL_SENSOR, M.MAVLINK_MSG_ID_HIL_GPS)
@@ -91,9 +94,18 @@ class TelemetryMixin:
                                             errors, 0, 0, 0, 0)
 
     def _extended_sys_state(self, t_us):
-        landed = (M.MAV_LANDED_STATE_ON_GROUND if self.plant.on_ground
-                  else M.MAV_LANDED_STATE_IN_AIR)
+        if self.emulation is not None and not self.emulation.px4:
+            landed = self.emulation.landed_state()  # the emulated land detector's
+        else:
+            landed = (M.MAV_LANDED_STATE_ON_GROUND if self.plant.on_ground
+                      else M.MAV_LANDED_STATE_IN_AIR)
         return M.MAVLink_extended_sys_state_message(M.MAV_VTOL_STATE_UNDEFINED, landed)
+
+    def _rc_channels(self, t_us):
+        return self.emulation.rc.message(t_us * 1e-6)  # ArduPilot emulation
+
+    def _ekf_status(self, t_us):
+        return copter.ekf_status(self.last_fix.fix_type >= 3)  # ArduPilot emulation
 
     def _gps_raw_int(self, t_us):
         return link.gps_raw_int(self.last_fix)
