@@ -13,10 +13,19 @@ figure is in simulated time and the same in every run.
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import pytest
-from test_plant_server import TICK_US, Client, PlantProcess, ack_for, of_type, statustext
+from test_plant_server import (
+    TICK_US,
+    Client,
+    PlantProcess,
+    ack_for,
+    armed_heartbeat,
+    of_type,
+    statustext,
+)
 
 from eigenquad_core import link
 from eigenquad_core import quaternion as quat
@@ -429,3 +438,231 @@ def test_px4_attitude_setpoints_and_one_seed_one_flight(tmp_path):
     assert len(first["time"]) > 250
     for key in ("position", "attitude", "commands"):
         assert (first[key] == second[key]).all(), key
+
+
+# -- ArduPilot Copter as the real SITL (ArduCopter 4.7.0-dev, 90700977c553) behaves -------------
+
+AP_LAND, AP_BRAKE = 9, 17
+FAILED = M.MAV_RESULT_FAILED
+
+
+def ardupilot(tmp_path, *extra: str):
+    """The emulated ArduPilot in the hover scenario (10 m, armed), with a parser that knows the
+    ardupilotmega messages (EKF_STATUS_REPORT) and the telemetry the tests read asked for."""
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    plant, pilot = start(tmp_path, "ardupilot", *extra)
+    pilot.rx = ardupilotmega.MAVLink(None, srcSystem=1, srcComponent=191)
+    pilot.rx.robust_parsing = True
+    for mid in (M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, M.MAVLINK_MSG_ID_RC_CHANNELS, 193):
+        pilot.command(M.MAV_CMD_SET_MESSAGE_INTERVAL, mid, 100_000)
+        assert pilot.wait_for(ack_for(M.MAV_CMD_SET_MESSAGE_INTERVAL)).result == 0
+    return plant, pilot
+
+
+def latest(pilot: Pilot, name: str, seconds: float = 0.3):
+    """The last message ``name`` within the next ``seconds`` of simulated time."""
+    got = [m for m in pilot.fly_for(seconds) if m.get_type() == name]
+    assert got, name
+    return got[-1]
+
+
+def custom() -> float:
+    return float(M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED)
+
+
+def position(pilot: Pilot):
+    s = pilot.state
+    return s.lat * 1e-7, s.lon * 1e-7, pilot.altitude()
+
+
+def horizontal_m(a, b) -> float:
+    north = (b[0] - a[0]) * 111_320.0
+    east = (b[1] - a[1]) * 111_320.0 * math.cos(math.radians(a[0]))
+    return math.hypot(north, east)
+
+
+def disarm(pilot: Pilot, force: float = 0.0) -> int:
+    pilot.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 0.0, force)
+    return pilot.wait_for(ack_for(M.MAV_CMD_COMPONENT_ARM_DISARM)).result
+
+
+def test_ardupilot_disarm_brake_and_loiter_on_the_throttle_stick(tmp_path):
+    """A disarm in the air is refused (FAILED, as the SITL answers); BRAKE holds whatever the
+    stick; LOITER follows the throttle stick: centred by RC_CHANNELS_OVERRIDE it holds, at 1300
+    µs it descends at 2.5 m/s · 100/400, with no override (RC_CHANNELS chan3 1000, as the SITL
+    reports it) at PILOT_SPEED_UP 2.5 m/s, lands and disarms DISARM_DELAY (10 s) later."""
+    plant, pilot = ardupilot(tmp_path)
+    try:
+        assert latest(pilot, "EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_IN_AIR
+        rc = latest(pilot, "RC_CHANNELS")
+        assert (rc.chancount, rc.chan1_raw, rc.chan3_raw, rc.chan5_raw) == (8, 1500, 1000, 1800)
+        assert pilot.param("ATC_ANGLE_BOOST") == 1.0 and pilot.param("DISARM_DELAY") == 10.0
+        assert disarm(pilot) == FAILED
+        assert pilot.heartbeat_mode(AP_STABILIZE).base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
+
+        assert pilot.set_mode(custom(), AP_BRAKE) == M.MAV_RESULT_ACCEPTED
+        pilot.fly_for(1.0)
+        here = position(pilot)
+        pilot.fly_for(3.0)
+        there = position(pilot)
+        assert abs(there[2] - here[2]) < 0.05 and horizontal_m(here, there) < 0.05
+
+        gcs = station(plant.port)
+        centre = M.MAVLink_rc_channels_override_message(1, 1, 0, 0, 1500, 0, 0, 0, 0, 0)
+        pilot.send(centre)  # from system 1: not the ground station (MAV_GCS_SYSID 255)
+        assert latest(pilot, "RC_CHANNELS").chan3_raw == 1000
+        assert pilot.set_mode(custom(), AP_LOITER) == M.MAV_RESULT_ACCEPTED
+
+        def fly_with(override, seconds):
+            for _ in range(round(seconds)):
+                if override is not None:
+                    gcs.send(override)
+                pilot.fly_for(1.0)
+
+        gcs.send(centre)
+        assert latest(pilot, "RC_CHANNELS").chan3_raw == 1500
+        fly_with(centre, 1.0)
+        here = position(pilot)
+        fly_with(centre, 3.0)
+        there = position(pilot)
+        assert abs(there[2] - here[2]) < 0.05 and horizontal_m(here, there) < 0.05
+
+        low = M.MAVLink_rc_channels_override_message(1, 1, 0, 0, 1300, 0, 0, 0, 0, 0)
+        fly_with(low, 1.0)
+        h0 = pilot.altitude()
+        fly_with(low, 2.0)
+        assert (h0 - pilot.altitude()) / 2.0 == pytest.approx(2.5 * 100 / 400, rel=0.05)
+
+        # No more overrides: 3 s (RC_OVERRIDE_TIME) later the stick is at its minimum again.
+        pilot.fly_for(2.9)
+        assert latest(pilot, "RC_CHANNELS", 0.2).chan3_raw == 1000
+        pilot.fly_for(0.5)
+        h0 = pilot.altitude()
+        pilot.fly_for(0.5)
+        assert (h0 - pilot.altitude()) / 0.5 == pytest.approx(2.5, rel=0.05), h0
+        landed = pilot.wait_for(lambda m: m.get_type() == "EXTENDED_SYS_STATE"
+                                and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 60)
+        t_landed = pilot.sim_time()
+        assert landed and abs(pilot.altitude()) < 0.1
+        pilot.wait_for(armed_heartbeat(False), 60)
+        assert pilot.sim_time() - t_landed == pytest.approx(10.0, abs=1.05)  # 1 Hz HEARTBEAT
+    finally:
+        assert plant.stop() == 0
+    assert "auto disarm: landed, throttle low" in plant.stderr
+    assert "disarm refused" in plant.stderr
+
+
+def test_ardupilot_land_speeds_detector_and_disarm(tmp_path):
+    """LAND descends at WPNAV_SPEED_DN (LAND_SPEED_HIGH 0) above LAND_ALT_LOW and LAND_SPEED
+    below, says LANDING, detects the landing (1 s still with the throttle low) and disarms once
+    spooled down; armed on the ground, a disarm is accepted."""
+    plant, pilot = ardupilot(tmp_path)
+    try:
+        pilot.send(M.MAVLink_param_set_message(1, 1, b"LAND_ALT_LOW", 500.0,
+                                               M.MAV_PARAM_TYPE_REAL32))
+        assert pilot.set_mode(custom(), AP_LAND) == M.MAV_RESULT_ACCEPTED
+        assert latest(pilot, "EXTENDED_SYS_STATE").landed_state == M.MAV_LANDED_STATE_LANDING
+        pilot.fly_for(0.7)  # the speed up
+        h0 = pilot.altitude()
+        pilot.fly_for(1.0)
+        assert (h0 - pilot.altitude()) == pytest.approx(1.5, rel=0.05)
+        while pilot.altitude() > 3.0:
+            pilot.fly_for(0.1)
+        h0 = pilot.altitude()
+        pilot.fly_for(2.0)
+        assert (h0 - pilot.altitude()) / 2.0 == pytest.approx(0.5, rel=0.05)
+        pilot.wait_for(lambda m: m.get_type() == "EXTENDED_SYS_STATE"
+                       and m.landed_state == M.MAV_LANDED_STATE_ON_GROUND, 60)
+        pilot.wait_for(armed_heartbeat(False), 30)
+        assert any(map(statustext("LAND: landed, disarming"), pilot.log))
+        # Armed on the ground (landed): a disarm is accepted.
+        pilot.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+        assert pilot.wait_for(ack_for(M.MAV_CMD_COMPONENT_ARM_DISARM)).result == 0
+        pilot.fly_for(0.5)
+        assert disarm(pilot) == M.MAV_RESULT_ACCEPTED
+        pilot.wait_for(armed_heartbeat(False), 30)
+    finally:
+        assert plant.stop() == 0
+    times = [float(x) for x in re.findall(r"t=([0-9.]+) s: (?:LAND: landed\b|disarmed)",
+                                          plant.stderr)]
+    assert times[1] - times[0] == pytest.approx(0.5, abs=0.01)  # MOT_SPOOL_TIME
+
+
+def test_ardupilot_guided_targets_boost_timeout_and_ekf(tmp_path):
+    """GUIDED's SET_ATTITUDE_TARGET as ArduPilot takes it: mixed rate-ignore bits or a
+    non-unit quaternion stop and hold; an attitude target turns on at its body rate until
+    GUID_TIMEOUT, then levels at the target's heading; thrust is boosted by 1/cos(tilt) with
+    ATC_ANGLE_BOOST 1; EKF_STATUS_REPORT's flags follow the position fix (SIM_GPS_DISABLE)."""
+    plant, pilot = ardupilot(tmp_path)
+    try:
+        assert latest(pilot, "EKF_STATUS_REPORT").flags == 831  # measured on the SITL
+        pilot.send(M.MAVLink_param_set_message(1, 1, b"GUID_OPTIONS", 8.0,
+                                               M.MAV_PARAM_TYPE_REAL32))
+        assert pilot.set_mode(custom(), AP_GUIDED) == M.MAV_RESULT_ACCEPTED
+        tilted = list(quat.from_euler(math.radians(20.0), 0.0, 0.0))
+
+        def target(q, mask, rates=(0.0, 0.0, 0.0), thrust=None):
+            t_ms = round(pilot.sim_time() * 1000)
+            pilot.send(M.MAVLink_set_attitude_target_message(
+                t_ms, 1, 1, mask, q, *rates, pilot.hover if thrust is None else thrust))
+
+        # Refused shapes: the vehicle stays level where it is.
+        here = position(pilot)
+        for mask, q in ((1 | 2, tilted), (0, [1.005, 0.0, 0.0, 0.0])):
+            for _ in range(25):
+                target(q, mask)
+                pilot.fly_for(0.04)
+            roll = quat.as_euler(tuple(pilot.state.attitude_quaternion))[0]
+            assert abs(roll) < math.radians(1)
+        assert horizontal_m(here, position(pilot)) < 0.05
+
+        # Angle boost: 20 deg of roll at the hover thrust holds the height (without the boost it
+        # sinks at g (cos 20 - 1) = -0.59 m/s^2).
+        def climb_after(seconds):
+            for _ in range(round(seconds / 0.04)):
+                target(tilted, 0)
+                pilot.fly_for(0.04)
+            return -pilot.state.vz * 0.01
+
+        climb_after(0.5)
+        v0 = -pilot.state.vz * 0.01
+        assert abs(climb_after(1.0) - v0) < 0.1
+        pilot.send(M.MAVLink_param_set_message(1, 1, b"ATC_ANGLE_BOOST", 0.0,
+                                               M.MAV_PARAM_TYPE_REAL32))
+        v0 = climb_after(0.3)
+        assert climb_after(1.0) - v0 == pytest.approx(9.80665 * (math.cos(math.radians(20)) - 1),
+                                                      rel=0.15)
+        pilot.send(M.MAVLink_param_set_message(1, 1, b"ATC_ANGLE_BOOST", 1.0,
+                                               M.MAV_PARAM_TYPE_REAL32))
+
+        # One level target turning at 0.2 rad/s: the target turns on by itself until the timeout.
+        level = list(quat.IDENTITY)
+        for _ in range(25):
+            target(level, 0)
+            pilot.fly_for(0.04)
+        target(level, 0, (0.0, 0.0, 0.2))
+        sent = pilot.sim_time()
+        pilot.fly_for(2.0)
+        yaw = quat.as_euler(tuple(pilot.state.attitude_quaternion))[2]
+        assert yaw == pytest.approx(0.2 * (pilot.sim_time() - sent), abs=0.05)
+        pilot.wait_for(statustext("timeout"), 30)
+        yaw_out = 0.2 * (pilot.sim_time() - sent)
+        pilot.fly_for(2.0)
+        roll, pitch, yaw = quat.as_euler(tuple(pilot.state.attitude_quaternion))
+        assert abs(roll) < math.radians(2) and abs(pitch) < math.radians(2)
+        assert yaw == pytest.approx(yaw_out, abs=0.05)  # levelled at the target's heading
+        assert abs(pilot.state.vz) < 10  # cm/s: climb rate zero
+
+        # The position fix removed, and back.
+        pilot.send(M.MAVLink_param_set_message(1, 1, b"SIM_GPS_DISABLE", 1.0,
+                                               M.MAV_PARAM_TYPE_REAL32))
+        pilot.fly_for(0.5)
+        assert latest(pilot, "EKF_STATUS_REPORT").flags == 167
+        pilot.send(M.MAVLink_param_set_message(1, 1, b"SIM_GPS1_ENABLE", 1.0,
+                                               M.MAV_PARAM_TYPE_REAL32))
+        pilot.fly_for(0.5)
+        assert latest(pilot, "EKF_STATUS_REPORT").flags == 831
+    finally:
+        assert plant.stop() == 0
+    assert "handler errors 0" in plant.stderr
