@@ -38,7 +38,9 @@ Parameters (besides the SIM_* ones)
   0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold).
 * ArduPilot: MOT_THST_HOVER (read-only, the same value), GUID_OPTIONS (default 0; bit 3 = 8: the
   thrust of SET_ATTITUDE_TARGET is thrust, otherwise a climb rate), GUID_TIMEOUT (s, default 3,
-  0.1..5), WPNAV_SPEED_UP (cm/s, default 250), WPNAV_SPEED_DN (cm/s, default 150).
+  0.1..5), WPNAV_SPEED_UP (cm/s, default 250), WPNAV_SPEED_DN (cm/s, default 150), and those of
+  :data:`ARDUPILOT_PARAMS` (LAND_*, PILOT_SPEED_*, THR_DZ, DISARM_DELAY, MOT_SPOOL_TIME,
+  ATC_ANGLE_BOOST, ATC_THR_MIX_MAX, RC_OVERRIDE_TIME) and MAV_GCS_SYSID (255, read-only).
 
 Modes: MAV_CMD_DO_SET_MODE (176) and SET_MODE (11)
 --------------------------------------------------
@@ -61,8 +63,12 @@ Set-points
 ----------
 * SET_ATTITUDE_TARGET (82), addressed to this system (target_system 0 or ours): body rates
   (type_mask bits 1/2/4 ignore roll/pitch/yaw rate: 0 then) and thrust 0..1; with type_mask bit 128
-  clear the attitude quaternion too (flown by the attitude loop, the rates fed forward).  A
-  set-point whose thrust is ignored (bit 64) is ignored (counted).  PX4 flies it in OFFBOARD and
+  clear the attitude quaternion too (flown by the attitude loop, the rates fed forward).  PX4: a
+  set-point whose thrust is ignored (bit 64) is ignored (counted).  ArduPilot takes it as
+  GCS_MAVLINK_Copter::handle_message_set_attitude_target does (ArduCopter/GCS_Mavlink.cpp, see
+  ``_ardupilot_attitude_target``): ignored thrust, mixed rate-ignore bits or a non-unit
+  quaternion restart GUIDED silently; the attitude target is advanced by its body rates; thrust
+  as thrust gets angle boost (ATC_ANGLE_BOOST).  PX4 flies it in OFFBOARD and
   counts it as the off-board stream in any mode; ArduPilot flies it in GUIDED and GUIDED_NOGPS and
   ignores it in other modes.  Thrust 0..1 is a fraction of the collective at full thrust, so the
   hover thrust is MPC_THR_HOVER / MOT_THST_HOVER.  ArduPilot without GUID_OPTIONS bit 3 reads the
@@ -98,20 +104,35 @@ Failsafes (sim time; each announced in a STATUSTEXT, CRITICAL)
   again (a choice: the emulation never hands control back on its own, whatever a PX4 version's
   failsafe state machine might do when the signal returns).
 * ArduPilot: in GUIDED flying set-points, none for GUID_TIMEOUT (3 s): level attitude at the
-  present heading and climb rate 0, still GUIDED (mode_guided's angle-control timeout; emulated
-  as holding the height where the timeout hit), text
+  attitude target's heading and climb rate 0, no horizontal hold, still GUIDED (mode_guided.cpp
+  angle_control_run's timeout; emulated as holding the height where the timeout hit), text
   "Guided: set-point timeout, holding level".  A new set-point takes over again.
 
-Flying without set-points (no RC is emulated: the sticks rest centred)
-----------------------------------------------------------------------
-POSCTL, AUTO (READY, TAKEOFF, LOITER, MISSION; no mission is emulated), LOITER, POSHOLD, BRAKE,
-AUTO, and GUIDED before its first set-point hold the position and heading where the mode began;
-MANUAL, STABILIZED, ACRO, ALTCTL, STABILIZE and ALT_HOLD hold the height level (the horizontal
-velocity is not held); LAND and RTL (no return flight is emulated) descend where they are at 0.7
-m/s (PX4 MPC_LAND_SPEED) / 0.5 m/s (ArduPilot LAND_SPEED) and disarm on touch-down.  On the
-ground, armed in a hold mode, the motors idle at zero.  The loops run at 250 Hz (PX4 SITL's gyro
-rate; the motor commands hold between), the failsafe checks at every physics step; they are those of
-:mod:`sitl_plant.hold` and :mod:`sitl_plant.rate_loop`; the estimate is the true state.
+Flying without set-points
+-------------------------
+POSCTL, AUTO (READY, TAKEOFF, LOITER, MISSION; no mission is emulated), BRAKE, AUTO, and GUIDED
+before its first set-point hold the position and heading where the mode began; MANUAL, STABILIZED,
+ACRO, ALTCTL, STABILIZE hold the height level (the horizontal velocity is not held; no manual
+throttle is emulated).  PX4: LAND and RTL descend where they are at 0.7 m/s (MPC_LAND_SPEED) and
+disarm on touch-down; on the ground, armed in a hold mode, the motors idle at zero (PX4 has no RC
+here: its sticks rest centred).
+
+ArduPilot (ArduCopter master 90700977c553, 4.7.0-dev, as the SITL in shared/autopilots; the
+pieces in :mod:`sitl_plant.copter`): LOITER and POSHOLD hold the position, ALT_HOLD levels, and
+all three climb as the throttle stick asks (mode_loiter.cpp / mode_althold.cpp through
+get_pilot_desired_climb_rate); with no transmitter the stick rests at its minimum (RC_CHANNELS
+chan3 1000, as the SITL), so they descend at PILOT_SPEED_UP and land, unless RC_CHANNELS_OVERRIDE
+moves it.  BRAKE holds whatever the sticks (mode_brake.cpp).  LAND and RTL (no return flight)
+descend where they are at LAND's rate (mode_land.cpp / mode.cpp land_run_vertical_control).  The
+land detector (land_detector.cpp) says when it has landed; landed, a mode idles until it demands
+a climb; LAND then disarms once spooled down (MOT_SPOOL_TIME), any mode after DISARM_DELAY with
+the throttle stick at its minimum (motors.cpp auto_disarm_check); a MAVLink disarm is refused
+until landed unless forced (AP_Arming_Copter.cpp).  EXTENDED_SYS_STATE follows the detector;
+RC_CHANNELS and EKF_STATUS_REPORT are sent on request.
+
+The loops run at 250 Hz (PX4 SITL's gyro rate; the motor commands hold between), the failsafe
+checks at every physics step; they are those of :mod:`sitl_plant.hold` and
+:mod:`sitl_plant.rate_loop`; the estimate is the true state.
 """
 
 from __future__ import annotations

@@ -299,9 +299,8 @@ def test_ardupilot_identity_guided_thrust_and_timeout(tmp_path):
 
         # The set-points stop with the vehicle rolling at 0.1 rad/s: ArduPilot flies the last
         # set-point on, and after GUID_TIMEOUT (3 s) it levels, still GUIDED, and says so.
-        def rolling():
-            roll = quat.as_euler(tuple(pilot.state.attitude_quaternion))[0]
-            return (0.1, 0.0, 0.0), Pilot.law(pilot)[1] / math.cos(roll)
+        def rolling():  # no 1/cos(roll): the emulated ArduPilot's angle boost adds it
+            return (0.1, 0.0, 0.0), Pilot.law(pilot)[1]
 
         pilot.law = rolling
         pilot.fly_for(0.5)
