@@ -19,10 +19,6 @@ os.environ.setdefault("MAVLINK20", "1")
 
 COMMAND_MESSAGES = ("SET_ATTITUDE_TARGET", "SET_ACTUATOR_CONTROL_TARGET", "HIL_ACTUATOR_CONTROLS")
 
-# The companion disarms 0.5 s after touch-down, before the land detector of the emulated (and
-# the real) ArduPilot has called it landed (1 s): refused, FAILED, as ArduPilot does.  Until
-# the companion lands through LAND (being changed in companion/), these flights end armed.
-DISARM_REFUSED = "companion disarms before ArduPilot's land detector says landed: refused"
 
 
 
@@ -39,8 +35,7 @@ def sent_by_companion(tlog) -> dict[str, list]:
 
 @pytest.mark.parametrize("emulate,output,message", [
     ("px4", "rates", "SET_ATTITUDE_TARGET"),
-    pytest.param("ardupilot", "rates", "SET_ATTITUDE_TARGET", marks=pytest.mark.xfail(
-        reason=DISARM_REFUSED)),
+    ("ardupilot", "rates", "SET_ATTITUDE_TARGET"),
     ("none", "motors", "HIL_ACTUATOR_CONTROLS"),
     ("px4", "motors", "SET_ACTUATOR_CONTROL_TARGET"),
 ])
@@ -50,9 +45,16 @@ def test_default_mission_on_each_path(tmp_path, emulate, output, message):
     text = row["companion"]
     assert not row["crashed"], row["plant"]
     assert row["landed_disarmed"], row["plant"]
-    assert "landed at" in text, text
-    # The mission ends on the ground where it started: within 5 cm, level within 2 degrees.
-    assert row["final_position_error"] < 0.05, row
+    if emulate == "none":  # the companion lands it
+        assert "landed at" in text, text
+    else:  # the autopilot's own landing, watched to ON_GROUND, then disarmed
+        land = "AUTO.LAND" if emulate == "px4" else "LAND"
+        assert f"handing the vehicle back to {land}" in text, text
+        assert f"landed in {land} and disarmed by" in text, text
+    # The mission ends on the ground where it started: within 5 cm, level within 2 degrees
+    # (ArduPilot's LAND holds the point where it began with its own, looser position loop:
+    # within 0.2 m).
+    assert row["final_position_error"] < (0.2 if emulate == "ardupilot" else 0.05), row
     assert row["position_rms"] < 3.5, row  # the in-process loop's mission: 2.57 m (README)
     sent = sent_by_companion(log)
     assert len(sent[message]) > 5000, {k: len(v) for k, v in sent.items()}
@@ -70,7 +72,9 @@ def test_default_mission_on_each_path(tmp_path, emulate, output, message):
     if emulate == "px4":
         assert "in OFFBOARD" in text
         modes = [m for m in sent["COMMAND_LONG"] if m.command == 176]
-        assert modes and all(m.param2 == 6 for m in modes)
+        asked = [(m.param2, m.param3) for m in modes]
+        # OFFBOARD to fly, then AUTO.LAND (main 4, sub 6) for the landing, nothing else
+        assert asked[0] == (6.0, 0.0) and set(asked) == {(6.0, 0.0), (4.0, 6.0)}, asked
     if emulate == "ardupilot":
         assert "in GUIDED" in text and "GUID_OPTIONS 0 -> 8" in text, text
 

@@ -31,10 +31,6 @@ ENV = dict(os.environ, PYTHONPATH=str(ROOT), MAVLINK20="1")
 KEY = "correct horse battery staple"  # a passphrase (MAVProxy: SHA-256 of it)
 OTHER_KEY = "ab" * 32  # 64 hex digits: a key itself
 
-# The companion disarms 0.5 s after touch-down, before the land detector of the emulated (and
-# the real) ArduPilot has called it landed (1 s): refused, FAILED, as ArduPilot does.  Until
-# the companion lands through LAND (being changed in companion/), these flights end armed.
-DISARM_REFUSED = "companion disarms before ArduPilot's land detector says landed: refused"
 
 
 
@@ -155,8 +151,7 @@ def test_default_mission_flies_in_real_time_over_a_tty(cable, tmp_path):
 
 @pytest.mark.parametrize("emulate,output,mode,message", [
     ("px4", "rates", "OFFBOARD", "SET_ATTITUDE_TARGET"),
-    pytest.param("ardupilot", "rates", "GUIDED", "SET_ATTITUDE_TARGET",
-                 marks=pytest.mark.xfail(reason=DISARM_REFUSED)),
+    ("ardupilot", "rates", "GUIDED", "SET_ATTITUDE_TARGET"),
     ("px4", "motors", "OFFBOARD", "SET_ACTUATOR_CONTROL_TARGET"),
 ])
 def test_default_mission_flies_an_emulated_autopilot_over_a_tty(cable, tmp_path, emulate, output,
