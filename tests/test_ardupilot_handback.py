@@ -199,3 +199,35 @@ def test_lost_position_hands_back_within_half_a_second(sitl, tmp_path):
     truth = j.truth_ned()
     after = truth["t"] > t_back
     assert np.abs(truth["d"][after] - HOLD[2]).max() < 0.5
+
+
+def test_real_vehicle_rules_wait_for_the_pilot_and_count_dropped_frames(sitl, tmp_path):
+    """--real-vehicle-rules on the SITL: no DO_SET_MODE and no arm in the companion's traffic
+    until the test, as the pilot on its own port, selects GUIDED and arms; then it flies, a relay
+    drops 40 of the autopilot's frames mid-hover and the companion reports 40 ± 1 lost; at the end
+    it hands back to BRAKE (the pilot's STABILIZE does not hold by itself)."""
+    j = sitl.judge
+    tlog = tmp_path / "companion.tlog"
+    with Relay(sitl.serial0_port) as relay:
+        args = ["--connect", relay.url, "--output", "rates", "--scenario",
+                short_hover(tmp_path, 20.0), "--real-vehicle-rules", "--log", str(tlog)]
+        with run_companion(args, log=tmp_path / "companion.txt") as companion:
+            companion.wait_line(r"waiting for the pilot to select GUIDED and arm", 90)
+            j.wait_vehicle(2.0)  # neutral set-points flow; nothing is switched
+            assert j.mode()[1] != "GUIDED" and j.armed() is False
+            assert j.set_mode("GUIDED") == apm.MAV_RESULT_ACCEPTED
+            companion.wait_line(r"in GUIDED", 30)
+            assert j.arm(True) == apm.MAV_RESULT_ACCEPTED
+            armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 30)
+            j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+            assert relay.drop_next(40) >= 40
+            assert companion.wait(90) == 0, companion.output()
+            out = companion.output()
+    assert "handed back to BRAKE" in out, out
+    lost = re.search(r"\[component 1: \d+ frames, (\d+) lost", out)
+    assert lost and abs(int(lost.group(1)) - 40) <= 1, out
+    own = [m for m in traffic(tlog) if m.get_srcComponent() == 191
+           and m.get_type() == "COMMAND_LONG"]
+    modes = [m for m in own if m.command == apm.MAV_CMD_DO_SET_MODE]
+    assert [m for m in own if m.command == apm.MAV_CMD_COMPONENT_ARM_DISARM] == []
+    assert modes and all(m.param2 == BRAKE for m in modes), [m.param2 for m in modes]
