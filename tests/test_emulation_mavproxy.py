@@ -18,10 +18,9 @@ import sys
 import threading
 import time
 
+import MAVProxy  # noqa: E402, F401  (a test extra: its absence is a failure, not a skip)
 import pytest
 from test_plant_server import PlantProcess
-
-pytest.importorskip("MAVProxy")
 
 
 class MavProxy:

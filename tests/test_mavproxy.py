@@ -18,10 +18,9 @@ import threading
 import time
 from pathlib import Path
 
+import MAVProxy  # noqa: E402, F401  (a test extra: its absence is a failure, not a skip)
 import pytest
 from harness import ROOT, free_udp_port
-
-pytest.importorskip("MAVProxy", reason="MAVProxy is not installed (pip install mavproxy)")
 
 LOSS_LIMIT = 2.0  # % packet loss MAVProxy may report
 LINK_LINE = re.compile(r"link \S+ (?:OK|DOWN) \((\d+) packets.*?(\d+) lost, ([\d.]+)% loss")
