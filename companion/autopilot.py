@@ -48,7 +48,8 @@ HANDSHAKE_PARAMS = {
 # The --output values each kind takes: rates (SET_ATTITUDE_TARGET) needs an autopilot's
 # offboard mode; motors is HIL_ACTUATOR_CONTROLS on a generic vehicle and
 # SET_ACTUATOR_CONTROL_TARGET group 0 on PX4; ArduPilot takes no motor commands from a companion.
-OUTPUTS = {PX4: ("motors", "rates"), ARDUPILOT: ("rates",), GENERIC: ("motors",)}
+OUTPUTS = {PX4: ("motors", "rates", "attitude"), ARDUPILOT: ("rates", "attitude"),
+           GENERIC: ("motors",)}
 # What an autopilot that refuses MAV_CMD_SET_MESSAGE_INTERVAL for a message the companion reads is
 # asked instead, by REQUEST_DATA_STREAM: ArduCopter's stream groups (ArduCopter/GCS_Mavlink.cpp,
 # STREAM_*_msgs).  ATTITUDE_QUATERNION is in none, but EXTRA1 carries ATTITUDE, which the companion

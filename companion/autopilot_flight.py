@@ -93,12 +93,12 @@ class AutopilotMixin:
             return self._refuse_vehicle(f"--output {output} refused: {why}; the outputs {a.kind} "
                                         f"takes: {', '.join(takes)}")
         self.output = output
-        self.message_kind = ("rates" if output == "rates" else
+        self.message_kind = (output if output in ("rates", "attitude") else
                              "sact" if a.kind == ap.PX4 else "hil")
         self.use_sact = False
         hover = self.handshake.hover_thrust()
         own = self.airframe.hover_thrust / self.full_thrust
-        if self.message_kind == "rates":
+        if self.message_kind in ("rates", "attitude"):
             name = ap.HOVER_PARAM[a.kind]
             if hover is None:
                 self.report(f"no usable {name}: starting from the airframe's hover thrust "
@@ -109,7 +109,7 @@ class AutopilotMixin:
             self.rate_out = RateOutput(self.airframe.mass, self.airframe.gravity,
                                        hover if hover is not None else own,
                                        self.period_us * 1e-6)
-        if a.kind == ap.ARDUPILOT and output == "rates":
+        if a.kind == ap.ARDUPILOT and output in ("rates", "attitude"):
             self._guided_thrust_option()
             self._angle_boost_off()
         if a.has_modes:
@@ -128,7 +128,7 @@ class AutopilotMixin:
             self.offboard = OffboardMode(a.kind)
             self._request_autopilot_streams()
         self.report(f"estimator {self.estimator_kind}, output {output} "
-                    f"({ {'rates': 'SET_ATTITUDE_TARGET', 'sact': 'SET_ACTUATOR_CONTROL_TARGET group 0', 'hil': 'HIL_ACTUATOR_CONTROLS'}[self.message_kind]})")  # noqa: E501
+                    f"({ {'rates': 'SET_ATTITUDE_TARGET', 'attitude': 'SET_ATTITUDE_TARGET attitude', 'sact': 'SET_ACTUATOR_CONTROL_TARGET group 0', 'hil': 'HIL_ACTUATOR_CONTROLS'}[self.message_kind]})")  # noqa: E501
         held, self.held_sensor = self.held_sensor, None
         if held is not None and self.exit_code is None:
             self._sensor(held)
@@ -650,7 +650,7 @@ class AutopilotMixin:
     def _level_setpoint(self, t_us: int) -> None:
         """Level with the present heading at hover thrust: rates that level the attitude the
         autopilot reports (no yaw rate), or zero rates without one; PX4 group 0 hover."""
-        if self.message_kind != "rates":
+        if self.message_kind not in ("rates", "attitude"):
             return self._ap_setpoint(t_us, neutral=True)
         from companion.eigenaxis import shortest_error
         from eigenquad_core import quaternion as quat
@@ -684,10 +684,11 @@ class AutopilotMixin:
 
     # --- set-points -----------------------------------------------------------------------------
 
-    def _send_rates(self, t_us: int, rates, thrust: float) -> None:
+    def _send_rates(self, t_us: int, rates, thrust: float, mask: int = IGNORE_ATTITUDE,
+                    q=(1.0, 0.0, 0.0, 0.0)) -> None:
         msg = mavlink.MAVLink_set_attitude_target_message(
-            (t_us // 1000) & 0xFFFFFFFF, VEHICLE_SYSTEM, VEHICLE_COMPONENT, IGNORE_ATTITUDE,
-            [1.0, 0.0, 0.0, 0.0], rates[0], rates[1], rates[2], thrust)
+            (t_us // 1000) & 0xFFFFFFFF, VEHICLE_SYSTEM, VEHICLE_COMPONENT, mask, list(q),
+            rates[0], rates[1], rates[2], thrust)
         self._send(msg)
         self.setpoints += 1
 
@@ -695,13 +696,19 @@ class AutopilotMixin:
         """One set-point: neutral (zero rates and thrust / zero controls) or this tick's."""
         fc = self.flight.fc
         in_air = self.vehicle_armed and self.landed_state != hb.ON_GROUND
-        if self.message_kind == "rates":
+        if self.message_kind in ("rates", "attitude"):
             if neutral:  # nothing to fly; hover thrust for a vehicle armed in the air
                 rates = (0.0, 0.0, 0.0)
                 thrust = self.rate_out.hover if self.vehicle_armed and (
                     in_air or not self.flight.finished) else 0.0
             else:
                 rates, thrust = self.rate_out.update(fc, self.flight.est)
+                if self.message_kind == "attitude":
+                    target = self.rate_out.attitude_target(fc, self.autopilot.kind == ap.PX4,
+                                                           self.failsafe_s)
+                    if target is not None:  # (None: the recovery law flies, in rate form)
+                        mask, q, rates, thrust = target
+                        return self._send_rates(t_us, rates, thrust, mask, q)
             return self._send_rates(t_us, rates, thrust)
         hover = self.airframe.hover_thrust / self.full_thrust
         controls = (0.0, 0.0, 0.0, hover if self.vehicle_armed and (

@@ -34,10 +34,11 @@ def add_parser(subparsers) -> None:
     add_flight_options(p, scenario_default="mission")
     p.add_argument("--control-rate", type=float, default=250.0, metavar="HZ",
                    help="control ticks per second (default 250, up to the IMU rate)")
-    p.add_argument("--output", choices=("motors", "rates"), default=None,
+    p.add_argument("--output", choices=("motors", "rates", "attitude"), default=None,
                    help="motors (HIL_ACTUATOR_CONTROLS; on PX4 <= 1.13 SET_ACTUATOR_CONTROL_TARGET "
                         "group 0, normalized moments and thrust) or rates (SET_ATTITUDE_TARGET "
-                        "body rates and thrust in PX4 OFFBOARD / ArduPilot GUIDED); default "
+                        "body rates and thrust in PX4 OFFBOARD / ArduPilot GUIDED) or attitude "
+                        "(SET_ATTITUDE_TARGET with the slew reference's attitude); default "
                         "rates on PX4 and ArduPilot, motors on a generic vehicle")
     p.add_argument("--arm", action="store_true",
                    help="allow the companion to arm a vehicle that is not a SITL plant (without "
@@ -78,7 +79,8 @@ def _fit_serial_link(args, imu_rate: float, n_motors: int) -> None:
     baud = serial_device(args.connect)[1] or args.baud
     # motors: HIL_ACTUATOR_CONTROLS or, on PX4, SET_ACTUATOR_CONTROL_TARGET (known only after
     # the handshake): budget for the longer one
-    message = "set_attitude_target" if args.output == "rates" else "hil_actuator_controls"
+    message = ("set_attitude_target" if args.output in ("rates", "attitude")
+               else "hil_actuator_controls")
     nbytes = command_bytes(message, n_motors, args.signing_key is not None)
     rate = command_rate(baud, args.control_rate, imu_rate, nbytes)
     if rate < args.control_rate:
@@ -115,7 +117,8 @@ def run_companion(args) -> int:
     _fit_serial_link(args, imu_rate, len(airframe.rotors))
     if len(airframe.rotors) > 16:
         raise UsageError(f"HIL_ACTUATOR_CONTROLS cannot carry {len(airframe.rotors)} motors")
-    if args.protocol == "px4-sim" and (args.output == "rates" or args.estimator == "autopilot"):
+    if args.protocol == "px4-sim" and (args.output in ("rates", "attitude")
+                                       or args.estimator == "autopilot"):
         raise UsageError("--protocol px4-sim: the companion is the flight stack there (motors, "
                          "onboard or truth estimator)")
     try:

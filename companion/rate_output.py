@@ -33,6 +33,9 @@ from dataclasses import dataclass
 from companion.eigenaxis import shortest_error
 
 IGNORE_ATTITUDE = 128  # SET_ATTITUDE_TARGET type_mask: the attitude quaternion is not used
+IGNORE_RATES = 1 | 2 | 4  # type_mask: body roll, pitch and yaw rates not used
+IGNORE_ROLL_PITCH_RATES = 1 | 2  # PX4 beside an attitude: only the yaw rate is used
+FEED_FORWARD_LIMIT = math.radians(5.0)  # rad an unrefreshed rate may turn ArduPilot's target
 TILT_COS = math.cos(math.radians(30.0))  # thrust learning only this close to level
 
 
@@ -97,6 +100,55 @@ class RateOutput:
         u = self.hover * fc.collective / (self.mass * self.gravity)
         self.thrust = min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0
         return self.rates, self.thrust
+
+    def attitude_target(self, fc, px4: bool, hold_time: float):
+        """SET_ATTITUDE_TARGET for ``--output attitude``: the slew reference's attitude, its rates
+        where the autopilot may take them, and the collective thrust; None while no reference
+        flies (the recovery law: the rate form then).
+
+        ArduPilot (GCS_Mavlink.cpp ``handle_message_set_attitude_target``, mode_guided.cpp
+        ``set_angle``) drops, silently, a target whose three rate-ignore bits differ or whose
+        quaternion is not of unit length, and advances an attitude target by its body rates every
+        loop until the next message or ``GUID_TIMEOUT``: so the rates go only while the
+        reference's rate times ``hold_time`` stays under :data:`FEED_FORWARD_LIMIT` (a lost link
+        then turns the target at most 5°), else all three bits are set.  PX4
+        (mavlink_receiver.cpp ``handle_message_set_attitude_target``) takes the yaw rate only
+        beside an attitude.
+
+        Parameters
+        ----------
+        fc : companion.controller.FlightController
+            After its ``update`` of this tick.
+        px4 : bool
+            The autopilot is PX4 (else ArduPilot).
+        hold_time : float
+            s the autopilot flies one target without a new one (ArduPilot ``GUID_TIMEOUT``).
+
+        Returns
+        -------
+        (type_mask, q, rates, thrust) or None
+            q (w, x, y, z) unit, body FRD to NED; rates rad/s body FRD; thrust 0..1.
+        """
+        att = fc.attitude
+        if fc.recovery.active or att.reference is None:
+            return None
+        q = att.reference
+        n = math.sqrt(sum(c * c for c in q))
+        if not (math.isfinite(n) and n > 0.0):
+            return None
+        q = tuple(c / n for c in q)
+        wr = tuple(att.reference_rate)
+        m = self.limits.max_rate
+        rates = tuple(min(max(r, -m), m) if math.isfinite(r) else 0.0 for r in wr)
+        if px4:
+            mask = IGNORE_ROLL_PITCH_RATES
+        elif math.sqrt(sum(r * r for r in rates)) * hold_time < FEED_FORWARD_LIMIT:
+            mask = 0
+        else:
+            mask, rates = IGNORE_RATES, (0.0, 0.0, 0.0)
+        u = self.hover * fc.collective / (self.mass * self.gravity)
+        self.thrust = min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0
+        return mask, q, rates, self.thrust
 
     def learn(self, collective: float, specific_force_z: float, attitude, dt: float) -> None:
         """One step of the hover-thrust integrator (module docstring).

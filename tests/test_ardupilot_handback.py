@@ -95,10 +95,26 @@ def at(truth, t: float) -> np.ndarray:
     return np.array([truth["n"][k], truth["e"][k], truth["d"][k]])
 
 
-def test_end_of_hover_hands_back_to_brake_and_it_holds(sitl, tmp_path):
+def attitude_targets_well_formed(msgs) -> int:
+    """Every SET_ATTITUDE_TARGET of the companion is one ArduPilot takes: the three rate-ignore
+    bits all set or all clear, and a unit quaternion wherever the attitude is used; returns how
+    many used the attitude."""
+    used = 0
+    for m in msgs:
+        if m.get_type() != "SET_ATTITUDE_TARGET" or m.get_srcComponent() != 191:
+            continue
+        assert m.type_mask & 7 in (0, 7), m.type_mask
+        if not m.type_mask & 128:
+            used += 1
+            assert abs(math.sqrt(sum(c * c for c in m.q)) - 1.0) < 1e-6, m.q
+    return used
+
+
+@pytest.mark.parametrize("output", ["rates", "attitude"])
+def test_end_of_hover_hands_back_to_brake_and_it_holds(sitl, tmp_path, output):
     j = sitl.judge
     tlog = tmp_path / "companion.tlog"
-    args = ["--connect", sitl.companion_url, "--output", "rates", "--scenario",
+    args = ["--connect", sitl.companion_url, "--output", output, "--scenario",
             short_hover(tmp_path), "--log", str(tlog)]
     with run_companion(args, log=tmp_path / "companion.txt") as companion:
         armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
@@ -123,7 +139,10 @@ def test_end_of_hover_hands_back_to_brake_and_it_holds(sitl, tmp_path):
     after = (t >= t_exit) & (t <= t_exit + 15.0)
     drift = np.sqrt(np.sum((p[:, after] - handed[:, None]) ** 2, axis=0))
     assert after.sum() > 100 and drift.max() < 0.5, f"drifted {drift.max():.2f} m in BRAKE"
-    no_drop_in_the_air(traffic(tlog))
+    msgs = traffic(tlog)
+    no_drop_in_the_air(msgs)
+    used = attitude_targets_well_formed(msgs)
+    assert (used > 1000) if output == "attitude" else used == 0
 
 
 def test_mission_lands_through_land_and_disarms(sitl, tmp_path):
