@@ -1,4 +1,5 @@
-"""Suite-wide setup: the gain cache of this test session lives in a temporary directory.
+"""Suite-wide setup: the gain cache of this test session lives in a temporary directory; the
+``sitl`` fixture (a booted real ArduPilot SITL, tests/ardupilot_sitl.py) for the tests that fly it.
 
 Every process the tests start (companion, plant, ``fly``) inherits it, so the suite neither reads
 a design cached by an older version in the user's ``~/.cache`` nor leaves files there; the first
@@ -20,3 +21,17 @@ def gain_cache_home(tmp_path_factory):
         os.environ.pop("XDG_CACHE_HOME", None)
     else:
         os.environ["XDG_CACHE_HOME"] = old
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    """A booted ArduPilot Copter SITL (EKF on GPS, real time) in this test's tmp_path, always
+    stopped at teardown; tests using it carry ``ardupilot_sitl.needs_ardupilot``."""
+    from ardupilot_sitl import ArduPilotSITL
+
+    s = ArduPilotSITL(tmp_path / "sitl")
+    try:
+        s.boot()
+        yield s
+    finally:
+        s.stop()

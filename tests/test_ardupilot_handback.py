@@ -25,7 +25,7 @@ import signal
 
 import numpy as np
 import pytest
-from ardupilot_sitl import ArduPilotSITL, Relay, needs_ardupilot, run_companion
+from ardupilot_sitl import Relay, needs_ardupilot, run_companion
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
@@ -35,16 +35,6 @@ ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 HOLD = np.array([0.0, 0.0, -5.0])  # m NED: hover-ground's set-point from t = 0.5 s
 BRAKE, GUIDED, LAND = 17, 4, 9
 IN_AIR = apm.MAV_LANDED_STATE_IN_AIR
-
-
-@pytest.fixture
-def sitl(tmp_path):
-    s = ArduPilotSITL(tmp_path / "sitl")
-    try:
-        s.boot()
-        yield s
-    finally:
-        s.stop()
 
 
 def short_hover(tmp_path, duration: float = 30.0) -> str:

@@ -15,7 +15,6 @@ import time
 import tty
 
 import numpy as np
-import pytest
 from ardupilot_sitl import (
     ArduPilotSITL,
     Relay,
@@ -31,17 +30,6 @@ HOLD = np.array([0.0, 0.0, -5.0])  # m NED, scenario frame = where the vehicle s
 SETTLE = 10.0  # s of flight (vehicle time) after arming: the climb and its overshoot are over
 WINDOW = 15.0  # s of vehicle time over which the hold is measured
 TRUTH_HZ = 50.0  # SIM_STATE rate the judge asks for
-
-
-@pytest.fixture
-def sitl(tmp_path):
-    """A booted SITL in this test's tmp_path, always stopped at teardown."""
-    s = ArduPilotSITL(tmp_path / "sitl")
-    try:
-        s.boot()
-        yield s
-    finally:
-        s.stop()
 
 
 def _v1_frame(msg_id: int, payload: bytes, seq: int = 0) -> bytes:
