@@ -45,7 +45,7 @@ def test_output_motors_refused_at_the_handshake(ardupilot):
     assert waited < 5.0, comp.text
     refused = [line for line in comp.lines if "--output motors refused" in line]
     assert len(refused) == 1 and refused[0] == comp.lines[-1], comp.text
-    assert refused[0].endswith("the outputs ardupilot takes: rates"), comp.text
+    assert refused[0].endswith("the outputs ardupilot takes: rates, attitude"), comp.text
 
 
 def test_hover_ground_no_bad_packets_nothing_lost(ardupilot):
