@@ -42,7 +42,7 @@ HOVER_PARAM = {PX4: "MPC_THR_HOVER", ARDUPILOT: "MOT_THST_HOVER"}  # normalized 
 # stick's ends (is it centred, for LOITER).
 HANDSHAKE_PARAMS = {
     ARDUPILOT: ("GUID_OPTIONS", "GUID_TIMEOUT", "ATC_ANGLE_BOOST", "ATC_THR_MIX_MAX", "RC3_MIN",
-                "RC3_MAX"),
+                "RC3_MAX", "ATC_ACCEL_R_MAX", "ATC_ACCEL_P_MAX", "ATC_ACCEL_Y_MAX"),
     PX4: ("COM_OF_LOSS_T", "MC_AIRMODE"),
 }
 # The --output values each kind takes: rates (SET_ATTITUDE_TARGET) needs an autopilot's

@@ -76,6 +76,24 @@ class AutopilotEstimate:
         self.resets = 0  # position resets taken into the offset
         self.reset_counter = None  # ODOMETRY's, last seen
 
+    def place_at(self, position) -> None:
+        """Move the frame so that the latest position is ``position`` (m NED): a scenario that
+        starts in the air, flown from the ground, starts where the vehicle stands.
+
+        Parameters
+        ----------
+        position : tuple of 3 float
+            m NED, scenario frame.
+        """
+        self.initial = tuple(position)
+        if self.position is None:
+            return
+        t, p, v = self.position
+        o = self.offset
+        raw = [p[k] - o[k] for k in range(3)]
+        self.offset = tuple(position[k] - raw[k] for k in range(3))
+        self.position = (t, tuple(position), v)
+
     def _tick(self, t: float) -> None:
         if self.clock is None or t > self.clock:
             self.clock = t

@@ -43,6 +43,7 @@ from companion.offboard import ACTIVE, REFUSED, TAKEN, OffboardMode
 from companion.rate_output import IGNORE_ATTITUDE, RateOutput
 from companion.vehicle_link import _ARM, VEHICLE_COMPONENT, VEHICLE_SYSTEM
 from eigenquad_core import commands, link
+from eigenquad_core import quaternion as quat
 from mixer.allocation import normalized_wrench
 
 mavlink = link.mavlink
@@ -53,6 +54,10 @@ RC_STREAM_US = 500_000  # µs: RC_CHANNELS (is the throttle centred for LOITER?)
 FAILING_TICKS = 10  # failed control ticks in a row: hand back
 ESTIMATE_WAIT = 20.0  # s wall an estimate may take to become fit before the flight is refused
 HOLD_GAIN = 4.0  # 1/s: tilt to body rate of the level set-point flown while handing back
+TAKEOFF_REACHED = 0.15  # m from a scenario's start point in the air, and
+TAKEOFF_STILL = 0.1  # m/s, for
+TAKEOFF_SETTLE = 1.0  # s: there, the scenario's clock starts
+TAKEOFF_TIMEOUT = 30.0  # s of climbing without getting there: hand back
 # The autopilot's own offboard-loss failsafe when its parameter does not answer (s): ArduPilot
 # GUID_TIMEOUT 3 (mode_guided.cpp), PX4 COM_OF_LOSS_T 1 (commander_params.c).
 FAILSAFE_DEFAULT = {ap.ARDUPILOT: 3.0, ap.PX4: 1.0}
@@ -112,6 +117,7 @@ class AutopilotMixin:
         if a.kind == ap.ARDUPILOT and output in ("rates", "attitude"):
             self._guided_thrust_option()
             self._angle_boost_off()
+            self._acceleration_limits()
         if a.has_modes:
             self.real_rules = not a.sitl or args.real_vehicle_rules
             name = FAILSAFE_PARAM[a.kind]
@@ -161,6 +167,22 @@ class AutopilotMixin:
         self._send(mavlink.MAVLink_param_set_message(VEHICLE_SYSTEM, VEHICLE_COMPONENT,
                                                      b"GUID_OPTIONS", float(new),
                                                      mavlink.MAV_PARAM_TYPE_INT32))
+
+    def _acceleration_limits(self) -> None:
+        """ArduPilot shapes the rates it is sent with ATC_ACCEL_R/P/Y_MAX (centidegrees/s²;
+        AC_AttitudeControl ``input_rate_bf_roll_pitch_yaw``): the companion's heading reference
+        and its rate form's error term keep within half of them (said), so that a turn does not
+        outrun the autopilot and overshoot."""
+        names = ("ATC_ACCEL_R_MAX", "ATC_ACCEL_P_MAX", "ATC_ACCEL_Y_MAX")
+        values = [self.handshake.params.get(n) for n in names]
+        if any(v is None or not v > 0 for v in values):
+            return
+        limits = tuple(math.radians(v * 0.01) for v in values)
+        self.rate_out.accel_limits = limits
+        self.flight.fc.cap_yaw_accel(0.5 * limits[2])
+        self.report(f"ATC_ACCEL_R/P/Y_MAX {limits[0]:.1f} / {limits[1]:.1f} / {limits[2]:.1f} "
+                    "rad/s²: the heading's acceleration and the rate form's error term kept "
+                    "within half of them")
 
     def _angle_boost_off(self) -> None:
         """ArduPilot's GUIDED divides the thrust by the cosine of the tilt (ATC_ANGLE_BOOST,
@@ -393,6 +415,7 @@ class AutopilotMixin:
                 return
             f.t0_us = t_us
             f.wall_start = self.now
+            self._airborne_start_from_the_ground()
             if self.real_rules and not self.args.engage:
                 self.report(f"autopilot estimate received at vehicle time {t_us * 1e-6:.3f} s: "
                             f"streaming neutral set-points; waiting for the pilot to select "
@@ -424,19 +447,27 @@ class AutopilotMixin:
                 else:
                     self._no_arm_notice()
             return
-        if f.fly_t0 is None:
-            f.fly_t0 = t
+        if f.fly_t0 is None and f.takeoff_since is None:
             f.armed = True
             f.fc.reset(self.ap_est.estimate(t))
-            self.report(f"armed in {o.wanted}: flying the scenario at vehicle time "
-                        f"{t_us * 1e-6:.3f} s")
+            if self.takeoff_to is not None:
+                f.takeoff_since, f.takeoff_t0 = math.inf, t
+                self.report(f"armed in {o.wanted} on the ground: climbing to the scenario's "
+                            f"start point {-self.takeoff_to[2]:.1f} m up first")
+            else:
+                f.fly_t0 = t
+                self.report(f"armed in {o.wanted}: flying the scenario at vehicle time "
+                            f"{t_us * 1e-6:.3f} s")
         fault = self.ap_est.fault(self._health_reported())
         if fault is not None:
             self._hand_back(f"estimate unfit: {fault}", level=True)
             return self._hold_tick(t_us, t)
         self.ticks += 1
         try:
-            self._ap_fly(t_us, t - f.fly_t0)
+            if f.fly_t0 is None:
+                self._takeoff_tick(t_us, t)
+            else:
+                self._ap_fly(t_us, t - f.fly_t0)
             self.failing = 0
         except Exception as exc:  # a failed tick: a level set-point; in a row, hand back
             self.safe += 1
@@ -446,6 +477,45 @@ class AutopilotMixin:
             if self.failing >= FAILING_TICKS:
                 self._hand_back(f"{self.failing} control ticks failed in a row ({exc!r})",
                                 level=True)
+
+    def _takeoff_tick(self, t_us: int, t: float) -> None:
+        """The climb to an airborne scenario's start point; there and still for
+        :data:`TAKEOFF_SETTLE` s, the scenario's clock starts (``fly_t0``)."""
+        from companion.controller import Target
+
+        f = self.flight
+        est = self.ap_est.estimate(t)
+        start = self.takeoff_to
+        target = Target(position=start, yaw=self.takeoff_yaw)
+        f.est, f.target = est, target
+        f.fc.update(est, target)
+        self._ap_setpoint(t_us, neutral=False)
+        off = math.dist(est.position, start)
+        if off <= TAKEOFF_REACHED and math.hypot(*est.velocity) <= TAKEOFF_STILL:
+            f.takeoff_since = min(f.takeoff_since, t)
+            if t - f.takeoff_since >= TAKEOFF_SETTLE:
+                f.fly_t0 = t
+                f.fc.reset(est)
+                self.report(f"at the scenario's start point: flying the scenario at vehicle "
+                            f"time {t_us * 1e-6:.3f} s")
+        else:
+            f.takeoff_since = math.inf
+            if t - f.takeoff_t0 > TAKEOFF_TIMEOUT:
+                self._hand_back(f"the start point not reached in {TAKEOFF_TIMEOUT:g} s of "
+                                f"climbing ({off:.2f} m off)")
+
+    def _airborne_start_from_the_ground(self) -> None:
+        """A scenario that starts in the air (motors "hover"), on a vehicle the autopilot says
+        is on the ground: the frame is placed so the vehicle stands below the start point, and the
+        flight climbs there first (:meth:`_takeoff_tick`)."""
+        sc = self.scenario
+        if sc.initial.motors != "hover" or self.landed_state != hb.ON_GROUND:
+            return
+        x, y, z = sc.initial.position
+        self.ap_est.place_at((x, y, sc.ground))
+        self.takeoff_to = (x, y, z)
+        q = sc.initial.attitude
+        self.takeoff_yaw = quat.as_euler(q)[2] if q is not None else 0.0
 
     def _estimate_fit_to_start(self) -> bool:
         """Before the flight starts: the autopilot's estimate must be there, fresh and healthy;
@@ -653,7 +723,6 @@ class AutopilotMixin:
         if self.message_kind not in ("rates", "attitude"):
             return self._ap_setpoint(t_us, neutral=True)
         from companion.eigenaxis import shortest_error
-        from eigenquad_core import quaternion as quat
 
         rates = (0.0, 0.0, 0.0)
         if self.ap_est.attitude is not None:

@@ -108,6 +108,7 @@ class FlightController:
         self.authority_rows = authority_rows(self.mixer.allocation.inverse, self._hover_thrusts,
                                              self.mixer.allocation.max_thrust)
         self._authority_table = tuple(tuple(float(c) for c in row) for row in self.authority_rows)
+        self.yaw_accel_cap: float | None = None  # rad/s²: an autopilot's own yaw limit
         self.configure(config)
 
     def configure(self, config: ControllerConfig) -> None:
@@ -123,9 +124,10 @@ class FlightController:
         old_heading = getattr(self, "heading", None)
         # The heading reference may use what the slew reference may about yaw at rest: the
         # authority less the slew's derived margin (companion.attitude), times the pilot's share.
-        self.heading = HeadingReference(
-            config.heading.authority_share * self.attitude.available((0.0, 0.0, 1.0)), self.dt,
-            config.heading)
+        yaw_accel = config.heading.authority_share * self.attitude.available((0.0, 0.0, 1.0))
+        if self.yaw_accel_cap is not None:
+            yaw_accel = min(yaw_accel, self.yaw_accel_cap)
+        self.heading = HeadingReference(yaw_accel, self.dt, config.heading)
         if old_heading is not None and old_heading.yaw is not None:
             self.heading.reset(old_heading.yaw, old_heading.rate)
         lag = max(max(r.motor.time_constant_up, r.motor.time_constant_down)
@@ -140,6 +142,13 @@ class FlightController:
         self._upright_cos = math.cos(config.position.return_start)
         if old_pos is not None:
             self.position.integral = old_pos.integral
+
+    def cap_yaw_accel(self, accel: float) -> None:
+        """Keep the heading reference's acceleration within ``accel`` (rad/s²): an autopilot that
+        shapes the companion's rates with its own limit (ArduPilot ``ATC_ACCEL_Y_MAX``) would lag
+        a faster reference, and the turn would overshoot."""
+        self.yaw_accel_cap = accel
+        self.heading.accel = min(self.heading.accel, accel)
 
     def reconfigured(self, **changes) -> None:
         """configure(replace(config, **changes))."""

@@ -78,6 +78,8 @@ class Flight:
         self.arm_asked = False
         self.armed_seen = False  # the vehicle's heartbeat showed it armed in this flight
         self.fly_t0: float | None = None  # s of flight time when flying began (armed, in mode)
+        self.takeoff_since: float | None = None  # climbing to an airborne start (inf: not there)
+        self.takeoff_t0 = 0.0  # s of flight time the climb began
         self.last_learn: float | None = None
 
 

@@ -178,6 +178,8 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.failsafe_s = 3.0  # s: the autopilot's own offboard-loss failsafe
         self.failing = 0  # control ticks failed in a row
         self.estimate_wait_wall: float | None = None
+        self.takeoff_to = None  # m NED: an airborne scenario's start, climbed to from the ground
+        self.takeoff_yaw = 0.0  # rad
         self.station_mode = None  # ((system, component), custom_mode): a station's mode change
         self.hil_ticks = False  # the vehicle streams HIL_SENSOR: ticks come from it
         self.mode_command_sent = False

@@ -69,6 +69,9 @@ class RateOutput:
     def __init__(self, mass: float, gravity: float, hover: float, dt: float,
                  limits: RateLimits = RateLimits()):
         self.mass, self.gravity, self.dt, self.limits = mass, gravity, dt, limits
+        # rad/s² per body axis the autopilot shapes rate commands with (ArduPilot
+        # ATC_ACCEL_R/P/Y_MAX), or None: the error term then follows a square-root law there.
+        self.accel_limits: tuple[float, float, float] | None = None
         self.hover = self.hover0 = hover
         self._expected = self._measured = None
         self.rates = (0.0, 0.0, 0.0)
@@ -93,13 +96,27 @@ class RateOutput:
             # update() advanced the reference one tick: step back to now along its rate.
             e = shortest_error(estimate.attitude, att.reference)
             wr, ar = att.reference_rate, att.reference_accel
-            raw = [wr[k] - ar[k] * fc.dt + lim.rate_lag * ar[k] + lim.attitude_gain
-                   * (e[k] - wr[k] * fc.dt) for k in range(3)]
+            raw = [wr[k] - ar[k] * fc.dt + lim.rate_lag * ar[k]
+                   + self._correction(k, e[k] - wr[k] * fc.dt) for k in range(3)]
         m = lim.max_rate
         self.rates = tuple(min(max(r, -m), m) if math.isfinite(r) else 0.0 for r in raw)
         u = self.hover * fc.collective / (self.mass * self.gravity)
         self.thrust = min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0
         return self.rates, self.thrust
+
+    def _correction(self, k: int, error: float) -> float:
+        """The attitude error's rate term about body axis k: ``kₐ e``, bounded beyond the linear
+        region by ``√(2 a (|e| − a / 2kₐ²))`` with a half the autopilot's acceleration limit there
+        (ArduPilot's own sqrt_controller, AP_Math/control.cpp): a rate that can be stopped within
+        the error, so a large error is closed without overshoot."""
+        gain = self.limits.attitude_gain
+        if self.accel_limits is None:
+            return gain * error
+        a = 0.5 * self.accel_limits[k]
+        linear = a / (gain * gain)
+        if abs(error) <= linear:
+            return gain * error
+        return math.copysign(math.sqrt(2.0 * a * (abs(error) - 0.5 * linear)), error)
 
     def attitude_target(self, fc, px4: bool, hold_time: float):
         """SET_ATTITUDE_TARGET for ``--output attitude``: the slew reference's attitude, its rates

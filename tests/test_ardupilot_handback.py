@@ -39,12 +39,17 @@ IN_AIR = apm.MAV_LANDED_STATE_IN_AIR
 
 def short_hover(tmp_path, duration: float = 30.0) -> str:
     """hover-ground.toml with a shorter duration, as a scenario file of the test's."""
-    src = os.path.join(ROOT, "eigenquad_core", "scenarios", "hover-ground.toml")
+    return with_duration(tmp_path, "hover-ground", duration)
+
+
+def with_duration(tmp_path, name: str, duration: float) -> str:
+    """A shipped scenario with another duration, as a scenario file of the test's."""
+    src = os.path.join(ROOT, "eigenquad_core", "scenarios", f"{name}.toml")
     with open(src) as f:
         text = f.read()
     text, n = re.subn(r"^duration = [0-9.]+", f"duration = {duration}", text, flags=re.M)
     assert n == 1
-    path = tmp_path / "hover-short.toml"
+    path = tmp_path / f"{name}-{duration:g}s.toml"
     path.write_text(text)
     return str(path)
 
@@ -133,6 +138,43 @@ def test_end_of_hover_hands_back_to_brake_and_it_holds(sitl, tmp_path, output):
     no_drop_in_the_air(msgs)
     used = attitude_targets_well_formed(msgs)
     assert (used > 1000) if output == "attitude" else used == 0
+
+
+@pytest.mark.parametrize("output", ["rates", "attitude"])
+def test_step_from_the_ground(sitl, tmp_path, output):
+    """``step`` starts in the air at 10 m: from the ground the companion climbs to its start point
+    first, then flies the 2 m step north with its 90° turn (its 6 s made 12, to see the hold);
+    from 5 s on (settled) within 0.1 m RMS of (2, 0, -10) and within 5° of east; at the end
+    handed to BRAKE, holding within 0.5 m."""
+    j = sitl.judge
+    args = ["--connect", sitl.companion_url, "--output", output, "--scenario",
+            with_duration(tmp_path, "step", 12.0)]
+    with run_companion(args, log=tmp_path / "companion.txt") as companion:
+        companion.wait_line(r"on the ground: climbing to the scenario's start point 10.0 m up", 90)
+        start = companion.wait_line(r"start point: flying the scenario at vehicle time ([0-9.]+)",
+                                    90)
+        t0 = float(start.group(1))
+        t_back = hand_back_time(companion)
+        assert companion.wait(30) == 0, companion.output()
+        out = companion.output()
+    assert "handed back to BRAKE" in out, out
+    j.wait_vehicle(5.0)
+    assert j.mode() == (BRAKE, "BRAKE") and j.armed() is True
+    truth = j.truth_ned()
+    t = truth["t"] - t0
+    p = np.stack([truth["n"], truth["e"], truth["d"]])
+    held = (t >= 5.0) & (t < t_back - t0)
+    goal = np.array([2.0, 0.0, -10.0])
+    rms = math.sqrt(np.mean(np.sum((p[:, held] - goal[:, None]) ** 2, axis=0)))
+    err = p[:, held] - goal[:, None]
+    assert held.sum() > 200 and rms < 0.1, (f"step held {rms:.3f} m RMS (first {err[:, 0]} m, "
+                                            f"last {err[:, -1]} m)")
+    yaw = np.degrees(truth["yaw"][held])
+    turn = np.abs((yaw - 90.0 + 180.0) % 360.0 - 180.0)  # deg off east
+    assert turn.max() < 5.0, f"{turn.max():.1f}° off east after the turn"
+    after = truth["t"] > t_back + 1.0
+    handed = at(truth, t_back)
+    assert np.sqrt(np.sum((p[:, after] - handed[:, None]) ** 2, axis=0)).max() < 0.5
 
 
 def test_mission_lands_through_land_and_disarms(sitl, tmp_path):
