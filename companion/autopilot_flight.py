@@ -490,6 +490,7 @@ class AutopilotMixin:
         f.est, f.target = est, target
         f.fc.update(est, target)
         self._ap_setpoint(t_us, neutral=False)
+        self._announce(t_us)
         off = math.dist(est.position, start)
         if off <= TAKEOFF_REACHED and math.hypot(*est.velocity) <= TAKEOFF_STILL:
             f.takeoff_since = min(f.takeoff_since, t)
@@ -591,13 +592,17 @@ class AutopilotMixin:
             f.last_learn = t
             self.rate_out.learn(f.fc.collective, self.ap_est.accel[1][2], est.attitude, dt)
         self._ap_setpoint(t_us, neutral=False)
-        if not f.announced:
-            f.announced = True
-            self.report(f"flying: first set-point at vehicle time {t_us * 1e-6:.3f} s")
+        self._announce(t_us)
         if self.tlog is not None and t_us >= f.next_log_us:
             from companion.commands import LOG_STATE_US
             f.next_log_us = t_us + LOG_STATE_US
             self._log_state(t_us)
+
+    def _announce(self, t_us: int) -> None:
+        f = self.flight
+        if not f.announced:
+            f.announced = True
+            self.report(f"flying: first set-point at vehicle time {t_us * 1e-6:.3f} s")
 
     def _ap_finish(self, t_us: int, why: str) -> None:
         """The scenario is over: on the ground (landed state, or disarmed) disarm; in the air hand

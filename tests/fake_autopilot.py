@@ -8,8 +8,8 @@ parameters it has (MPC_THR_HOVER, COM_OF_LOSS_T, MC_AIRMODE or MOT_THST_HOVER, G
 GUID_TIMEOUT, ATC_ANGLE_BOOST 0, ...; never a SIM_*), COMMAND_ACK for every command (DO_SET_MODE
 accepted and applied with its sub mode, ARM accepted and applied), TIMESYNC; and it streams
 ATTITUDE_QUATERNION, LOCAL_POSITION_NED and HIGHRES_IMU at 50 Hz of wall time, and at 5 Hz
-EXTENDED_SYS_STATE (in the air while armed) and a healthy estimator's report (ArduPilot's
-EKF_STATUS_REPORT, PX4's ESTIMATOR_STATUS).
+EXTENDED_SYS_STATE (in the air while armed or above the ground) and a healthy estimator's report
+(ArduPilot's EKF_STATUS_REPORT, PX4's ESTIMATOR_STATUS).
 """
 
 from __future__ import annotations
@@ -130,8 +130,8 @@ class FakeAutopilot:
                 self._heartbeat()
             if now >= next_state:
                 next_state = now + 0.2
-                landed = (mavlink.MAV_LANDED_STATE_IN_AIR if self.armed
-                          else mavlink.MAV_LANDED_STATE_ON_GROUND)
+                landed = (mavlink.MAV_LANDED_STATE_IN_AIR if self.armed or self.altitude > 0.0
+                          else mavlink.MAV_LANDED_STATE_ON_GROUND)  # it hangs where it is
                 self._send(mavlink.MAVLink_extended_sys_state_message(0, landed))
                 if self.kind == "px4":
                     self._send(mavlink.MAVLink_estimator_status_message(
