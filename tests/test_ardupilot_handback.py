@@ -22,10 +22,11 @@ import math
 import os
 import re
 import signal
+import time
 
 import numpy as np
 import pytest
-from ardupilot_sitl import Relay, needs_ardupilot, run_companion
+from ardupilot_sitl import ArduPilotSITL, Relay, needs_ardupilot, run_companion, serial_ends
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
@@ -230,7 +231,11 @@ def test_station_disarm_refused_then_sigterm_hands_back(sitl, tmp_path):
     assert np.sqrt(np.sum((p - handed[:, None]) ** 2, axis=0)).max() < 0.5
 
 
-def test_lost_position_hands_back_within_half_a_second(sitl, tmp_path):
+@pytest.mark.parametrize("lost,said", [
+    (apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED, "estimate unfit: position"),
+    (apm.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, "estimate unfit: attitude"),
+])
+def test_lost_stream_hands_back_within_half_a_second(sitl, tmp_path, lost, said):
     j = sitl.judge
     with Relay(sitl.serial0_port) as relay:
         args = ["--connect", relay.url, "--output", "rates", "--scenario",
@@ -239,11 +244,11 @@ def test_lost_position_hands_back_within_half_a_second(sitl, tmp_path):
             armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
             j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
             t_drop = j.vehicle_time()
-            relay.drop_ids = {apm.MAVLINK_MSG_ID_LOCAL_POSITION_NED}
+            relay.drop_ids = {lost}
             t_back = hand_back_time(companion)
             assert companion.wait(30) == 0, companion.output()
             out = companion.output()
-    assert "estimate unfit: position" in out and "handed back to BRAKE" in out, out
+    assert said in out and "handed back to BRAKE" in out, out
     assert t_back - t_drop <= 0.5, f"handed back {t_back - t_drop:.2f} s after the drop"
     j.wait_vehicle(5.0)
     assert j.mode() == (BRAKE, "BRAKE") and j.armed() is True
@@ -282,3 +287,82 @@ def test_real_vehicle_rules_wait_for_the_pilot_and_count_dropped_frames(sitl, tm
     modes = [m for m in own if m.command == apm.MAV_CMD_DO_SET_MODE]
     assert [m for m in own if m.command == apm.MAV_CMD_COMPONENT_ARM_DISARM] == []
     assert modes and all(m.param2 == BRAKE for m in modes), [m.param2 for m in modes]
+
+
+def test_gps_lost_mid_hover_hands_back_or_the_ekf_failsafe_acts(sitl, tmp_path):
+    """SIM_GPS1_ENABLE 0 mid-hover: the EKF loses its absolute position; the companion hands back
+    on EKF_STATUS_REPORT (to BRAKE, or LAND where BRAKE, which needs a position, is refused: it
+    is, MAV_RESULT 4), or ArduPilot's own EKF failsafe takes the vehicle first (a take-over,
+    said); nothing falls: no descent faster than 2 m/s (LAND's own is 1.5 then 0.5), level."""
+    j = sitl.judge
+    args = ["--connect", sitl.companion_url, "--output", "attitude", "--scenario",
+            short_hover(tmp_path, 90.0)]
+    with run_companion(args, log=tmp_path / "companion.txt") as companion:
+        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
+        j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+        t_off = j.vehicle_time()
+        j.set_param("SIM_GPS1_ENABLE", 0.0)
+        line = companion.wait_line(r"estimate unfit: EKF_STATUS_REPORT|take-over", 60)
+        assert companion.wait(60) in (0, 1), companion.output()
+        out = companion.output()
+    assert "handed back to" in out or "take-over" in line.group(0), out
+    j.wait_vehicle(10.0)
+    truth = j.truth_ned()
+    after = truth["t"] > t_off
+    assert truth["vd"][after].max() < 2.0, f"fell at {truth['vd'][after].max():.2f} m/s"
+    assert np.abs(truth["roll"][after]).max() < math.radians(30.0)
+
+
+@pytest.mark.parametrize("output", ["rates", "attitude"])
+def test_sigkill_mid_hover_ardupilot_levels_and_holds(sitl, tmp_path, output):
+    """SIGKILL mid-hover leaves no chance to hand back: ArduPilot flies the last target until
+    GUID_TIMEOUT, then levels and holds its climb rate at zero (mode_guided.cpp): within 30 s of
+    vehicle time at most 2 m lost and no ground contact; the horizontal drift is reported."""
+    j = sitl.judge
+    args = ["--connect", sitl.companion_url, "--output", output, "--scenario",
+            short_hover(tmp_path, 90.0)]
+    with run_companion(args, log=tmp_path / "companion.txt") as companion:
+        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
+        j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+        t_kill = j.vehicle_time()
+        companion.send_signal(signal.SIGKILL)
+        companion.wait(30)
+    j.wait_until(t_kill + 30.0, 90, "30 s after the kill")
+    truth = j.truth_ned()
+    after = truth["t"] >= t_kill
+    d = truth["d"][after]
+    lost = d.max() - at(truth, t_kill)[2]  # m down
+    drift = math.hypot(truth["n"][after][-1] - at(truth, t_kill)[0],
+                       truth["e"][after][-1] - at(truth, t_kill)[1])
+    print(f"SIGKILL on {output}: {lost:.2f} m lost, {drift:.2f} m horizontal drift in 30 s")
+    assert lost <= 2.0 and d.max() < -1.0, f"{lost:.2f} m lost"
+    assert j.armed() is True and j.mode() == (GUIDED, "GUIDED")
+
+
+def test_serial_hover_hands_back_and_motors_refused(tmp_path):
+    """Over a pty pair at 921600 baud (SERIAL1): the hover and its hand-back to BRAKE; then
+    ``--output motors`` on the same port: one line, exit 2, within 5 s of the handshake."""
+    with serial_ends(tmp_path) as (ap_tty, companion_tty, _cable), \
+            ArduPilotSITL(tmp_path / "sitl", serial1=f"uart:{ap_tty}:921600") as s:
+        j = s.judge
+        args = ["--connect", companion_tty, "--baud", "921600", "--output", "attitude",
+                "--scenario", short_hover(tmp_path, 20.0)]
+        with run_companion(args, log=tmp_path / "companion.txt") as companion:
+            companion.wait_line(r"flying the scenario at vehicle time", 90)
+            t_back = hand_back_time(companion)
+            assert companion.wait(60) == 0, companion.output()
+        j.wait_vehicle(3.0)
+        assert j.mode() == (BRAKE, "BRAKE") and j.armed() is True
+        truth = j.truth_ned()
+        after = truth["t"] > t_back + 1.0
+        p = np.stack([truth["n"], truth["e"], truth["d"]])[:, after]
+        assert np.sqrt(np.sum((p - at(truth, t_back)[:, None]) ** 2, axis=0)).max() < 0.5
+        args = ["--connect", companion_tty, "--baud", "921600", "--output", "motors",
+                "--scenario", "hover"]
+        with run_companion(args, log=tmp_path / "motors.txt") as motors:
+            motors.wait_line(r"vehicle: ardupilot", 60)
+            seen = time.monotonic()
+            assert motors.wait(30) == 2
+            assert time.monotonic() - seen < 5.0
+            last = motors.output().splitlines()[-1]
+        assert "--output motors refused" in last, motors.output()
