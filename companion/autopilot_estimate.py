@@ -38,6 +38,7 @@ ATTITUDE_STALE = 0.2  # s of the autopilot's clock: ten 50 Hz attitudes missed
 POSITION_STALE = 0.3  # s: fifteen 50 Hz positions missed
 IMU_STALE = 0.5  # s
 EKF_STALE = 1.0  # s: five 5 Hz reports missed
+GAP = 0.5  # s between two messages of any stream flown on: the link was cut
 RESET_JUMP = 1.0  # m off where the last position and its velocity put the next
 EKF_VARIANCE = 0.8  # ArduPilot's FS_EKF_THRESH default
 # EKF_STATUS_FLAGS (ArduPilot's EKF_STATUS_REPORT.flags; values from the MAVLink definition)
@@ -75,6 +76,7 @@ class AutopilotEstimate:
         self.ekf = None  # (time s, text of what is wrong or None) from the last health report
         self.resets = 0  # position resets taken into the offset
         self.reset_counter = None  # ODOMETRY's, last seen
+        self.gap_end = None  # s: the autopilot's time of the first message after a gap
 
     def place_at(self, position) -> None:
         """Move the frame so that the latest position is ``position`` (m NED): a scenario that
@@ -96,6 +98,8 @@ class AutopilotEstimate:
 
     def _tick(self, t: float) -> None:
         if self.clock is None or t > self.clock:
+            if self.clock is not None and t - self.clock > GAP:
+                self.gap_end = t  # nothing came for a while: the link is back from a gap
             self.clock = t
 
     def attitude_quaternion(self, m) -> bool:

@@ -58,6 +58,7 @@ TAKEOFF_REACHED = 0.15  # m from a scenario's start point in the air, and
 TAKEOFF_STILL = 0.1  # m/s, for
 TAKEOFF_SETTLE = 1.0  # s: there, the scenario's clock starts
 TAKEOFF_TIMEOUT = 30.0  # s of climbing without getting there: hand back
+GAP_GRACE = 0.5  # s of vehicle time after a link gap for every stream to be fresh again
 # The autopilot's own offboard-loss failsafe when its parameter does not answer (s): ArduPilot
 # GUID_TIMEOUT 3 (mode_guided.cpp), PX4 COM_OF_LOSS_T 1 (commander_params.c).
 FAILSAFE_DEFAULT = {ap.ARDUPILOT: 3.0, ap.PX4: 1.0}
@@ -305,7 +306,7 @@ class AutopilotMixin:
         if f.fly_t0 is None or f.finished or self.handback is not None or self.taken_over:
             return
         fault = self.ap_est.fault(self._health_reported())
-        if fault is not None:
+        if fault is not None and not self._after_gap_grace():
             self._hand_back(f"estimate unfit: {fault}", level=True)
 
     def _ap_heartbeat(self, m) -> None:
@@ -407,6 +408,14 @@ class AutopilotMixin:
                             level=True)
         else:
             f.reset_refs = True
+            self.gap_back_s = self.ap_est.clock
+
+    def _after_gap_grace(self) -> bool:
+        """True within :data:`GAP_GRACE` of a link's return: the streams come back in their own
+        order, so an estimate still stale then is waited for (no set-point), not handed back."""
+        ends = [s for s in (self.gap_back_s, self.ap_est.gap_end) if s is not None]
+        now = self.ap_est.clock
+        return bool(ends) and now is not None and now - max(ends) < GAP_GRACE
 
     def _ap_tick(self, t_us: int) -> None:
         f, o = self.flight, self.offboard
@@ -459,6 +468,8 @@ class AutopilotMixin:
                 self.report(f"armed in {o.wanted}: flying the scenario at vehicle time "
                             f"{t_us * 1e-6:.3f} s")
         fault = self.ap_est.fault(self._health_reported())
+        if fault is not None and self._after_gap_grace():
+            return  # back from a gap: wait for every stream (the autopilot flies its last)
         if fault is not None:
             self._hand_back(f"estimate unfit: {fault}", level=True)
             return self._hold_tick(t_us, t)
@@ -579,6 +590,7 @@ class AutopilotMixin:
         if f.reset_refs:  # back after a short gap: fly on from where the vehicle is
             f.reset_refs = False
             f.fc.reset(est)
+            f.last_learn = None  # the hover-thrust integrator does not integrate the gap
         sp = self.scenario.setpoint_at(t)
         if sp.land and sp.attitude is None:
             return self._hand_back("the scenario's landing", land=True)

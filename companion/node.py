@@ -178,6 +178,7 @@ class Node(LinkMixin, ParamsMixin, CommandsMixin, FlightMixin, AutopilotMixin):
         self.failsafe_s = 3.0  # s: the autopilot's own offboard-loss failsafe
         self.failing = 0  # control ticks failed in a row
         self.estimate_wait_wall: float | None = None
+        self.gap_back_s: float | None = None  # autopilot s the link came back after a short gap
         self.takeoff_to = None  # m NED: an airborne scenario's start, climbed to from the ground
         self.takeoff_yaw = 0.0  # rad
         self.station_mode = None  # ((system, component), custom_mode): a station's mode change

@@ -366,3 +366,37 @@ def test_serial_hover_hands_back_and_motors_refused(tmp_path):
             assert time.monotonic() - seen < 5.0
             last = motors.output().splitlines()[-1]
         assert "--output motors refused" in last, motors.output()
+
+
+def tilt_deg(truth, mask) -> np.ndarray:
+    """Tilt (deg) of the true attitude where ``mask``."""
+    c = np.cos(truth["roll"][mask]) * np.cos(truth["pitch"][mask])
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+@pytest.mark.parametrize("output", ["rates", "attitude"])
+def test_two_second_cut_and_return_without_a_kick(sitl, tmp_path, output):
+    """A relay cuts the companion's link for 2 s mid-hover (shorter than GUID_TIMEOUT, 3 s): the
+    companion flies on from the present state when it returns; the largest tilt in the 3 s after
+    the return is within 5° of the largest in the 3 s before the cut, no hand-back."""
+    j = sitl.judge
+    with Relay(sitl.serial0_port) as relay:
+        args = ["--connect", relay.url, "--output", output, "--scenario",
+                short_hover(tmp_path, 40.0)]
+        with run_companion(args, log=tmp_path / "companion.txt") as companion:
+            armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
+            j.wait_until(float(armed.group(1)) + 10.0, 60, "10 s of hover")
+            t_cut = j.vehicle_time()
+            relay.cut(2.0)
+            companion.wait_line(r"link restored after", 30)
+            t_back = j.vehicle_time()
+            j.wait_until(t_back + 3.0, 30, "3 s after the return")
+            assert companion.returncode is None, companion.output()
+            assert "handing the vehicle back" not in companion.output()
+            assert companion.wait(60) == 0, companion.output()
+    truth = j.truth_ned()
+    t = truth["t"]
+    before = tilt_deg(truth, (t >= t_cut - 3.0) & (t < t_cut)).max()
+    after = tilt_deg(truth, (t >= t_back) & (t < t_back + 3.0)).max()
+    print(f"2 s cut on {output}: tilt {before:.2f}° before, {after:.2f}° after the return")
+    assert after <= before + 5.0, f"{after:.1f}° after the return, {before:.1f}° before"

@@ -181,3 +181,14 @@ def test_position_reset_taken_into_the_offset_without_a_jump():
     assert math.isclose(e.position[1][0], 0.2, abs_tol=1e-9)  # continuous: where it would be
     e.local_position(_pos(1.3, x=15.3, vx=1.0))
     assert math.isclose(e.position[1][0], 0.3, abs_tol=1e-9) and e.resets == 1
+
+
+def test_a_gap_is_nothing_arriving_for_half_a_second():
+    e = AutopilotEstimate()
+    for k in range(10):  # 50 Hz
+        e.attitude_quaternion(_att(1.0 + 0.02 * k))
+        e.local_position(_pos(1.0 + 0.02 * k))
+    assert e.gap_end is None
+    e.local_position(_pos(3.2))  # the link back after 2 s: the position came first
+    assert e.gap_end == pytest.approx(3.2)
+    assert e.fault(False).startswith("attitude 2.02 s old")  # stale, and the caller waits
