@@ -400,3 +400,48 @@ def test_two_second_cut_and_return_without_a_kick(sitl, tmp_path, output):
     after = tilt_deg(truth, (t >= t_back) & (t < t_back + 3.0)).max()
     print(f"2 s cut on {output}: tilt {before:.2f}° before, {after:.2f}° after the return")
     assert after <= before + 5.0, f"{after:.1f}° after the return, {before:.1f}° before"
+
+
+def test_sim_faults_mid_hover_nothing_falls(sitl, tmp_path):
+    """ArduPilot's own SIM_* faults during one hover on ``--output attitude``, one after the
+    other: an 8 m/s wind (6 s) and one motor at 70 % (6 s), which the companion flies through,
+    then a 5 m GPS glitch (5 s), which ArduPilot's EKF flags (GPS_GLITCHING): the companion hands
+    back to BRAKE on it.  Nothing falls: no ground contact, no descent faster than 2 m/s, tilt
+    under 45°."""
+    j = sitl.judge
+    args = ["--connect", sitl.companion_url, "--output", "attitude", "--scenario",
+            short_hover(tmp_path, 40.0)]
+    faults = [("SIM_WIND_SPD", 8.0, 0.0, 6.0),  # m/s
+              ("SIM_ENGINE_MUL", 0.7, 1.0, 6.0),  # thrust of SIM_ENGINE_FAIL's motor
+              ("SIM_GPS1_GLTCH_X", 5.0 / 111_320.0, 0.0, 5.0)]  # deg of latitude: 5 m north
+    with run_companion(args, log=tmp_path / "companion.txt") as companion:
+        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
+        j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+        t_first = j.vehicle_time()
+        j.set_param("SIM_ENGINE_MUL", 1.0)  # whole, before choosing the motor: its default is 0
+        j.set_param("SIM_ENGINE_FAIL", 1.0)  # which motor (ArduPilot 4.7: a mask of them)
+        phases = []
+        for name, on, off, seconds in faults:
+            t_on = j.vehicle_time()
+            j.set_param(name, on)
+            j.wait_vehicle(seconds)
+            j.set_param(name, off)
+            phases.append((name, t_on, j.vehicle_time()))
+            if name != "SIM_GPS1_GLTCH_X":  # flown through
+                assert "handing the vehicle back" not in companion.output(), name
+        assert companion.wait(90) in (0, 1), companion.output()
+        out = companion.output()
+    assert "GPS_GLITCH" in out and "handed back to BRAKE" in out, out
+    truth = j.truth_ned()
+    after = truth["t"] >= t_first
+    print("SIM faults:", "handed back early" if "estimate unfit" in out else "flown through",
+          f"; lowest {-truth['d'][after].max():.2f} m up, tilt at most "
+          f"{tilt_deg(truth, after).max():.1f}°")
+    for name, t_on, t_off in phases:
+        phase = (truth["t"] >= t_on) & (truth["t"] < t_off + 2.0)
+        print(f"  {name}: tilt at most {tilt_deg(truth, phase).max():.1f}°, lowest "
+              f"{-truth['d'][phase].max():.2f} m up")
+    # (the position loop answers the wind's onset at its 5 m/s² limit, 27° of tilt, plus the
+    # attitude's own transient: 45° is far from falling)
+    assert truth["d"][after].max() < -1.0, "came down to the ground"
+    assert truth["vd"][after].max() < 2.0 and tilt_deg(truth, after).max() < 45.0
