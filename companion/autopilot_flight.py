@@ -7,7 +7,8 @@ After the handshake (:mod:`companion.handshake`) the companion knows the vehicle
 
 * ``--estimator``: ``autopilot`` on PX4 and ArduPilot (which send no HIL_SENSOR), ``onboard`` on a
   generic vehicle such as ``eigenquad plant``;
-* ``--output``: ``rates`` on PX4 and ArduPilot, ``motors`` on a generic vehicle.  ``motors`` is
+* ``--output``: ``attitude`` on PX4 and ArduPilot (SET_ATTITUDE_TARGET with the slew reference's
+  attitude; ``rates`` sends its body rates instead), ``motors`` on a generic vehicle.  ``motors`` is
   HIL_ACTUATOR_CONTROLS on a generic vehicle and SET_ACTUATOR_CONTROL_TARGET group 0 (normalized
   roll, pitch, yaw moments −1..1 and thrust 0..1, :func:`mixer.allocation.normalized_wrench`) on
   PX4, as PX4 ≤ 1.13 reads it; ArduPilot takes neither, and is refused.
@@ -87,7 +88,9 @@ class AutopilotMixin:
         self.truth_mode = self.estimator_kind == "truth"
         if self.estimator_kind == "autopilot":
             self.log_only = frozenset()  # its attitude and position are the estimate: decoded
-        output = args.output or ("rates" if a.has_modes else "motors")
+        # Attitude by default through an autopilot: a target that a lost link can turn by at most
+        # 5° (rate_output.RateOutput.attitude_target), where a rate keeps turning it.
+        output = args.output or ("attitude" if a.has_modes else "motors")
         if a.has_modes and self.estimator_kind != "autopilot":
             return self._refuse_vehicle(f"--estimator {self.estimator_kind} needs HIL_SENSOR, "
                                         f"which {a.kind} does not send: use --estimator "

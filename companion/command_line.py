@@ -39,7 +39,7 @@ def add_parser(subparsers) -> None:
                         "group 0, normalized moments and thrust) or rates (SET_ATTITUDE_TARGET "
                         "body rates and thrust in PX4 OFFBOARD / ArduPilot GUIDED) or attitude "
                         "(SET_ATTITUDE_TARGET with the slew reference's attitude); default "
-                        "rates on PX4 and ArduPilot, motors on a generic vehicle")
+                        "attitude on PX4 and ArduPilot, motors on a generic vehicle")
     p.add_argument("--arm", action="store_true",
                    help="allow the companion to arm a vehicle that is not a SITL plant (without "
                         "it, a real vehicle must be armed by its pilot)")

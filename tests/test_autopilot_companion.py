@@ -92,7 +92,7 @@ def test_take_over_stops_commanding_for_good(fake):
     (non-neutral, finite, in-range set-points); the pilot switches to POSCTL: no set-point after
     the companion saw the switch, it says so, and it never asks for OFFBOARD again."""
     ap = fake("px4", armed=True)
-    comp = companion(ap.port, "--engage")
+    comp = companion(ap.port, "--engage", "--output", "rates")
     try:
         comp.wait_for(r"flying: first set-point", 60)
         n = len(ap.messages("SET_ATTITUDE_TARGET"))

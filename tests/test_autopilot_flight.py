@@ -36,6 +36,8 @@ def sent_by_companion(tlog) -> dict[str, list]:
 @pytest.mark.parametrize("emulate,output,message", [
     ("px4", "rates", "SET_ATTITUDE_TARGET"),
     ("ardupilot", "rates", "SET_ATTITUDE_TARGET"),
+    ("px4", "attitude", "SET_ATTITUDE_TARGET"),
+    ("ardupilot", "attitude", "SET_ATTITUDE_TARGET"),
     ("none", "motors", "HIL_ACTUATOR_CONTROLS"),
     ("px4", "motors", "SET_ACTUATOR_CONTROL_TARGET"),
 ])
@@ -62,7 +64,15 @@ def test_default_mission_on_each_path(tmp_path, emulate, output, message):
         if other != message:
             assert sent[other] == [], other
     if message == "SET_ATTITUDE_TARGET":
-        assert all(m.type_mask == 128 and 0.0 <= m.thrust <= 1.0 for m in sent[message])
+        assert all(0.0 <= m.thrust <= 1.0 for m in sent[message])
+        if output == "rates":
+            assert all(m.type_mask == 128 for m in sent[message])
+        else:  # the attitude; rates all used or all ignored (ArduPilot), PX4 the yaw rate only
+            masks = {0, 7, 128} if emulate == "ardupilot" else {3, 128}
+            assert {m.type_mask for m in sent[message]} <= masks
+            used = [m for m in sent[message] if not m.type_mask & 128]
+            assert len(used) > 5000
+            assert all(abs(sum(c * c for c in m.q) - 1.0) < 1e-6 for m in used)
         # The emulated autopilot's hover thrust is m g / full thrust (0.520 on the default frame).
         flying = sorted(m.thrust for m in sent[message] if m.thrust > 0.0)
         assert abs(flying[len(flying) // 2] - 0.52) < 0.05
