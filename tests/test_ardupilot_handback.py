@@ -445,3 +445,32 @@ def test_sim_faults_mid_hover_nothing_falls(sitl, tmp_path):
     # attitude's own transient: 45° is far from falling)
     assert truth["d"][after].max() < -1.0, "came down to the ground"
     assert truth["vd"][after].max() < 2.0 and tilt_deg(truth, after).max() < 45.0
+
+
+def test_cut_during_the_turn_attitude_target_drifts_under_5_degrees(sitl, tmp_path):
+    """``step`` on ``--output attitude``, the link cut for 2 s in the middle of its 90° turn: the
+    autopilot's own attitude target (ATTITUDE_TARGET, asked of it on the judge's port) moves by at
+    most 5° of heading during the cut, where a rate command would have kept turning it."""
+    j = sitl.judge
+    j.request_rates({"ATTITUDE_TARGET": 20.0})
+    with Relay(sitl.serial0_port) as relay:
+        args = ["--connect", relay.url, "--output", "attitude", "--scenario",
+                with_duration(tmp_path, "step", 12.0)]
+        with run_companion(args, log=tmp_path / "companion.txt") as companion:
+            start = companion.wait_line(r"start point: flying the scenario at vehicle time "
+                                        r"([0-9.]+)", 90)
+            j.wait_until(float(start.group(1)) + 1.6, 30, "the middle of the turn")
+            t_cut = j.vehicle_time()
+            relay.cut(2.0)
+            companion.wait_line(r"link restored after", 30)
+            t_back = j.vehicle_time()
+            assert companion.wait(60) == 0, companion.output()
+    s = j.series("ATTITUDE_TARGET")
+    during = (s["t"] > t_cut + 0.1) & (s["t"] < t_back - 0.05)
+    assert during.sum() >= 10, "no ATTITUDE_TARGET during the cut"
+    w, x, y, z = np.asarray(s["q"], dtype=float)[during].T  # (w, x, y, z), body FRD to NED
+    yaw = np.degrees(np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)))
+    drift = np.abs((yaw - yaw[0] + 180.0) % 360.0 - 180.0).max()
+    print(f"cut during the turn: the autopilot's target moved {drift:.2f}° in "
+          f"{t_back - t_cut:.2f} s")
+    assert drift <= 5.0, f"{drift:.1f}°"
