@@ -84,6 +84,15 @@ def hand_back_time(companion) -> float:
     return float(m.group(1))
 
 
+def hovering(companion, judge, seconds: float) -> float:
+    """Wait until the companion has flown its scenario for ``seconds`` of vehicle time (the
+    climb and its settling over); the vehicle time its scenario started."""
+    armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
+    t_fly = float(armed.group(1))
+    judge.wait_until(t_fly + seconds, 60, f"{seconds:g} s of hover")
+    return t_fly
+
+
 def at(truth, t: float) -> np.ndarray:
     """The true position (m NED) at vehicle time t."""
     k = int(np.searchsorted(truth["t"], t))
@@ -210,8 +219,7 @@ def test_station_disarm_refused_then_sigterm_hands_back(sitl, tmp_path):
     args = ["--connect", sitl.companion_url, "--output", "rates", "--scenario",
             short_hover(tmp_path, 60.0)]
     with run_companion(args, log=tmp_path / "companion.txt") as companion:
-        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
-        j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+        hovering(companion, j, 8.0)
         result = j.arm(False)  # a ground station's disarm, in the air
         assert result == apm.MAV_RESULT_FAILED
         j.wait_vehicle(2.0)
@@ -241,8 +249,7 @@ def test_lost_stream_hands_back_within_half_a_second(sitl, tmp_path, lost, said)
         args = ["--connect", relay.url, "--output", "rates", "--scenario",
                 short_hover(tmp_path, 60.0)]
         with run_companion(args, log=tmp_path / "companion.txt") as companion:
-            armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
-            j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+            hovering(companion, j, 8.0)
             t_drop = j.vehicle_time()
             relay.drop_ids = {lost}
             t_back = hand_back_time(companion)
@@ -298,8 +305,7 @@ def test_gps_lost_mid_hover_hands_back_or_the_ekf_failsafe_acts(sitl, tmp_path):
     args = ["--connect", sitl.companion_url, "--output", "attitude", "--scenario",
             short_hover(tmp_path, 90.0)]
     with run_companion(args, log=tmp_path / "companion.txt") as companion:
-        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
-        j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+        hovering(companion, j, 8.0)
         t_off = j.vehicle_time()
         j.set_param("SIM_GPS1_ENABLE", 0.0)
         line = companion.wait_line(r"estimate unfit: EKF_STATUS_REPORT|take-over", 60)
@@ -322,8 +328,7 @@ def test_sigkill_mid_hover_ardupilot_levels_and_holds(sitl, tmp_path, output):
     args = ["--connect", sitl.companion_url, "--output", output, "--scenario",
             short_hover(tmp_path, 90.0)]
     with run_companion(args, log=tmp_path / "companion.txt") as companion:
-        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
-        j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+        hovering(companion, j, 8.0)
         t_kill = j.vehicle_time()
         companion.send_signal(signal.SIGKILL)
         companion.wait(30)
@@ -384,8 +389,7 @@ def test_two_second_cut_and_return_without_a_kick(sitl, tmp_path, output):
         args = ["--connect", relay.url, "--output", output, "--scenario",
                 short_hover(tmp_path, 40.0)]
         with run_companion(args, log=tmp_path / "companion.txt") as companion:
-            armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
-            j.wait_until(float(armed.group(1)) + 10.0, 60, "10 s of hover")
+            hovering(companion, j, 10.0)
             t_cut = j.vehicle_time()
             relay.cut(2.0)
             companion.wait_line(r"link restored after", 30)
@@ -415,8 +419,7 @@ def test_sim_faults_mid_hover_nothing_falls(sitl, tmp_path):
               ("SIM_ENGINE_MUL", 0.7, 1.0, 6.0),  # thrust of SIM_ENGINE_FAIL's motor
               ("SIM_GPS1_GLTCH_X", 5.0 / 111_320.0, 0.0, 5.0)]  # deg of latitude: 5 m north
     with run_companion(args, log=tmp_path / "companion.txt") as companion:
-        armed = companion.wait_line(r"flying the scenario at vehicle time ([0-9.]+) s", 90)
-        j.wait_until(float(armed.group(1)) + 8.0, 60, "8 s of hover")
+        hovering(companion, j, 8.0)
         t_first = j.vehicle_time()
         j.set_param("SIM_ENGINE_MUL", 1.0)  # whole, before choosing the motor: its default is 0
         j.set_param("SIM_ENGINE_FAIL", 1.0)  # which motor (ArduPilot 4.7: a mask of them)
