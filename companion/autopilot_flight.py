@@ -306,7 +306,7 @@ class AutopilotMixin:
         """While flying: hand back the moment the estimate goes stale or unhealthy (a message
         that did not come is noticed on the clock of those that did)."""
         f = self.flight
-        if f.fly_t0 is None or f.finished or self.handback is not None or self.taken_over:
+        if not f.armed or f.finished or self.handback is not None or self.taken_over:
             return
         fault = self.ap_est.fault(self._health_reported())
         if fault is not None and not self._after_gap_grace():
@@ -403,7 +403,7 @@ class AutopilotMixin:
         failsafe, the autopilot has acted on its own (levelled, or its failsafe mode): hand back;
         shorter, fly on from the present state, the references reset to it (no kick)."""
         f = self.flight
-        if f.fly_t0 is None or f.finished or self.handback is not None or self.taken_over:
+        if not f.armed or f.finished or self.handback is not None or self.taken_over:
             return
         if gap > self.failsafe_s:
             self._hand_back(f"link back after {gap:.2f} s, longer than the autopilot's "
@@ -639,7 +639,7 @@ class AutopilotMixin:
         it back before it stops."""
         o = self.offboard
         return (o is not None and o.state == ACTIVE and bool(self.vehicle_armed)
-                and not self.taken_over and self.flight.fly_t0 is not None)
+                and not self.taken_over and self.flight.armed)
 
     def _hand_back(self, why: str, land: bool = False, level: bool = False) -> bool:
         """Start handing the vehicle back to the autopilot (once); False when there is nothing to
