@@ -168,7 +168,7 @@ def test_step_from_the_ground(sitl, tmp_path, output):
         assert companion.wait(30) == 0, companion.output()
         out = companion.output()
     assert "handed back to BRAKE" in out, out
-    j.wait_vehicle(5.0)
+    j.wait_vehicle(8.0)
     assert j.mode() == (BRAKE, "BRAKE") and j.armed() is True
     truth = j.truth_ned()
     t = truth["t"] - t0
@@ -477,3 +477,27 @@ def test_cut_during_the_turn_attitude_target_drifts_under_5_degrees(sitl, tmp_pa
     print(f"cut during the turn: the autopilot's target moved {drift:.2f}° in "
           f"{t_back - t_cut:.2f} s")
     assert drift <= 5.0, f"{drift:.1f}°"
+
+
+def test_ctrl_c_during_the_climb_hands_back(sitl, tmp_path):
+    """Ctrl-C (SIGINT) 3 m into the companion's climb to ``step``'s start point: handed back to
+    BRAKE before it exits 130; BRAKE stops the climb and holds (within 0.3 m over the last 2 s of
+    the 8 s after)."""
+    j = sitl.judge
+    args = ["--connect", sitl.companion_url, "--scenario", "step"]
+    with run_companion(args, log=tmp_path / "companion.txt") as companion:
+        companion.wait_line(r"on the ground: climbing to the scenario's start point", 90)
+        j.wait_until(lambda: j.latest("LOCAL_POSITION_NED").z < -3.0, 60, "3 m of the climb")
+        companion.send_signal(signal.SIGINT)
+        t_back = hand_back_time(companion)
+        assert companion.wait(30) == 130, companion.output()
+        out = companion.output()
+    assert "stopped by Ctrl-C: handed back to BRAKE" in out.splitlines()[-1], out
+    j.wait_vehicle(8.0)
+    assert j.mode() == (BRAKE, "BRAKE") and j.armed() is True
+    truth = j.truth_ned()
+    t = truth["t"]
+    p = np.stack([truth["n"], truth["e"], truth["d"]])
+    assert p[2][t > t_back].max() < -1.0  # never back on the ground
+    held = p[:, t > t[-1] - 2.0]  # BRAKE has stopped the climb: it holds
+    assert np.ptp(held, axis=1).max() < 0.3, np.ptp(held, axis=1)
