@@ -101,7 +101,10 @@ Where each part lives (the :class:`Node` here holds the state and combines them)
   generic; SITL or real), its hover thrust;
 * :mod:`companion.autopilot_flight`, :mod:`companion.autopilot_estimate`,
   :mod:`companion.offboard`, :mod:`companion.rate_output` -- flying through an autopilot (its
-  estimate, OFFBOARD / GUIDED, body rates and thrust or PX4's group 0 controls), arming rules;
+  estimate and its health, OFFBOARD / GUIDED, attitude or body rates and thrust or PX4's group 0
+  controls), arming and engaging rules;
+* :mod:`companion.handback` -- the end of every flight through an autopilot: a hold mode (or
+  LAND) confirmed before the companion stops, a landing watched to the ground and disarmed;
 * :mod:`companion.link_quality` -- loss from sequence numbers, round trip from TIMESYNC;
 * :mod:`companion.command_line` -- ``eigenquad companion``'s options and start;
 * shared with the plant: :mod:`eigenquad_core.params`, :mod:`eigenquad_core.commands`,
