@@ -236,9 +236,7 @@ def in_offboard(kind: str, custom_mode: int) -> bool:
     custom_mode : int
         HEARTBEAT.custom_mode.
     """
-    if kind == PX4:
-        return custom_mode >> 16 & 0xFF == PX4_OFFBOARD
-    return custom_mode == COPTER_GUIDED
+    return same_mode(kind, custom_mode, offboard_custom_mode(kind))
 
 
 def set_mode_params(kind: str, custom_mode: int | None = None) -> tuple[float, float, float]:

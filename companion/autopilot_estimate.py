@@ -41,15 +41,35 @@ EKF_STALE = 1.0  # s: five 5 Hz reports missed
 GAP = 0.5  # s between two messages of any stream flown on: the link was cut
 RESET_JUMP = 1.0  # m off where the last position and its velocity put the next
 EKF_VARIANCE = 0.8  # ArduPilot's FS_EKF_THRESH default
-# EKF_STATUS_FLAGS (ArduPilot's EKF_STATUS_REPORT.flags; values from the MAVLink definition)
-_EKF_FLAGS = {1: "ATTITUDE", 2: "VELOCITY_HORIZ", 4: "VELOCITY_VERT", 8: "POS_HORIZ_REL",
-              16: "POS_HORIZ_ABS", 32: "POS_VERT_ABS", 128: "CONST_POS_MODE",
-              1024: "UNINITIALIZED", 32768: "GPS_GLITCH"}
-EKF_NEEDED = 1 | 2 | 4 | 8 | 16 | 32
-EKF_BAD = 128 | 1024 | 32768
-# ESTIMATOR_STATUS_FLAGS (PX4's ESTIMATOR_STATUS.flags): the same solution bits, GPS_GLITCH 1024
-_PX4_NEEDED = 1 | 2 | 4 | 8 | 16 | 32
-_PX4_BAD = 128 | 1024
+# The solution flags the position loop needs and those that make an estimate unfit, in the
+# dialect's own enums: ArduPilot's EKF_STATUS_FLAGS, PX4's ESTIMATOR_STATUS_FLAGS.
+_M = mavlink
+EKF_NEEDED = (_M.EKF_ATTITUDE | _M.EKF_VELOCITY_HORIZ | _M.EKF_VELOCITY_VERT
+              | _M.EKF_POS_HORIZ_REL | _M.EKF_POS_HORIZ_ABS | _M.EKF_POS_VERT_ABS)
+EKF_BAD = _M.EKF_CONST_POS_MODE | _M.EKF_UNINITIALIZED | _M.EKF_GPS_GLITCHING
+PX4_NEEDED = (_M.ESTIMATOR_ATTITUDE | _M.ESTIMATOR_VELOCITY_HORIZ | _M.ESTIMATOR_VELOCITY_VERT
+              | _M.ESTIMATOR_POS_HORIZ_REL | _M.ESTIMATOR_POS_HORIZ_ABS
+              | _M.ESTIMATOR_POS_VERT_ABS)
+PX4_BAD = _M.ESTIMATOR_CONST_POS_MODE | _M.ESTIMATOR_GPS_GLITCH
+
+
+def flag_faults(flags: int, enum: str, needed: int, bad: int) -> list[str]:
+    """What a health report's flags say is wrong: ``no NAME`` for each needed flag missing, then
+    ``NAME`` for each bad flag set, named by the dialect's enum (its common prefix dropped).
+
+    Parameters
+    ----------
+    flags : int
+        The report's flags.
+    enum : str
+        ``EKF_STATUS_FLAGS`` or ``ESTIMATOR_STATUS_FLAGS``.
+    needed, bad : int
+        Bit masks.
+    """
+    names = {bit: e.name.split("_", 1)[1] for bit, e in mavlink.enums[enum].items()
+             if bit & (bit - 1) == 0}  # single flags (not the ENUM_END entry)
+    missing = [f"no {names[b]}" for b in sorted(names) if b & needed and not flags & b]
+    return missing + [names[b] for b in sorted(names) if b & bad and flags & b]
 
 
 def _finite(*values) -> bool:
@@ -209,10 +229,7 @@ class AutopilotEstimate:
         t : float, optional
             Its time on the autopilot's clock, s (it carries none: default the newest seen).
         """
-        flags = int(m.flags)
-        wrong = [name for bit, name in _EKF_FLAGS.items() if bit & EKF_NEEDED and not flags & bit]
-        wrong = [f"no {name}" for name in wrong]
-        wrong += [name for bit, name in _EKF_FLAGS.items() if bit & EKF_BAD and flags & bit]
+        wrong = flag_faults(int(m.flags), "EKF_STATUS_FLAGS", EKF_NEEDED, EKF_BAD)
         variances = {"velocity": m.velocity_variance, "position": m.pos_horiz_variance,
                      "compass": m.compass_variance}
         high = [f"{k} variance {v:.2f}" for k, v in variances.items()
@@ -228,11 +245,7 @@ class AutopilotEstimate:
         ----------
         m : MAVLink_estimator_status_message
         """
-        flags = int(m.flags)
-        wrong = [f"no {name}" for bit, name in _EKF_FLAGS.items()
-                 if bit & _PX4_NEEDED and not flags & bit]
-        wrong += ["CONST_POS_MODE" if bit == 128 else "GPS_GLITCH"
-                  for bit in (128, 1024) if bit & _PX4_BAD and flags & bit]
+        wrong = flag_faults(int(m.flags), "ESTIMATOR_STATUS_FLAGS", PX4_NEEDED, PX4_BAD)
         self._health(m.time_usec * 1e-6,
                      f"ESTIMATOR_STATUS: {', '.join(wrong)}" if wrong else None)
 

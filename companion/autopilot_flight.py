@@ -747,7 +747,7 @@ class AutopilotMixin:
         rates = (0.0, 0.0, 0.0)
         if self.ap_est.attitude is not None:
             q = self.ap_est.attitude[1]
-            level = quat.from_euler(0.0, 0.0, quat.as_euler(q)[2])
+            level = quat.from_yaw(quat.as_euler(q)[2])
             e = shortest_error(q, level)
             rates = (HOLD_GAIN * e[0], HOLD_GAIN * e[1], 0.0)
         self._send_rates(t_us, rates, self.rate_out.hover)

@@ -31,6 +31,7 @@ import math
 from dataclasses import dataclass
 
 from companion.eigenaxis import shortest_error
+from eigenquad_core import quaternion as quat
 
 IGNORE_ATTITUDE = 128  # SET_ATTITUDE_TARGET type_mask: the attitude quaternion is not used
 IGNORE_RATES = 1 | 2 | 4  # type_mask: body roll, pitch and yaw rates not used
@@ -135,7 +136,7 @@ class RateOutput:
         Parameters
         ----------
         fc : companion.controller.FlightController
-            After its ``update`` of this tick.
+            After its ``update`` of this tick (and :meth:`update`, whose thrust this is).
         px4 : bool
             The autopilot is PX4 (else ArduPilot).
         hold_time : float
@@ -149,22 +150,18 @@ class RateOutput:
         att = fc.attitude
         if fc.recovery.active or att.reference is None:
             return None
-        q = att.reference
-        n = math.sqrt(sum(c * c for c in q))
-        if not (math.isfinite(n) and n > 0.0):
+        if not 0.0 < quat.norm(att.reference) < math.inf:
             return None
-        q = tuple(c / n for c in q)
-        wr = tuple(att.reference_rate)
+        q = quat.normalize(att.reference)
         m = self.limits.max_rate
-        rates = tuple(min(max(r, -m), m) if math.isfinite(r) else 0.0 for r in wr)
+        rates = tuple(min(max(r, -m), m) if math.isfinite(r) else 0.0
+                      for r in att.reference_rate)
         if px4:
             mask = IGNORE_ROLL_PITCH_RATES
         elif math.sqrt(sum(r * r for r in rates)) * hold_time < FEED_FORWARD_LIMIT:
             mask = 0
         else:
             mask, rates = IGNORE_RATES, (0.0, 0.0, 0.0)
-        u = self.hover * fc.collective / (self.mass * self.gravity)
-        self.thrust = min(max(u, 0.0), 1.0) if math.isfinite(u) else 0.0
         return mask, q, rates, self.thrust
 
     def learn(self, collective: float, specific_force_z: float, attitude, dt: float) -> None:

@@ -210,7 +210,7 @@ class LinkMixin:
         state = self.vehicle_state()  # the last line says how the vehicle was left
         if stopped:
             how = f"signal {self.stop_signal}" if self.stop_signal is not None else "Ctrl-C"
-            back = getattr(self, "handback", None)
+            back = self.handback
             if back is not None and back.done:
                 state = f"stopped by {how}: {back.describe()}; {self.vehicle.url} closed; {state}"
             else:
@@ -274,7 +274,7 @@ class LinkMixin:
             if now - self.last_hb_sent >= interval:
                 self._heartbeat()
         self._retry_command(now)
-        if getattr(self, "handback", None) is not None:
+        if self.handback is not None:
             self._hand_back_poll()
         hs = self.handshake
         if hs is not None and not hs.done:
