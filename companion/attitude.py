@@ -161,6 +161,7 @@ class AttitudeController:
         self.lag_margin = lag_margin
         self._slew_error = euler_error if euler else EigenaxisError()
         self.reference: quat.Quat | None = None
+        self.target: quat.Quat | None = None  # the attitude the reference slews toward (last tick)
         self.reference_rate = (0.0, 0.0, 0.0)
         self.reference_accel = (0.0, 0.0, 0.0)  # α_r, rad/s²: the reference's angular acceleration
         self._rates = (0.0, 0.0, 0.0)  # rad/s, the vehicle's, this tick (the gyroscopic load)
@@ -187,6 +188,7 @@ class AttitudeController:
     def reset(self, attitude: quat.Quat, rates) -> None:
         """Start the reference at the vehicle's own attitude and rates (no jump, no windup)."""
         self.reference = attitude
+        self.target = None
         self.reference_rate = tuple(rates)
         self.reference_accel = (0.0, 0.0, 0.0)
         self.command = (0.0, 0.0, 0.0)
@@ -286,6 +288,7 @@ class AttitudeController:
         if self.reference is None:
             self.reset(attitude, rates)
         self._rates = rates
+        self.target = target
         self.command = self._generate(target)
         vr = self._feed_forward(self.command)
         ar = self._ref_accel_state

@@ -592,7 +592,7 @@ class AutopilotMixin:
         est = self.ap_est.estimate(t)
         if f.reset_refs:  # back after a short gap: fly on from where the vehicle is
             f.reset_refs = False
-            f.fc.reset(est)
+            f.fc.resume(est)
             f.last_learn = None  # the hover-thrust integrator does not integrate the gap
         sp = self.scenario.setpoint_at(t)
         if sp.land and sp.attitude is None:

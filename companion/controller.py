@@ -162,10 +162,17 @@ class FlightController:
 
     def reset(self, estimate) -> None:
         """Start from the vehicle's current state (no jump in the references)."""
+        self.resume(estimate)
+        self.position.reset()
+
+    def resume(self, estimate) -> None:
+        """Fly on from the vehicle's current state after a gap (a link back after a short loss):
+        the references start there, the position loop's integral (the trim it has learnt, still
+        acting) stays; zeroing it, as :meth:`reset` does, kicked the vehicle on the real SITL."""
         self.attitude.reset(estimate.attitude, estimate.rates)
         self.heading.reset(quat.as_euler(estimate.attitude)[2], estimate.rates[2])
         self.recovery.active = False
-        self.position.reset()
+        self.position.path.active = False
 
     def update(self, estimate, target: Target) -> list[float]:
         """Motor commands (0..1 each) for one tick."""

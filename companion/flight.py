@@ -423,7 +423,7 @@ class FlightMixin:
             return zeros  # no position yet: the estimator waits for its first fix
         if f.reset_refs:
             f.reset_refs = False
-            f.fc.reset(est)
+            f.fc.resume(est)
         target = f.mission.target(t, est)
         f.est, f.target = est, target
         if target is None:

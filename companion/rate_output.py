@@ -37,6 +37,7 @@ IGNORE_ATTITUDE = 128  # SET_ATTITUDE_TARGET type_mask: the attitude quaternion 
 IGNORE_RATES = 1 | 2 | 4  # type_mask: body roll, pitch and yaw rates not used
 IGNORE_ROLL_PITCH_RATES = 1 | 2  # PX4 beside an attitude: only the yaw rate is used
 FEED_FORWARD_LIMIT = math.radians(5.0)  # rad an unrefreshed rate may turn ArduPilot's target
+TARGET_LEAD = math.radians(5.0)  # rad: the most the attitude sent leads the slew reference
 TILT_COS = math.cos(math.radians(30.0))  # thrust learning only this close to level
 
 
@@ -145,14 +146,15 @@ class RateOutput:
         Returns
         -------
         (type_mask, q, rates, thrust) or None
-            q (w, x, y, z) unit, body FRD to NED; rates rad/s body FRD; thrust 0..1.
+            q (w, x, y, z) unit, body FRD to NED (:func:`lead_reference`); rates rad/s body FRD;
+            thrust 0..1.
         """
         att = fc.attitude
         if fc.recovery.active or att.reference is None:
             return None
         if not 0.0 < quat.norm(att.reference) < math.inf:
             return None
-        q = quat.normalize(att.reference)
+        q = lead_reference(quat.normalize(att.reference), att.target)
         m = self.limits.max_rate
         rates = tuple(min(max(r, -m), m) if math.isfinite(r) else 0.0
                       for r in att.reference_rate)
@@ -193,3 +195,37 @@ class RateOutput:
             return
         h = self.hover * (1.0 + (self._expected - self._measured) / g * dt / lim.hover_time)
         self.hover = min(max(h, 0.5 * self.hover0, 0.05), 2.0 * self.hover0, 0.95)
+
+
+def lead_reference(reference: quat.Quat, target: quat.Quat | None) -> quat.Quat:
+    """The attitude an autopilot's attitude loop is sent: the slew reference moved toward the
+    tick's target by at most :data:`TARGET_LEAD` about their eigenaxis.
+
+    The autopilot shapes an attitude target itself (ArduPilot's input shaping, ATC_INPUT_TC 0.15 s;
+    PX4's attitude P loop, MC_ROLL_P 6.5/s): the vehicle follows the target 0.16 s late on
+    ArduPilot's SITL.  The companion's own reference (bandwidth 12/s) in front of that added
+    0.1 s more, which left the position loop's velocity feedback (k_v 3.7/s) about 12° of phase
+    margin: after a 2 s link cut the hover rang at 0.9 Hz, up to 16.6° of tilt.  Within 5° the
+    target itself is sent (one shaper, the autopilot's); a larger slew still follows the eigenaxis
+    path, the target leading the reference by 5° along it, continuously.
+
+    Parameters
+    ----------
+    reference : tuple of 4 float
+        (w, x, y, z) unit, the slew reference (body FRD to NED).
+    target : tuple of 4 float or None
+        (w, x, y, z), the attitude the reference slews toward; None sends the reference.
+
+    Returns
+    -------
+    tuple of 4 float
+        (w, x, y, z) unit.
+    """
+    if target is None or not 0.0 < quat.norm(target) < math.inf:
+        return reference
+    e = shortest_error(reference, quat.normalize(target))
+    size = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+    if size > TARGET_LEAD:
+        k = TARGET_LEAD / size
+        e = (e[0] * k, e[1] * k, e[2] * k)
+    return quat.normalize(quat.mul(reference, quat.from_rotation_vector(e)))

@@ -17,7 +17,7 @@ from companion import autopilot as ap  # noqa: E402
 from companion.controller import FlightController, Target  # noqa: E402
 from companion.estimator import Estimate  # noqa: E402
 from companion.link_quality import SILENCE_RESET, LinkQuality  # noqa: E402
-from companion.rate_output import RateOutput  # noqa: E402
+from companion.rate_output import TARGET_LEAD, RateOutput, lead_reference  # noqa: E402
 from eigenquad_core import quaternion as quat  # noqa: E402
 from mixer.airframe import load_airframe  # noqa: E402
 from mixer.allocation import Allocation, normalized_wrench, wrench_from_normalized  # noqa: E402
@@ -50,6 +50,55 @@ def test_rate_form_turns_about_the_eigenaxis():
         last = size
         assert abs(thrust - 0.5) < 1e-9  # hover collective at hover throttle
     assert last > 1.0
+
+
+def angle_between(a, b) -> float:
+    """Rotation angle (rad) between two unit quaternions."""
+    return 2.0 * math.acos(min(1.0, abs(sum(x * y for x, y in zip(a, b)))))
+
+
+def test_attitude_sent_leads_the_reference_by_at_most_five_degrees():
+    """The attitude sent to an autopilot's own attitude loop: the target itself within 5° of the
+    slew reference (no second shaper's lag in hover), else 5° ahead of the reference on the
+    eigenaxis path toward the target (the angle to the target 5° shorter), continuous at 5°."""
+    ref = quat.from_euler(0.02, -0.01, 0.3)
+    for angle in (0.0, 1.0, 4.9, 5.1, 30.0, 170.0):
+        axis = (0.6, -0.48, 0.64)
+        target = quat.mul(ref, quat.from_rotation_vector(
+            tuple(a * math.radians(angle) for a in axis)))
+        sent = lead_reference(ref, target)
+        assert abs(quat.norm(sent) - 1.0) < 1e-12
+        lead = angle_between(ref, sent)
+        assert lead <= TARGET_LEAD + 1e-9
+        assert angle_between(sent, target) == pytest.approx(
+            max(math.radians(angle) - TARGET_LEAD, 0.0), abs=1e-6)  # acos near 1
+    assert lead_reference(ref, None) == ref
+
+
+def test_attitude_output_during_a_slew_stays_on_the_eigenaxis_path():
+    """A 60° set-point from rest: every attitude sent in the first 0.3 s is within 5° of the slew
+    reference, on the shortest path from the start to the target (the angles to start and target
+    add up to 60°), and the angle to the target never grows."""
+    af = load_airframe("default")
+    dt = 0.004
+    fc = FlightController(af, dt)
+    out = RateOutput(af.mass, af.gravity, 0.5, dt)
+    axis = (0.6, -0.48, 0.64)
+    goal = quat.from_rotation_vector(tuple(a * math.radians(60) for a in axis))
+    est = Estimate(0.0, quat.IDENTITY, (0.0, 0.0, 0.0), (0.0, 0.0, -10.0), (0.0, 0.0, 0.0))
+    fc.reset(est)
+    last = math.pi
+    for _ in range(75):
+        fc.update(est, Target(attitude=goal))
+        out.update(fc, est)
+        _, q, _, _ = out.attitude_target(fc, px4=False, hold_time=3.0)
+        assert angle_between(q, fc.attitude.reference) <= TARGET_LEAD + 1e-9
+        to_goal = angle_between(q, goal)
+        assert angle_between(q, quat.IDENTITY) + to_goal == pytest.approx(math.radians(60),
+                                                                           abs=math.radians(1))
+        assert to_goal <= last + 1e-9
+        last = to_goal
+    assert last < math.radians(55)
 
 
 def test_thrust_map_and_clip():
