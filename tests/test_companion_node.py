@@ -635,3 +635,111 @@ def test_station_link_own_sequence_station_rates_and_filtering(tmp_path, procs):
     assert period("ATTITUDE", 1) == pytest.approx(1 / 15, rel=0.05)
     assert period("ATTITUDE_QUATERNION", 191) == pytest.approx(0.1, rel=0.05)
     assert period("GLOBAL_POSITION_INT", 1) == pytest.approx(0.2, rel=0.05)
+
+
+HIL_SENSOR_ID = 107
+
+
+class UdpRelay:
+    """A UDP man-in-the-middle between a companion (``udpout`` to :attr:`port`) and a plant
+    (``udpin`` on ``target``), owned by the test: datagrams pass unchanged both ways, except
+    during :meth:`cut`, when both directions are discarded.  It reads one field itself, the
+    ``time_usec`` of each HIL_SENSOR (MAVLink 2, the first payload field): :attr:`sensor_us`, the
+    newest forwarded, gives the plant's time at a cut and at the return."""
+
+    def __init__(self, target: int):
+        self.target = ("127.0.0.1", target)
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.up.settimeout(0.05)
+        self.companion = None
+        self.sensor_us = None
+        self._cut_until = -math.inf
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._pump, args=(s,), daemon=True)
+                         for s in (self.sock, self.up)]
+
+    def __enter__(self):
+        for t in self._threads:
+            t.start()
+        return self
+
+    def __exit__(self, *exc):
+        self._stop.set()
+        for t in self._threads:
+            t.join(2)
+        self.sock.close()
+        self.up.close()
+
+    def cut(self, seconds: float) -> int:
+        """Discard everything for ``seconds`` (wall time) from now; the plant's time (µs) at
+        the cut."""
+        at = self.sensor_us
+        self._cut_until = time.monotonic() + seconds
+        return at
+
+    def _pump(self, sock) -> None:
+        while not self._stop.is_set():
+            try:
+                data, addr = sock.recvfrom(65536)
+            except (TimeoutError, OSError):
+                continue
+            if time.monotonic() < self._cut_until:
+                continue
+            if sock is self.sock:
+                self.companion = addr
+                self.up.sendto(data, self.target)
+            elif self.companion is not None:
+                if len(data) >= 18 and data[0] == 0xFD and \
+                        int.from_bytes(data[7:10], "little") == HIL_SENSOR_ID:
+                    self.sensor_us = int.from_bytes(data[10:18], "little")
+                self.sock.sendto(data, self.companion)
+
+
+def tilt_deg(attitude: np.ndarray) -> np.ndarray:
+    """Tilt (deg) of (w, x, y, z) rows, body FRD to NED."""
+    x, y = attitude[:, 1], attitude[:, 2]
+    return np.degrees(np.arccos(np.clip(1.0 - 2.0 * (x * x + y * y), -1.0, 1.0)))
+
+
+def test_two_second_cut_on_the_hil_path_in_real_time(tmp_path, procs):
+    """Real time, the companion's onboard estimator on HIL_SENSOR: a relay cuts the link for 2 s
+    mid-hover, shorter than the plant's --actuator-timeout (3 s), so the plant flies the last
+    motor command through it.  When the sensors return the companion flies on from the present
+    state (references restarted there, the learnt trims kept): the largest tilt in the 3 s after
+    the return is within 5° of the largest in the 3 s before the cut; no crash, no failsafe.
+
+    Noise-free sensors, so that the held command is the hover's trim and the vehicle stays in
+    its equilibrium through the cut: with the airframe's noise the held command's noise torque
+    tips it open loop, 4° to 67° in 2 s (measured, noise scale 0.1 to 1), which no return can
+    undo, and the estimate, which cannot integrate samples it never got, is then that far off
+    (issue 16's estimator after a gap)."""
+    sc = scenario_file(tmp_path, "hover", duration=30.0)
+    port, result = free_port(), tmp_path / "r.npz"
+    plant = procs(*plant_args(port, sc, result, "--realtime", "--actuator-timeout", "3",
+                              "--noise", "0"))
+    with UdpRelay(port) as relay:
+        companion = procs(*companion_args(relay.port, sc))
+        companion.wait_for(r"companion: flying", 120)
+        deadline = time.monotonic() + 60
+        while (relay.sensor_us or 0) < 10_000_000:  # 10 s of hover on the plant's clock
+            assert time.monotonic() < deadline and companion.proc.poll() is None, companion.text
+            time.sleep(0.05)
+        t_cut = relay.cut(2.0) * 1e-6
+        companion.wait_for(r"link restored", 30)
+        while relay.sensor_us * 1e-6 < t_cut + 2.0:
+            time.sleep(0.02)
+        t_back = relay.sensor_us * 1e-6
+        assert companion.wait(120) == 0, companion.text
+    assert t_back - t_cut >= 1.9, (t_cut, t_back)  # the plant's clock went on through the cut
+    assert plant.terminate() == 0, plant.text
+    r = load_result(result)
+    assert not r["crashed"] and int(r["failsafe_events"]) == 0, plant.text
+    t, tilt = r["time"], tilt_deg(r["attitude"])
+    before = tilt[(t >= t_cut - 3.0) & (t < t_cut)].max()
+    after = tilt[(t >= t_back) & (t < t_back + 3.0)].max()
+    print(f"HIL 2 s cut: tilt {before:.2f}° before, {after:.2f}° after the return")
+    assert after <= before + 5.0, f"{after:.1f}° after the return, {before:.1f}° before"
