@@ -4,6 +4,12 @@ off-board set-point rules and failsafes, flying the rotors itself through its ow
 mixer.  Everything here is standard MAVLink as the real autopilots behave; where the emulation
 differs it says so below.
 
+PX4 behaviour names the PX4 v1.13.3 file (and function) it follows, read on PX4's release/1.13
+branch (437b6b9844, 2023-08): no commit on that branch touches the files cited after 2022-10
+(46a12a09bf), so v1.13.3 has the same text; the v1.13.3 tag itself was not at hand.  It is checked
+only against this emulation, never against a real PX4 or PX4 SITL (none is available here).
+ArduPilot behaviour names the ArduPilot file it follows.
+
 Identity
 --------
 * HEARTBEAT (1 Hz, component 1): type MAV_TYPE_QUADROTOR, autopilot MAV_AUTOPILOT_PX4 (12) or
@@ -11,31 +17,43 @@ Identity
   armed (ArduPilot also STABILIZE_ENABLED, and GUIDED_ENABLED in GUIDED and AUTO), system_status
   ACTIVE armed / STANDBY disarmed, custom_mode in the autopilot's numbering:
 
-  - PX4: ``main_mode << 16 | sub_mode << 24`` (px4_custom_mode.h): MANUAL 1, ALTCTL 2, POSCTL 3,
-    AUTO 4 (sub modes READY 1, TAKEOFF 2, LOITER 3, MISSION 4, RTL 5, LAND 6), ACRO 5, OFFBOARD 6,
-    STABILIZED 7.  Boots in POSCTL.
+  - PX4: ``main_mode << 16 | sub_mode << 24`` (commander/px4_custom_mode.h, union
+    px4_custom_mode): MANUAL 1, ALTCTL 2, POSCTL 3, AUTO 4 (sub modes READY 1, TAKEOFF 2, LOITER 3,
+    MISSION 4, RTL 5, LAND 6), ACRO 5, OFFBOARD 6, STABILIZED 7.  Boots in POSCTL, where v1.13.3
+    boots in MANUAL (Commander::Commander: nav_state MANUAL, main_state 0 = MANUAL).  v1.13.3's
+    HEARTBEAT (mavlink/streams/HEARTBEAT.hpp, mode from get_px4_custom_mode in
+    mavlink_messages.cpp) also sets MANUAL_INPUT / STABILIZE / GUIDED / AUTO_ENABLED from the
+    control mode, sends system_status CRITICAL armed in a failsafe, and never reports AUTO.READY;
+    here base_mode is CUSTOM_MODE_ENABLED and SAFETY_ARMED only.
   - ArduPilot Copter: the mode number: STABILIZE 0, ACRO 1, ALT_HOLD 2, AUTO 3, GUIDED 4,
     LOITER 5, RTL 6, LAND 9, POSHOLD 16, BRAKE 17, GUIDED_NOGPS 20.  Boots in STABILIZE.
 
 * AUTOPILOT_VERSION (on MAV_CMD_REQUEST_MESSAGE with param1 148, or on
   MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES with param1 1; the generic plant answers both too):
   flight_sw_version PX4 v1.13.3 (the last PX4 that takes SET_ACTUATOR_CONTROL_TARGET) or
-  ArduCopter 4.5.7, encoded ``major << 24 | minor << 16 | patch << 8 | 255`` (official release);
+  ArduCopter 4.5.7, encoded ``major << 24 | minor << 16 | patch << 8 | 255`` (official release;
+  PX4: lib/version/version.c version_tag_to_number, FIRMWARE_TYPE_RELEASE 255);
   capabilities MAVLINK2, PARAM_FLOAT, COMMAND_INT, SET_ATTITUDE_TARGET (and, PX4,
-  SET_ACTUATOR_TARGET, bit 1024, reserved in today's common.xml).  **It says that it is a
-  simulator**, whatever it emulates:
-  ``vendor_id`` 0x4551 ("EQ"), ``product_id`` 0x5349 ("SI") and ``os_custom_version`` the
-  ASCII bytes ``eqsim`` padded with zeros (:data:`SIM_VENDOR_ID`, :data:`SIM_PRODUCT_ID`,
-  :data:`SIM_MARK`); and the parameter ``SIM_EMULATE`` (0 none, 1 px4, 2 ardupilot) is always in
-  its parameter list, beside the other ``SIM_*``.  A PX4 or ArduPilot on a vehicle has neither
-  (their own SITL builds have SIM_* parameters too, and are simulators as well); SIM_EMULATE and
-  the vendor/product ids name this plant.
+  SET_ACTUATOR_TARGET, bit 1024, reserved in today's common.xml), a subset of v1.13.3's
+  (mavlink_main.cpp Mavlink::send_autopilot_capabilities also sets MISSION_FLOAT, MISSION_INT,
+  PARAM_ENCODE_BYTEWISE, FTP, SET_POSITION_TARGET_LOCAL_NED, MISSION_FENCE, MISSION_RALLY).
+  **It says that it is a simulator**, whatever it emulates: ``vendor_id`` 0x4551 ("EQ"),
+  ``product_id`` 0x5349 ("SI") and ``os_custom_version`` the ASCII bytes ``eqsim`` padded with
+  zeros (:data:`SIM_VENDOR_ID`, :data:`SIM_PRODUCT_ID`, :data:`SIM_MARK`); and the parameter
+  ``SIM_EMULATE`` (0 none, 1 px4, 2 ardupilot) is always in its parameter list, beside the other
+  ``SIM_*``.  A PX4 or ArduPilot on a vehicle has neither (their own SITL builds have SIM_*
+  parameters too, and are simulators as well); SIM_EMULATE and the vendor/product ids name this
+  plant.
 
 Parameters (besides the SIM_* ones)
 -----------------------------------
 * PX4: MPC_THR_HOVER (read-only: the airframe's ``m g / Σ T_max``, see
-  :mod:`sitl_plant.rate_loop`), COM_OF_LOSS_T (s, default 1.0, 0..60), COM_OBL_RC_ACT (default 0;
-  0 Position, 1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold).
+  :mod:`sitl_plant.rate_loop`; in v1.13.3, mc_pos_control/mc_pos_control_params.c, a writable
+  0.5 by default, 0.1..0.8, and with MPC_USE_HTE 1 the hover thrust estimator's value is flown
+  instead), COM_OF_LOSS_T (s, default 1.0, 0..60) and COM_OBL_RC_ACT (default 0; 0 Position,
+  1 Altitude, 2 Manual, 3 Return, 4 Land, 5 Hold; v1.13.3 also has -1 Disabled, 6 Terminate,
+  7 Lockdown), both commander/commander_params.c.  COM_OBL_ACT, COM_RCL_EXCEPT, NAV_RCL_ACT,
+  COM_DISARM_LAND and MPC_LAND_* are not emulated (see the failsafes and landing below).
 * ArduPilot: MOT_THST_HOVER (read-only, the same value), GUID_OPTIONS (default 0; bit 3 = 8: the
   thrust of SET_ATTITUDE_TARGET is thrust, otherwise a climb rate), GUID_TIMEOUT (s, default 3,
   0.1..5), WPNAV_SPEED_UP (cm/s, default 250), WPNAV_SPEED_DN (cm/s, default 150), and those of
@@ -44,15 +62,29 @@ Parameters (besides the SIM_* ones)
 
 Modes: MAV_CMD_DO_SET_MODE (176) and SET_MODE (11)
 --------------------------------------------------
-* PX4: param1 base_mode with CUSTOM_MODE_ENABLED, param2 main mode, param3 sub mode (AUTO with
-  sub mode 0 is MISSION).  COMMAND_ACK ACCEPTED, or TEMPORARILY_REJECTED (Commander's answer when
-  the transition is denied) for OFFBOARD without a live set-point stream, with the STATUSTEXT
-  "Switching to Offboard is currently not possible".  A live stream: the last two set-points
-  (SET_ATTITUDE_TARGET, or SET_ACTUATOR_CONTROL_TARGET group 0) less than 0.5 s apart and the
-  last less than 0.5 s old: faster than 2 Hz.  Unknown main/sub modes and a base_mode without
-  CUSTOM_MODE_ENABLED: DENIED (the real Commander acknowledges an unknown main mode ACCEPTED and
-  stays where it is; DENIED is what a companion can act on).  SET_MODE is answered by the same
-  COMMAND_ACK (command 176), as PX4 turns SET_MODE into that command.
+* PX4 (commander/Commander.cpp Commander::handle_command, VEHICLE_CMD_DO_SET_MODE, and
+  commander/state_machine_helper.cpp main_state_transition; the ACK from
+  Commander::answer_command): param1 base_mode with CUSTOM_MODE_ENABLED, param2 main mode, param3
+  sub mode (AUTO with sub mode 0 is MISSION, as there).  COMMAND_ACK ACCEPTED, or
+  TEMPORARILY_REJECTED (Commander's answer when main_state_transition denies it) for OFFBOARD
+  without a live set-point stream, with the STATUSTEXT "Switching to Offboard is currently not
+  possible" (v1.13.3 sends no text for a commanded change: that wording is its event's, and its
+  STATUSTEXT "Switching to Offboard is currently not available", Commander::print_reject_mode,
+  answers RC mode switches only).  A live stream: the last two set-points (SET_ATTITUDE_TARGET,
+  or SET_ACTUATOR_CONTROL_TARGET group 0) less than 0.5 s apart and the last less than 0.5 s
+  old: faster than 2 Hz, the rule of PX4's v1.13 Offboard Mode page; v1.13.3's code is looser
+  (Commander::offboard_control_update: any one set-point makes the stream available, lost
+  COM_OF_LOSS_T after the last).  Unknown main/sub modes and a base_mode without
+  CUSTOM_MODE_ENABLED: DENIED, where v1.13.3 acknowledges an unknown main mode ACCEPTED and stays
+  where it is, an unknown AUTO sub mode TEMPORARILY_REJECTED ("Unsupported auto mode"), and takes
+  a base_mode without CUSTOM_MODE_ENABLED from its flags (AUTO_ENABLED: MISSION, MANUAL_INPUT with
+  GUIDED: POSCTL, with STABILIZE: STABILIZED, else MANUAL); DENIED is what a companion can act
+  on.  Not as v1.13.3 either: AUTO.READY and AUTO.MISSION without a mission are ACCEPTED here
+  (v1.13.3: "Unsupported auto mode", and MISSION needs a valid mission: TEMPORARILY_REJECTED),
+  and the position-estimate conditions of main_state_transition always hold (the estimate is the
+  true state).  SET_MODE is answered by the same COMMAND_ACK (command 176), as PX4 turns SET_MODE
+  into that command (mavlink/mavlink_receiver.cpp MavlinkReceiver::handle_message_set_mode:
+  param1 base_mode, param2 main_mode, param3 sub_mode).
 * ArduPilot: param1 base_mode with CUSTOM_MODE_ENABLED, param2 the mode number.  ACCEPTED, or
   FAILED for a mode it does not have or that is not emulated (GCS_MAVLINK::_set_mode_common's
   answer), with the STATUSTEXT "No such mode N" / "Mode N not emulated"; UNSUPPORTED without
@@ -64,7 +96,17 @@ Set-points
 * SET_ATTITUDE_TARGET (82), addressed to this system (target_system 0 or ours): body rates
   (type_mask bits 1/2/4 ignore roll/pitch/yaw rate: 0 then) and thrust 0..1; with type_mask bit 128
   clear the attitude quaternion too (flown by the attitude loop, the rates fed forward).  PX4: a
-  set-point whose thrust is ignored (bit 64) is ignored (counted).  ArduPilot takes it as
+  set-point whose thrust is ignored (bit 64) is ignored (counted).  PX4 v1.13.3
+  (MavlinkReceiver::handle_message_set_attitude_target, MAV_FWDEXTSP 1) differs: with bit 64 it
+  still publishes the set-point with zero thrust and counts it as the stream; with an attitude it
+  feeds forward only the yaw rate (yaw_sp_move_rate, about the world z axis:
+  mc_att_control/AttitudeControl/AttitudeControl.cpp AttitudeControl::update), not roll and pitch
+  rates, and with the roll and pitch rate bits clear it also publishes a rates set-point beside
+  the attitude one; without an attitude it needs the roll and pitch rates (otherwise nothing is
+  taken, not even as the stream) and reads an ignored yaw rate as NaN, not 0; it takes any
+  quaternion (AttitudeControl::setAttitudeSetpoint normalizes it), where a norm under 0.5 is a
+  bad value here; bit 32 (thrust_body) is not emulated; thrust is ``thrust_body[2] = -thrust``
+  (fill_thrust), not clamped there.  ArduPilot takes it as
   GCS_MAVLINK_Copter::handle_message_set_attitude_target does (ArduCopter/GCS_Mavlink.cpp, see
   ``_ardupilot_attitude_target``): ignored thrust, mixed rate-ignore bits or a non-unit
   quaternion restart GUIDED silently; the attitude target is advanced by its body rates; thrust
@@ -75,11 +117,16 @@ Set-points
   thrust as a climb rate, as it does: 0.5 holds the height, 1.0 climbs at WPNAV_SPEED_UP, 0.0
   descends at WPNAV_SPEED_DN (linear between), the emulated vertical speed loop setting the
   collective.
-* SET_ACTUATOR_CONTROL_TARGET (139), PX4 only, group_mlx 0, read as PX4 ≤ 1.13 reads it:
-  controls[0..2] roll, pitch, yaw moments −1..1 and controls[3] thrust 0..1 into the mixer (the
-  normalization of :class:`sitl_plant.rate_loop.Normalization`), flown in OFFBOARD (the rate loop
-  is then bypassed, as in PX4's offboard actuator mode), counted as the off-board stream in any
-  mode.  ArduPilot ignores it.
+* SET_ACTUATOR_CONTROL_TARGET (139), PX4 only, group_mlx 0, read as PX4 ≤ 1.13 reads it
+  (MavlinkReceiver::handle_message_set_actuator_control_target: offboard_control_mode.actuator
+  in any mode, actuator_controls group 0 in OFFBOARD): controls[0..2] roll, pitch, yaw moments
+  −1..1 and controls[3] thrust 0..1 into the mixer (the normalization of
+  :class:`sitl_plant.rate_loop.Normalization`, clamped here, not in v1.13.3's receiver), flown in
+  OFFBOARD (the rate loop is then bypassed, as in PX4's offboard actuator mode:
+  Commander::update_control_mode enables no controller for an actuator-only OFFBOARD), counted
+  as the off-board stream in any mode.  v1.13.3 counts groups 1-3 as the stream too (ignored
+  here), and a PX4 build with the lockstep scheduler (its SITL) drops the message ("not supported
+  with lockstep enabled").  ArduPilot ignores it.
 * HIL_ACTUATOR_CONTROLS: a real PX4 or ArduPilot takes no motor commands from a companion, so the
   motor values are not applied; the message still answers its lockstep tick.
 * Lockstep: a SET_ATTITUDE_TARGET answers the control tick whose time it carries in
@@ -99,10 +146,17 @@ stands in for RAW_IMU), ``start_stop`` 0 stops them; MAV_DATA_STREAM_ALL (0) set
 Failsafes (sim time; each announced in a STATUSTEXT, CRITICAL)
 ---------------------------------------------------------------
 * PX4: in OFFBOARD, no set-point for COM_OF_LOSS_T (1 s): the mode COM_OBL_RC_ACT names
-  (default 0, Position: POSCTL holding where it is), text "Failsafe: offboard lost, Position mode".
+  (default 0, Position: POSCTL holding where it is), text "Failsafe: offboard lost, POSCTL".
   The vehicle stays in that mode when set-points come back: the companion must ask for OFFBOARD
-  again (a choice: the emulation never hands control back on its own, whatever a PX4 version's
-  failsafe state machine might do when the signal returns).
+  again (a choice: the emulation never hands control back on its own).  v1.13.3 differs
+  (Commander::offboard_control_update, state_machine_helper.cpp set_nav_state, case
+  MAIN_STATE_OFFBOARD): the failsafe changes nav_state only, main_state stays OFFBOARD, so it flies
+  OFFBOARD again as soon as set-points return; COM_OBL_RC_ACT (set_offboard_loss_rc_nav_state)
+  applies only while RC is present, and with no RC, as here, COM_OBL_ACT (default 0, Land:
+  set_offboard_loss_nav_state); its text is "Failsafe enabled: no offboard" (or "no RC and no
+  offboard").  With no RC at all v1.13.3 also takes the RC-loss failsafe (NAV_RCL_ACT, default
+  Return, held COM_RCL_ACT_T 15 s first) when armed in MANUAL, STABILIZED, ACRO, ALTCTL, POSCTL
+  and, unless COM_RCL_EXCEPT bit 2 is set, OFFBOARD; none of that is emulated.
 * ArduPilot: in GUIDED flying set-points, none for GUID_TIMEOUT (3 s): level attitude at the
   attitude target's heading and climb rate 0, no horizontal hold, still GUIDED (mode_guided.cpp
   angle_control_run's timeout; emulated as holding the height where the timeout hit), text
@@ -115,7 +169,29 @@ before its first set-point hold the position and heading where the mode began; M
 ACRO, ALTCTL, STABILIZE hold the height level (the horizontal velocity is not held; no manual
 throttle is emulated).  PX4: LAND and RTL descend where they are at 0.7 m/s (MPC_LAND_SPEED) and
 disarm on touch-down; on the ground, armed in a hold mode, the motors idle at zero (PX4 has no RC
-here: its sticks rest centred).
+here: its sticks rest centred).  PX4 v1.13.3, where it differs:
+
+* AUTO.LOITER (navigator/loiter.cpp Loiter::set_loiter_position) holds the current position
+  plus the braking distance on a multicopter (setLoiterItemFromCurrentPositionWithBreaking), not
+  the position where the mode began.  POSCTL's hold with centred sticks: not verified.
+* AUTO.LAND lands where it is (navigator/land.cpp Land::on_activation, set_land_item at the
+  current location), but descends at MPC_LAND_SPEED (0.7 m/s) only below MPC_LAND_ALT2 (5 m),
+  at MPC_Z_VEL_MAX_DN (1 m/s) above MPC_LAND_ALT1 (10 m), graded between
+  (flight_mode_manager/tasks/Auto/FlightTaskAuto.cpp FlightTaskAuto::_prepareLandSetpoints;
+  defaults in mc_pos_control_params.c); here 0.7 m/s at every height.
+* AUTO.RTL climbs, flies home and lands there (navigator/rtl.cpp, RTL_STATE_CLIMB ...
+  RTL_STATE_LAND); here it only descends where it is.
+* Landing is the land detector's (land_detector/MulticopterLandDetector.cpp: ground contact,
+  maybe-landed, landed over LNDMC_TRIG_TIME 1 s), and the disarm Commander's, in any mode,
+  COM_DISARM_LAND (2 s) after landing, or COM_DISARM_PRFLT (10 s) after arming without a take-off
+  (Commander.cpp, the auto-disarm block of Commander::run); here the plant's ground contact is
+  "landed" and LAND / RTL disarm at once.
+* EXTENDED_SYS_STATE (mavlink/streams/EXTENDED_SYS_STATE.hpp): ON_GROUND when landed, else
+  IN_AIR, or TAKEOFF / LANDING in an auto mode whose current set-point is a take-off / landing;
+  here ON_GROUND or IN_AIR from the ground contact, never LANDING.
+* A MAVLink disarm in the air is refused (Commander::disarm: "Disarming denied! Not landed",
+  TEMPORARILY_REJECTED) unless param2 is 21196; the emulated PX4 never refuses one.
+* No ESTIMATOR_STATUS is sent.
 
 ArduPilot (ArduCopter master 90700977c553, 4.7.0-dev, as the SITL in shared/autopilots; the
 pieces in :mod:`sitl_plant.copter`): LOITER and POSHOLD hold the position, ALT_HOLD levels, and
@@ -130,9 +206,13 @@ the throttle stick at its minimum (motors.cpp auto_disarm_check); a MAVLink disa
 until landed unless forced (AP_Arming_Copter.cpp).  EXTENDED_SYS_STATE follows the detector;
 RC_CHANNELS and EKF_STATUS_REPORT are sent on request.
 
-The loops run at 250 Hz (PX4 SITL's gyro rate; the motor commands hold between), the failsafe
-checks at every physics step; they are those of :mod:`sitl_plant.hold` and
-:mod:`sitl_plant.rate_loop`; the estimate is the true state.
+The loops run at 250 Hz (PX4 SITL's gyro rate, not verified in PX4's source; the motor commands
+hold between), the failsafe checks at every physics step; they are those of :mod:`sitl_plant.hold`
+and :mod:`sitl_plant.rate_loop`; the estimate is the true state.  The attitude gains and rate
+limits there are v1.13.3's defaults (mc_att_control/mc_att_control_params.c: MC_ROLL_P,
+MC_PITCH_P 6.5, MC_YAW_P 2.8, MC_ROLLRATE_MAX, MC_PITCHRATE_MAX 220 °/s, MC_YAWRATE_MAX
+200 °/s); MC_YAW_WEIGHT (0.4, yaw de-prioritized) and PX4's rate controller gains are not
+emulated.
 """
 
 from __future__ import annotations
@@ -166,9 +246,9 @@ PILOT_POSITION = "loiter"  # ArduPilot: hold position, climb as the throttle sti
 PILOT_ALTITUDE = "alt_hold"  # ArduPilot: level, climb as the throttle stick asks
 
 LOOP_RATE = 250.0  # Hz, the emulated rate, attitude and hold loops (PX4 SITL's gyro rate)
-STREAM_GAP = 0.5  # s: set-points further apart than this are not a > 2 Hz stream
-OFFBOARD = (6, 0)  # PX4 (main, sub)
-PX4_LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED default
+STREAM_GAP = 0.5  # s: set-points further apart than this are not a > 2 Hz stream (PX4 v1.13 docs)
+OFFBOARD = (6, 0)  # PX4 (main, sub): PX4_CUSTOM_MAIN_MODE_OFFBOARD (px4_custom_mode.h, v1.13.3)
+PX4_LAND_SPEED = 0.7  # m/s, MPC_LAND_SPEED default (mc_pos_control_params.c, v1.13.3)
 ARDUPILOT_LAND_SPEED = 0.5  # m/s, LAND_SPEED default (50 cm/s)
 THRUST_AS_THRUST = 8  # GUID_OPTIONS bit 3
 
@@ -183,6 +263,7 @@ class Mode:
 
 
 def _px4(main: int, sub: int, name: str, flies: str) -> tuple[tuple[int, int], Mode]:
+    # union px4_custom_mode (commander/px4_custom_mode.h, v1.13.3): main_mode byte 2, sub_mode 3
     return (main, sub), Mode(name, main << 16 | sub << 24, flies)
 
 
@@ -194,7 +275,8 @@ PX4_MODES = dict([
     _px4(4, 6, "AUTO.LAND", LAND), _px4(5, 0, "ACRO", ALTITUDE),
     _px4(6, 0, "OFFBOARD", SETPOINTS), _px4(7, 0, "STABILIZED", ALTITUDE),
 ])
-# COM_OBL_RC_ACT value -> the mode an offboard loss switches to.
+# COM_OBL_RC_ACT value -> the mode an offboard loss switches to (v1.13.3's 0..5,
+# state_machine_helper.cpp set_offboard_loss_rc_nav_state; -1, 6 and 7 are not emulated).
 PX4_LOSS_ACTIONS = {0: (3, 0), 1: (2, 0), 2: (1, 0), 3: (4, 5), 4: (4, 6), 5: (4, 3)}
 
 ARDUPILOT_MODES = {n: Mode(name, n, flies) for n, name, flies in (
@@ -472,7 +554,8 @@ class Emulation:
               file=self.server.out, flush=True)
 
     def stream_alive(self) -> bool:
-        """The off-board set-point stream is faster than 2 Hz now (module docstring).
+        """The off-board set-point stream is faster than 2 Hz now (module docstring; the rule of
+        PX4's v1.13 Offboard Mode page, stricter than v1.13.3's Commander::offboard_control_update).
 
         Returns
         -------
@@ -509,6 +592,12 @@ class Emulation:
         ------
         eigenquad_core.link.LinkError
             A non-finite rate, thrust or (when used) quaternion: counted as a bad value.
+
+        Notes
+        -----
+        PX4: after MavlinkReceiver::handle_message_set_attitude_target (mavlink_receiver.cpp,
+        v1.13.3), with the differences the module docstring lists (ignored thrust, the rates
+        beside an attitude, a missing roll or pitch rate, the quaternion check).
         """
         mask = m.type_mask
         if not self.px4:
@@ -578,7 +667,9 @@ class Emulation:
         return True
 
     def on_actuator_target(self, m) -> bool:
-        """A SET_ACTUATOR_CONTROL_TARGET (addressed to us), as PX4 ≤ 1.13 reads group 0.
+        """A SET_ACTUATOR_CONTROL_TARGET (addressed to us), as PX4 ≤ 1.13 reads group 0
+        (MavlinkReceiver::handle_message_set_actuator_control_target, mavlink_receiver.cpp,
+        v1.13.3; that one counts groups 1-3 as the stream too and clamps nothing).
 
         Parameters
         ----------
@@ -633,7 +724,9 @@ class Emulation:
             self._ardupilot_loop(p, flies)
 
     def _px4_loop(self, p, flies) -> None:
-        """PX4: the mode's loops; on the ground a hold idles, LAND disarms on touch-down."""
+        """PX4: the mode's loops; on the ground a hold idles, LAND disarms on touch-down (at once,
+        on ground contact; v1.13.3's Commander disarms COM_DISARM_LAND after its land detector
+        says landed, in any mode: see the module docstring)."""
         s = self.server
         if p.on_ground and (flies == LAND or (flies in (POSITION, ALTITUDE) or
                                               (flies == GUIDED and not self.guided_flying))):
@@ -730,7 +823,9 @@ class Emulation:
         Returns
         -------
         bool
-            ArduPilot, armed, not landed and not forced.  PX4: never.
+            ArduPilot, armed, not landed and not forced.  PX4: never, though v1.13.3 refuses
+            one in the air unless forced (Commander::disarm, Commander.cpp: "Disarming denied!
+            Not landed", TEMPORARILY_REJECTED).
         """
         return (not self.px4 and self.server.armed and not self.detector.landed
                 and not forced)
@@ -822,6 +917,8 @@ class Emulation:
     # -- failsafes -------------------------------------------------------------------------------
 
     def _offboard_lost(self) -> None:
+        """PX4 offboard loss: the COM_OBL_RC_ACT mode, kept after the stream returns (v1.13.3
+        flies OFFBOARD again then, and with no RC uses COM_OBL_ACT: see the module docstring)."""
         key = PX4_LOSS_ACTIONS.get(self.loss_action, (3, 0))
         mode = self.modes[key]
         self.failsafes += 1
