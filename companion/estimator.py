@@ -70,6 +70,7 @@ class Estimate:
 
 
 HISTORY_MARGIN = 0.05  # s of history kept beyond the assumed fix delay
+MAG_SPAN = 0.5  # s: a field older than this corrects nothing (a gap, not a slow sensor)
 
 
 class Estimator:
@@ -106,6 +107,8 @@ class Estimator:
         self.f_ned = (0.0, 0.0, -gravity)  # last specific force, NED
         self.time = 0.0
         self.last_imu_time: float | None = None
+        # s, the last sample whose magnetometer was updated (HIL_SENSOR fields_updated)
+        self.last_mag_time: float | None = None
         self.last_position_time: float | None = None
         self.started = False
         self.field_heading = 0.0  # rad: true heading of the horizontal field (the declination)
@@ -131,18 +134,20 @@ class Estimator:
         self.q = quat.normalize(tuple(attitude))
         self.p, self.v = list(position), list(velocity)
         self.time = self.last_imu_time = time
+        self.last_mag_time = None
         self.started = True
         self._forget()
 
     def start_at_rest(self, imu, position) -> None:
-        """Start at rest: tilt from the accelerometer, heading from the magnetometer."""
+        """Start at rest: tilt from the accelerometer, heading from the magnetometer (``imu``
+        must carry one: :attr:`eigenquad_core.samples.ImuSample.mag` not None)."""
         down_body = (-imu.accel[0], -imu.accel[1], -imu.accel[2])  # gravity direction, body
         tilt = quat.from_two_vectors(down_body, (0.0, 0.0, 1.0))  # body -> level frame
         m = quat.rotate(tilt, imu.mag)
         heading = math.atan2(m[1], m[0]) - self.field_heading
         self.q = quat.normalize(quat.mul(quat.from_yaw(-heading), tilt))
         self.p, self.v = list(position), [0.0, 0.0, 0.0]
-        self.time = self.last_imu_time = imu.time
+        self.time = self.last_imu_time = self.last_mag_time = imu.time
         self.started = True
         self._forget()
 
@@ -180,6 +185,9 @@ class Estimator:
     def _propagate(self, imu) -> None:
         dt = imu.time - self.last_imu_time if self.last_imu_time is not None else 0.0
         self.last_imu_time = imu.time
+        last_mag = self.last_mag_time
+        if imu.mag is not None:
+            self.last_mag_time = imu.time
         self.time = imu.time
         b = self.bias
         w = (imu.gyro[0] - b[0], imu.gyro[1] - b[1], imu.gyro[2] - b[2])
@@ -200,9 +208,18 @@ class Estimator:
             v[i] += (a[i] + vr[i]) * dt
         # Aiding (tilt, as a rate) and heading corrections, applied as one small rotation.
         c = self._correction
-        m = quat.rotate(self.q, imu.mag)
-        heading = math.remainder(math.atan2(m[1], m[0]) - self.field_heading, 2.0 * math.pi)
-        self._correct((c[0] * dt, c[1] * dt, c[2] * dt - heading * dt / self.gains.heading_time))
+        turn = c[2] * dt
+        if imu.mag is not None:
+            # A field measured less often than the IMU's (HIL_SENSOR without its MAG bits)
+            # corrects the heading for the whole time since the last one: the same correction
+            # rate as a field in every sample.
+            span = imu.time - last_mag if last_mag is not None else dt
+            if 0.0 < span <= MAG_SPAN:
+                m = quat.rotate(self.q, imu.mag)
+                heading = math.remainder(math.atan2(m[1], m[0]) - self.field_heading,
+                                         2.0 * math.pi)
+                turn -= heading * span / self.gains.heading_time
+        self._correct((c[0] * dt, c[1] * dt, turn))
 
     # -- corrections ----------------------------------------------------------------------------
 
@@ -263,6 +280,9 @@ class Estimator:
          self.last_position_time, self._correction, p_rate, v_rate) = state
         self.p, self.v, self.bias, self.accel_bias = list(p), list(v), list(bias), list(accel_bias)
         self._p_rate, self._v_rate = list(p_rate), list(v_rate)
+        # A replay starts at a stored sample: taken as the last field's (exact when every sample
+        # has one; with a sparser field the first replayed one corrects for one IMU period).
+        self.last_mag_time = self.last_imu_time
 
     def _fuse(self, sample, time: float) -> None:
         """The correction of one fix measured at ``time`` (s), against the present state."""

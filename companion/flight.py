@@ -112,7 +112,7 @@ class FlightMixin:
             return
         last = self.last_sensor_us
         if last is not None and t_us <= last:
-            if not self._backwards(t_us, last):
+            if not self._backwards(t_us, last, bool(m.fields_updated & link.RESET_FIELD)):
                 self.stale += 1
                 if tick and t_us != last:
                     self._answer(t_us, self._safe_commands(), safe=True)
@@ -120,6 +120,10 @@ class FlightMixin:
         self.backward_run = 0
         try:
             _, gyro, accel, mag, pressure_alt = link.decode_hil_sensor(m)
+            if m.fields_updated & link.RESET_FIELD:
+                self._simulator_reset(t_us)
+            if m.fields_updated & link.MAG_FIELDS != link.MAG_FIELDS:
+                mag = None  # not measured in this sample: what the fields hold is not a field
         except link.LinkError:
             self.bad_values += 1
             if tick:
@@ -155,7 +159,10 @@ class FlightMixin:
                 for usec, s in pending:
                     if usec <= t_us:
                         fix = s
-                if fix is not None:  # a restarted companion may hear a sensor before a fix
+                # A restarted companion may hear a sensor before a fix; a start at rest takes
+                # its heading from the first sample with a field.
+                if fix is not None and (imu.mag is not None
+                                        or self.scenario.initial.motors != "stopped"):
                     self._start_estimator(imu, fix)
             if f.started:
                 est.predict(imu)
@@ -176,12 +183,27 @@ class FlightMixin:
                 f.last_compute_us = t_us
                 self._tick(t_us, t)
 
-    def _backwards(self, t_us: int, last: int) -> bool:
+    def _simulator_reset(self, t_us: int) -> None:
+        """HIL_SENSOR's fields_updated bit 31: the simulator reset its state (attitude, position,
+        velocity).  A sample that starts a flight says nothing new; later, the estimate and the
+        references are of a vehicle that is no longer there: the estimator starts again at the
+        next fix (as at a flight's start) and the references from its estimate."""
+        f = self.flight
+        if not f.started:
+            return
+        self.report(f"HIL_SENSOR at {t_us * 1e-6:.3f} s says the simulator reset its state "
+                    "(fields_updated bit 31): the estimator starts again at the next fix")
+        f.started = False
+        f.pending = [(usec, s) for usec, s in f.pending if usec >= t_us]
+
+    def _backwards(self, t_us: int, last: int, reset: bool = False) -> bool:
         """A sensor time at or before the last one: True when it means a restarted plant (the
-        flight then starts again from this sample), False for a stale or replayed sample."""
+        flight then starts again from this sample), False for a stale or replayed sample.  A
+        sample flagged as a reset (fields_updated bit 31, a plant's first) is a restart at once;
+        otherwise a run of them, or one after a silence, is."""
         if t_us == last:
             return False
-        if not self._silent():
+        if not (reset or self._silent()):
             if self.backward_last is not None and self.backward_last < t_us:
                 self.backward_run += 1
             else:
@@ -189,8 +211,9 @@ class FlightMixin:
             self.backward_last = t_us
             if self.backward_run < BACKWARD_RESTART:
                 return False
+        said = " (its HIL_SENSOR says so: fields_updated bit 31)" if reset else ""
         self.report(f"vehicle time went back from {last * 1e-6:.3f} s to {t_us * 1e-6:.3f} s: "
-                    "the plant restarted, flying the scenario again")
+                    f"the plant restarted{said}, flying the scenario again")
         self.restarts += 1
         self.sim_total += self.flight.sim_end
         self.flight = Flight(self)

@@ -87,6 +87,7 @@ GYRO_FIELDS = 0x38
 MAG_FIELDS = 0x1C0
 BARO_FIELDS = 0x1A00  # abs_pressure (bit 9) + pressure_alt (bit 11) + temperature (bit 12)
 ALL_SENSOR_FIELDS = ACCEL_FIELDS | GYRO_FIELDS | MAG_FIELDS | BARO_FIELDS
+RESET_FIELD = 1 << 31  # the simulator reset its state (HIL_SENSOR_UPDATED_RESET)
 
 G0 = 9.80665  # m/s², standard gravity: the mG unit of HIL_STATE_QUATERNION
 EARTH_RADIUS = 6378137.0  # m, WGS-84 equatorial radius used by the flat-earth approximation

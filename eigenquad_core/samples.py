@@ -17,7 +17,7 @@ class ImuSample:
     time: float  # s, simulated time of the flight
     gyro: tuple[float, float, float]  # rad/s
     accel: tuple[float, float, float]  # m/s², specific force (level at rest: z ≈ -g)
-    mag: tuple[float, float, float]  # gauss
+    mag: tuple[float, float, float] | None  # gauss; None: not updated in this sample
     pressure_alt: float  # m, up
 
 

@@ -79,6 +79,9 @@ def add_parser(sub) -> None:
                    help="stop after S s of simulated time (default: run until signalled)")
     p.add_argument("--noise", type=float, default=1.0, metavar="SCALE",
                    help="sensor noise scale, SIM_NOISE (default 1; 0 for noise-free sensors)")
+    p.add_argument("--mag-rate", type=float, metavar="HZ",
+                   help="magnetometer samples per second, SIM_MAG_RATE (default: in every "
+                        "HIL_SENSOR); the others leave its fields_updated bits clear")
     p.add_argument("--state-rates", choices=("frd", "flu"), default="frd",
                    help="test aid: body axes of HIL_STATE_QUATERNION's rates (default frd; flu "
                         "emulates a simulator with another body convention)")
@@ -144,6 +147,10 @@ def run_plant(args) -> int:
     home = _parse_home(args.home, scenario.home)
     if airframe.imu.rate > 1000.0 or len(airframe.rotors) > 8:
         raise UsageError(f"airframe {args.airframe}: at most 8 rotors and a 1 kHz IMU")
+    imu_hz = airframe.imu.rate
+    if args.mag_rate is not None and not (math.isfinite(args.mag_rate)
+                                          and 1.0 <= args.mag_rate <= imu_hz):
+        raise UsageError(f"--mag-rate {args.mag_rate:g}: must be 1..{imu_hz:g} Hz (the IMU's)")
     plant = Plant.from_scenario(scenario, airframe, args.seed, home=home, events=False)
     # A ground start waits for its first fix when fixes come late (the companion's scenario clock
     # starts with it, as sim's does): the events start with that fix, else at t = 0.
@@ -165,6 +172,7 @@ def run_plant(args) -> int:
                          lockstep=lockstep, control_rate=args.control_rate,
                          actuator_timeout=timeout, home=home, duration=args.duration,
                          armed=scenario.initial.motors == "hover", noise_scale=args.noise,
+                         mag_rate=args.mag_rate,
                          seed=args.seed, state_rates=args.state_rates, emulate=args.emulate,
                          signing_key=key,
                          events_at_fix=scenario.events if waits and scenario.events else None)

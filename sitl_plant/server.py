@@ -101,7 +101,8 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
     def __init__(self, plant, transport, *, sysid: int = 1, protocol: str = "mavlink",
                  lockstep: bool = True, control_rate: float | None = None,
                  actuator_timeout: float = 0.5, home=None, duration: float | None = None,
-                 armed: bool = False, noise_scale: float = 1.0, seed: int = 0,
+                 armed: bool = False, noise_scale: float = 1.0, mag_rate: float | None = None,
+                 seed: int = 0,
                  state_rates: str = "frd", emulate: str = "none",
                  signing_key: bytes | None = None, out=sys.stderr, events_at_fix=None):
         self.plant, self.link = plant, transport
@@ -154,6 +155,12 @@ class PlantServer(TelemetryMixin, ActuatorsMixin, ClockMixin, SettingsMixin, Com
         self.fix_sent = False  # a 3D fix has been sent (the pre-arm check)
         self.arming_check = True  # ARMING_CHECK: arming needs the pre-arm check
         self.gps_disabled = False  # SIM_GPS_DISABLE: no position fix delivered
+        # SIM_MAG_RATE: the magnetometer is measured every mag_every-th IMU sample; HIL_SENSOR
+        # says so in fields_updated (its MAG bits) and carries zeros in between
+        self.mag_every = 1
+        self.imu_count = 0
+        if mag_rate is not None:
+            self._set_mag_rate(mag_rate)
         self.last_fix = link.hil_gps(0.0, 0.0, 0.0, 0.0, (0.0, 0.0, 0.0), None, None, fix_type=0,
                                      satellites=0)  # the latest HIL_GPS, sent or not
         self._refusals: dict[str, float] = {}  # refusal text -> simulated s it was last said

@@ -30,6 +30,8 @@ class SettingsMixin:
             Param("SIM_FS_CMD", lambda: self.fs_command, self._set_fs_command, 0.0, 1.0),
             Param("SIM_NOISE", lambda: self.noise_scale, self._set_noise, 0.0, 100.0),
             Param("SIM_IMU_RATE", lambda: plant.rate / plant.imu_every),
+            Param("SIM_MAG_RATE", lambda: plant.rate / plant.imu_every / self.mag_every,
+                  self._set_mag_rate, 1.0, plant.rate / plant.imu_every),
             Param("SIM_GPS_RATE", lambda: plant.rate / plant.position_every,
                   lambda v: self._set_fix_timing(rate=v), 0.1, plant.rate),
             Param("SIM_GPS_DELAY", lambda: plant.position_delay,
@@ -92,6 +94,13 @@ class SettingsMixin:
 
     def _set_timeout(self, value: float) -> None:
         self.actuator_timeout = value
+
+    def _set_mag_rate(self, rate: float) -> None:
+        """SIM_MAG_RATE (Hz): the magnetometer in every round(IMU rate / rate)-th HIL_SENSOR
+        only, as simulators of slower magnetometers send it (PX4's Gazebo models: 100 Hz beside a
+        250 Hz IMU); the others leave its fields_updated bits clear."""
+        imu_rate = self.plant.rate / self.plant.imu_every
+        self.mag_every = max(1, round(imu_rate / rate))
 
     def _set_fs_command(self, value: float) -> None:
         self.fs_command = value

@@ -200,8 +200,16 @@ class TelemetryMixin:
             if not hil:  # sampled all the same: the noise streams stay those of every run
                 return
             alt = self.home[2] + s.pressure_alt
-            self._send(link.hil_sensor(t, s.gyro, s.accel, s.mag,
-                                       link.pressure_from_altitude(alt), alt, TEMPERATURE))
+            self.imu_count += 1
+            if self.imu_count % self.mag_every == 0:
+                mag, fields = s.mag, link.ALL_SENSOR_FIELDS
+            else:  # not measured in this sample (SIM_MAG_RATE): its bits clear, its fields zero
+                mag, fields = (0.0, 0.0, 0.0), link.ALL_SENSOR_FIELDS & ~link.MAG_FIELDS
+            if self.imu_count == 1:  # the first since the plant (re)started: a state reset
+                fields |= link.RESET_FIELD
+            self._send(link.hil_sensor(t, s.gyro, s.accel, mag,
+                                       link.pressure_from_altitude(alt), alt, TEMPERATURE,
+                                       fields_updated=fields))
             if self._queue is None:  # sent now (real time): when it left
                 now = time.perf_counter()
                 self.imu_sent.append(now)

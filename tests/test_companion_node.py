@@ -212,7 +212,8 @@ def test_plant_killed_and_restarted(tmp_path, procs):
     assert comp.proc.poll() is None, comp.text  # still waiting
     assert sum("link lost: no sensor data" in line for line in comp.lines) == 1
     plant2 = procs(*plant_args(port, sc, result, "--realtime"))
-    comp.wait_for(r"restarted|link restored", 120)
+    back = comp.wait_for(r"the plant restarted", 120)
+    assert "fields_updated bit 31" in back, back  # the new plant's first HIL_SENSOR says so
     assert comp.wait(120) == 0, comp.text
     assert plant2.terminate() == 0, plant2.text
     r = load_result(result)
@@ -657,6 +658,8 @@ class UdpRelay:
         self.up.settimeout(0.05)
         self.companion = None
         self.sensor_us = None
+        self.reset_flagged_us = None  # the time_usec of the HIL_SENSOR flag_reset() rewrote
+        self._flag_reset = False
         self._cut_until = -math.inf
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._pump, args=(s,), daemon=True)
@@ -681,6 +684,21 @@ class UdpRelay:
         self._cut_until = time.monotonic() + seconds
         return at
 
+    def flag_reset(self) -> None:
+        """Set fields_updated bit 31 (the simulator reset its state) in the next HIL_SENSOR
+        forwarded, re-framed with its own sequence number and ids (a new CRC)."""
+        self._flag_reset = True
+
+    def _reset_flagged(self, data: bytes) -> bytes:
+        parser = link.make_mav(255, 0)
+        msg = parser.parse_char(data)
+        msg.fields_updated |= link.RESET_FIELD
+        out = link.make_mav(msg.get_srcSystem(), msg.get_srcComponent())
+        out.seq = msg.get_seq()
+        self.reset_flagged_us = msg.time_usec
+        self._flag_reset = False
+        return msg.pack(out)
+
     def _pump(self, sock) -> None:
         while not self._stop.is_set():
             try:
@@ -696,6 +714,8 @@ class UdpRelay:
                 if len(data) >= 18 and data[0] == 0xFD and \
                         int.from_bytes(data[7:10], "little") == HIL_SENSOR_ID:
                     self.sensor_us = int.from_bytes(data[10:18], "little")
+                    if self._flag_reset:
+                        data = self._reset_flagged(data)
                 self.sock.sendto(data, self.companion)
 
 
@@ -743,3 +763,62 @@ def test_two_second_cut_on_the_hil_path_in_real_time(tmp_path, procs):
     after = tilt[(t >= t_back) & (t < t_back + 3.0)].max()
     print(f"HIL 2 s cut: tilt {before:.2f}° before, {after:.2f}° after the return")
     assert after <= before + 5.0, f"{after:.1f}° after the return, {before:.1f}° before"
+
+
+def yaw_deg(attitude: np.ndarray) -> np.ndarray:
+    """Yaw (deg, ZYX) of (w, x, y, z) rows, body FRD to NED."""
+    w, x, y, z = attitude.T
+    return np.degrees(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def test_magnetometer_in_some_hil_sensors_only_flies_the_same_heading(tmp_path, procs):
+    """HIL_SENSOR's fields_updated: the plant measures the field at 50 Hz beside its 1 kHz IMU
+    (``--mag-rate 50``: 19 samples in 20 have the MAG bits clear and zeros in the fields).  The
+    companion takes the field only where it is flagged, each correcting the heading for the
+    time since the last: through the 179° ``yaw`` step the true heading stays within 1° of the
+    every-sample flight (same seed, lockstep).  Reading the zeros as a field pulls the heading
+    toward north instead (measured before the fix: 12.6°)."""
+    sc = scenario_file(tmp_path, "yaw", duration=5.0)
+    yaws = []
+    for extra in ((), ("--mag-rate", "50")):
+        port, result = free_port(), tmp_path / f"r{len(yaws)}.npz"
+        plant = procs(*plant_args(port, sc, result, *extra))
+        companion = procs(*companion_args(port, sc))
+        assert companion.wait(120) == 0, companion.text
+        assert plant.terminate() == 0, plant.text
+        r = load_result(result)
+        assert not r["crashed"]
+        flown = r["time"] < 5.0
+        yaws.append(yaw_deg(r["attitude"][flown]))
+    n = min(y.size for y in yaws)
+    apart = np.abs((yaws[1][:n] - yaws[0][:n] + 180.0) % 360.0 - 180.0)
+    print(f"50 Hz field: heading within {apart.max():.3f}° of the every-sample flight")
+    assert abs(yaws[0][n - 1] - 179.0) < 3.0  # the turn was flown
+    assert apart.max() < 1.0, f"{apart.max():.2f}° apart"
+
+
+def test_a_reset_flagged_mid_hover_restarts_the_estimator_without_a_kick(tmp_path, procs):
+    """HIL_SENSOR fields_updated bit 31 (the simulator reset its state) set by a relay in one
+    sample mid-hover, real time: the companion says so, starts its estimator again at the next
+    fix (as at the flight's start: the hover's initial state, where the vehicle is) and flies on:
+    within 0.3 m of the hover height throughout, tilt under 5°, exit 0."""
+    sc = scenario_file(tmp_path, "hover", duration=12.0)
+    port, result = free_port(), tmp_path / "r.npz"
+    plant = procs(*plant_args(port, sc, result, "--realtime"))
+    with UdpRelay(port) as relay:
+        companion = procs(*companion_args(relay.port, sc))
+        companion.wait_for(r"companion: flying", 120)
+        deadline = time.monotonic() + 60
+        while (relay.sensor_us or 0) < 5_000_000:
+            assert time.monotonic() < deadline and companion.proc.poll() is None, companion.text
+            time.sleep(0.05)
+        relay.flag_reset()
+        line = companion.wait_for(r"says the simulator reset its state", 30)
+        assert companion.wait(120) == 0, companion.text
+    assert plant.terminate() == 0, plant.text
+    assert f"HIL_SENSOR at {relay.reset_flagged_us * 1e-6:.3f} s" in line, line
+    r = load_result(result)
+    no_crash_in_flight(plant, 12.0)
+    flown = r["time"] < 12.0 - 0.01
+    assert height_error(r, 12.0) < 0.3
+    assert tilt_deg(r["attitude"][flown]).max() < 5.0
