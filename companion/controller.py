@@ -81,6 +81,21 @@ class Target:
     velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)  # m/s NED feed-forward
 
 
+# What a re-configuration carries over, per part (FlightController.configure): the state, not
+# what the gains and limits derive.
+ATTITUDE_STATE = ("reference", "target", "reference_rate", "reference_accel", "command",
+                  "_rates", "_ref_accel_state", "_ref_command", "accel_state", "integral")
+RECOVERY_STATE = ("active", "axis", "yaw_rate")
+PATH_STATE = ("active", "drift_accel", "position", "velocity", "target", "_relative")
+
+
+def _carry(old, new, names) -> None:
+    """Copy the state attributes ``names`` of ``old`` onto ``new`` (lists copied)."""
+    for name in names:
+        value = getattr(old, name)
+        setattr(new, name, list(value) if isinstance(value, list) else value)
+
+
 class FlightController:
     """Eigenaxis (or Euler baseline) flight controller for one airframe.
 
@@ -112,15 +127,22 @@ class FlightController:
         self.configure(config)
 
     def configure(self, config: ControllerConfig) -> None:
-        """Apply a new configuration (gains re-designed); takes effect on the next tick."""
+        """Apply a new configuration (gains re-designed); takes effect on the next tick.
+
+        A re-configuration in flight (a PARAM_SET) keeps the state: the slew reference, the
+        rotor-acceleration model and the integrators of the attitude loop, a recovery in
+        progress, the heading reference, the position integral and the way back; only the gains
+        and limits change.  (Re-started, the reference's acceleration state and the integrators
+        jumped to zero and a recovery was dropped mid-flip.)
+        """
         self.config = config
         self.axis_gains = design_attitude(self.airframe, self.dt, config.axis)
         old = getattr(self, "attitude", None)
         self.attitude = AttitudeController(self.axis_gains, self.dt, self.authority, config.slew,
                                            euler=config.kind == "euler", inertia=self.inertia,
                                            lag_margin=slew_lag_margin(self.airframe))
-        if old is not None and old.reference is not None:
-            self.attitude.reset(old.reference, old.reference_rate)
+        if old is not None:
+            _carry(old, self.attitude, ATTITUDE_STATE)
         old_heading = getattr(self, "heading", None)
         # The heading reference may use what the slew reference may about yaw at rest: the
         # authority less the slew's derived margin (companion.attitude), times the pilot's share.
@@ -132,8 +154,11 @@ class FlightController:
             self.heading.reset(old_heading.yaw, old_heading.rate)
         lag = max(max(r.motor.time_constant_up, r.motor.time_constant_down)
                   for r in self.airframe.rotors)
+        old_recovery = getattr(self, "recovery", None)
         self.recovery = Recovery(self.axis_gains, self.dt, self.authority, self.inertia, lag,
                                  config.recovery)
+        if old_recovery is not None:  # a recovery in progress carries on under the new gains
+            _carry(old_recovery, self.recovery, RECOVERY_STATE)
         old_pos = getattr(self, "position", None)
         af = self.airframe
         margin = sum(self.mixer.allocation.max_thrust) / af.mass - af.gravity
@@ -141,7 +166,8 @@ class FlightController:
                                            config.recovery.arrest_share * margin)
         self._upright_cos = math.cos(config.position.return_start)
         if old_pos is not None:
-            self.position.integral = old_pos.integral
+            self.position.integral = list(old_pos.integral)
+            _carry(old_pos.path, self.position.path, PATH_STATE)
 
     def cap_yaw_accel(self, accel: float) -> None:
         """Keep the heading reference's acceleration within ``accel`` (rad/s²): an autopilot that
