@@ -660,6 +660,7 @@ class UdpRelay:
         self.sensor_us = None
         self.reset_flagged_us = None  # the time_usec of the HIL_SENSOR flag_reset() rewrote
         self._flag_reset = False
+        self.bad_left = self.bad_sent = 0  # non-finite HIL_SENSOR copies to send, and sent
         self._cut_until = -math.inf
         self._stop = threading.Event()
         self._threads = [threading.Thread(target=self._pump, args=(s,), daemon=True)
@@ -699,6 +700,21 @@ class UdpRelay:
         self._flag_reset = False
         return msg.pack(out)
 
+    def send_bad_sensors(self, n: int) -> None:
+        """After each of the next ``n`` HIL_SENSOR forwarded, send the companion a copy from the
+        vehicle's address (the relay's own: the one the companion talks to) with a NaN gyro and a
+        time 1 µs later: well-framed (its own CRC), newer than the last sample, not finite."""
+        self.bad_left = n
+
+    def _bad_copy(self, data: bytes) -> bytes:
+        parser = link.make_mav(255, 0)
+        msg = parser.parse_char(data)
+        msg.time_usec += 1
+        msg.xgyro = math.nan
+        out = link.make_mav(msg.get_srcSystem(), msg.get_srcComponent())
+        out.seq = msg.get_seq()
+        return msg.pack(out)
+
     def _pump(self, sock) -> None:
         while not self._stop.is_set():
             try:
@@ -716,6 +732,11 @@ class UdpRelay:
                     self.sensor_us = int.from_bytes(data[10:18], "little")
                     if self._flag_reset:
                         data = self._reset_flagged(data)
+                    if self.bad_left > 0:
+                        self.sock.sendto(data, self.companion)
+                        data = self._bad_copy(data)
+                        self.bad_left -= 1
+                        self.bad_sent += 1
                 self.sock.sendto(data, self.companion)
 
 
@@ -822,3 +843,34 @@ def test_a_reset_flagged_mid_hover_restarts_the_estimator_without_a_kick(tmp_pat
     flown = r["time"] < 12.0 - 0.01
     assert height_error(r, 12.0) < 0.3
     assert tilt_deg(r["attitude"][flown]).max() < 5.0
+
+
+def test_non_finite_sensor_values_from_the_vehicle_are_counted_and_dropped(tmp_path, procs):
+    """200 HIL_SENSOR samples with a NaN gyro, each well framed and sent from the vehicle's own
+    address (a relay between the two; the fuzz test's datagrams come from elsewhere and are
+    dropped unread), mid-hover in real time: every one counted as a bad value and dropped (no
+    tick, no estimate from it), no non-finite motor command, and the hover held within 0.3 m."""
+    duration = 10.0
+    sc = scenario_file(tmp_path, "hover", duration)
+    port, result, tlog = free_port(), tmp_path / "r.npz", tmp_path / "companion.tlog"
+    plant = procs(*plant_args(port, sc, result, "--realtime"))
+    with UdpRelay(port) as relay:
+        companion = procs(*companion_args(relay.port, sc, "--log", str(tlog)))
+        companion.wait_for(r"companion: flying", 120)
+        deadline = time.monotonic() + 60
+        while (relay.sensor_us or 0) < 3_000_000:
+            assert time.monotonic() < deadline and companion.proc.poll() is None, companion.text
+            time.sleep(0.05)
+        relay.send_bad_sensors(200)
+        assert companion.wait(120) == 0, companion.text
+    assert plant.terminate() == 0, plant.text
+    counts = summary(companion)
+    assert relay.bad_sent == 200
+    assert counts["bad_values"] == 200, companion.text
+    assert counts["handler_errors"] == 0, companion.text
+    commands = sent_commands(tlog)
+    assert np.all(np.isfinite(commands)) and np.all((commands >= 0.0) & (commands <= 1.0))
+    r = load_result(result)
+    no_crash_in_flight(plant, duration)
+    assert height_error(r, duration) < 0.3
+    assert int(r["bad_commands"]) == 0
