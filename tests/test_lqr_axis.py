@@ -7,6 +7,7 @@ import dataclasses
 import control
 import numpy as np
 import pytest
+import scipy.linalg
 
 from companion.controller import FlightController
 from companion.lqr_axis import (
@@ -22,19 +23,70 @@ from mixer.motor import MotorModel
 DT = 0.004
 
 
+def zoh(a: np.ndarray, b: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretization from one matrix exponential (not python-control's)."""
+    n, m = b.shape
+    block = np.zeros((n + m, n + m))
+    block[:n, :n], block[:n, n:] = a, b
+    e = scipy.linalg.expm(block * dt)
+    return e[:n, :n], e[:n, n:]
+
+
+def riccati_by_doubling(a, b, q, r) -> np.ndarray:
+    """The infinite-horizon discrete LQR gain from the structured doubling algorithm's fixed
+    point of the Riccati equation (plain numpy, no solver): ``A ← A W⁻¹ A``, ``G ← G + A W⁻¹ G
+    Aᵀ``, ``H ← H + Aᵀ H W⁻¹ A`` with ``W = I + G H``, from ``A, B R⁻¹ Bᵀ, Q``; H → P."""
+    g, h = b @ np.linalg.solve(r, b.T), q.copy()
+    eye = np.eye(a.shape[0])
+    for _ in range(100):
+        w = eye + g @ h
+        wa, wg = np.linalg.solve(w, a), np.linalg.solve(w, g)
+        h_next = h + a.T @ h @ wa
+        a, g = a @ wa, g + a @ wg @ a.T
+        if np.max(np.abs(h_next - h)) <= 1e-14 * np.max(np.abs(h_next)):
+            h = h_next
+            break
+        h = h_next
+    else:
+        raise AssertionError("the doubling iteration did not converge")
+    return h
+
+
+def closed_loop_cost(a, b, q, r, k) -> float:
+    """trace S with S = Q + KᵀRK + (A − BK)ᵀ S (A − BK): the LQR cost summed over unit initial
+    states, infinite for an unstable loop."""
+    acl = a - b @ k
+    if np.max(np.abs(np.linalg.eigvals(acl))) >= 1.0:
+        return np.inf
+    return float(np.trace(scipy.linalg.solve_discrete_lyapunov(acl.T, q + k.T @ r @ k)))
+
+
 @pytest.mark.parametrize("name", ("default", "quad-x"))
-def test_gains_are_python_controls_dlqr_on_the_airframes_axis_models(name):
+def test_gains_are_the_riccati_fixed_point_and_minimize_the_cost(name):
+    """Each axis's gains against references of our own: from the Riccati equation's fixed
+    point (structured doubling) on a ZOH model made by one matrix exponential (within 1e-6), a
+    stable loop at the control rate, and a cost no perturbation of the gains lowers (1 % of
+    each gain, both signs, and 50 random directions)."""
     airframe = load_airframe(name)
     motor = MotorModel.from_airframe(airframe, 0)
     roll, pitch, yaw = design_attitude(airframe, DT)
     q, r = lqr_weights(AxisWeights())
+    q, r = np.asarray(q, dtype=float), np.atleast_2d(np.asarray(r, dtype=float))
+    rng = np.random.default_rng(0)
     for gains, direct in ((roll, 0.0), (pitch, 0.0), (yaw, yaw_direct_share(motor))):
-        sysd = control.c2d(axis_model(motor.time_constant, direct), DT, method="zoh")
-        k, _, _ = control.dlqr(sysd, q, r)
-        assert np.allclose(gains.gains, np.ravel(k), rtol=1e-9)
-        # Closed loop stable at the control rate.
-        closed = sysd.A - sysd.B @ np.atleast_2d(gains.gains)
-        assert np.max(np.abs(np.linalg.eigvals(closed))) < 1.0
+        model = axis_model(motor.time_constant, direct)
+        a, b = zoh(np.asarray(model.A), np.asarray(model.B), DT)
+        k = np.atleast_2d(gains.gains)
+        p = riccati_by_doubling(a, b, q, r)
+        assert np.allclose(k, np.linalg.solve(r + b.T @ p @ b, b.T @ p @ a), rtol=1e-6,
+                           atol=1e-9)
+        best = closed_loop_cost(a, b, q, r, k)
+        assert np.isfinite(best)
+        steps = [np.eye(k.size)[i] * 0.01 * abs(k[0, i]) * sign
+                 for i in range(k.size) for sign in (1.0, -1.0) if k[0, i] != 0.0]
+        steps += [0.01 * np.abs(k[0]) * rng.standard_normal(k.size) for _ in range(50)]
+        for step in steps:
+            assert closed_loop_cost(a, b, q, r, k + step) >= best * (1.0 - 1e-12)
 
 
 def test_axis_model_units_angle_follows_acceleration():
