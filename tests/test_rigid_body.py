@@ -191,6 +191,32 @@ def test_torque_free_tumble_conserves_energy_and_momentum(tmp_path):
         assert s[N_BODY:] == [0.0] * n
 
 
+def test_rk4_is_fourth_order_on_torque_free_precession(tmp_path):
+    """An axisymmetric body (I₁ = I₂ = 0.02, I₃ = 0.04 kg m²) spinning torque-free precesses in
+    closed form: ω₃ constant, (ω₁, ω₂) turning at Ω = (I₃ − I₁) ω₃ / I₁.  The body rates after
+    2 s against that solution, at steps of 20, 10 and 5 ms: each halving divides the error by
+    16 ± 1 (fourth order: measured 15.998 and 16.000), and at 5 ms it is under 1e-6 rad/s."""
+    body = modified_copy(tmp_path, "default", r"^inertia = .*$", "inertia = [0.02, 0.02, 0.04]",
+                         "axisymmetric.toml")
+    dyn = Dynamics(body, TORQUE_FREE)
+    n = len(body.rotors)
+    a, b, c = 2.0, -1.0, 6.0  # rad/s
+    spin = (0.04 - 0.02) * c / 0.02
+    t_end = 2.0
+    exact = (a * math.cos(spin * t_end) - b * math.sin(spin * t_end),
+             a * math.sin(spin * t_end) + b * math.cos(spin * t_end), c)
+    errors = []
+    for dt in (0.02, 0.01, 0.005):
+        s = initial_state((0, 0, 0), (0, 0, 0), quat.IDENTITY, (a, b, c), [0.0] * n)
+        for _ in range(round(t_end / dt)):
+            s = dyn.step(s, [0.0] * n, dt)
+        errors.append(float(np.linalg.norm(np.array(s[10:13]) - np.array(exact))))
+    ratios = [errors[0] / errors[1], errors[1] / errors[2]]
+    print(f"RK4 errors {errors}, ratios {ratios}")
+    assert all(15.0 < r < 17.0 for r in ratios), ratios
+    assert errors[2] < 1e-6
+
+
 def hover_airframes(tmp_path):
     yield load_airframe("default")
     yield load_airframe("quad-x")
