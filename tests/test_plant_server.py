@@ -218,8 +218,10 @@ def test_silent_until_heartbeat_then_streams(tmp_path):
         assert not hb.base_mode & M.MAV_MODE_FLAG_SAFETY_ARMED
         assert hb.system_status == M.MAV_STATE_STANDBY
         sensors = [c.wait_for(of_type("HIL_SENSOR")) for _ in range(20)]
+        # The first sample since the plant started says its state was (re)set (bit 31).
+        assert sensors[0].fields_updated == link.ALL_SENSOR_FIELDS | link.RESET_FIELD
         for s in sensors:
-            assert s.fields_updated == link.ALL_SENSOR_FIELDS and s.id == 0
+            assert s.fields_updated & ~link.RESET_FIELD == link.ALL_SENSOR_FIELDS and s.id == 0
             assert -10.1 < s.zacc < -9.5 and abs(s.xacc) < 0.3 and abs(s.yacc) < 0.3
             assert 950 < s.abs_pressure < 960  # ISA at 488 m
         gps = c.wait_for(of_type("HIL_GPS"))
