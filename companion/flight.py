@@ -22,7 +22,6 @@ if TYPE_CHECKING:
 mavlink = link.mavlink
 
 START = time.monotonic()  # this module is imported at the companion process's start
-JOINED_LATE_US = 500_000  # µs of vehicle time: a first sample later joins a flight under way
 BACKWARD_RESTART = 25  # consecutive sensor samples behind our time, link healthy: a restart
 PX4_END_GRACE = 0.1  # s of simulated time answered with zeros after a px4-sim disarm
 SPIN = float(os.environ.get("EQ_SPIN", "0"))  # s wall, at most, for that grace
@@ -270,23 +269,10 @@ class FlightMixin:
             self._no_arm_notice()  # motors only once the pilot has armed it
 
     def _start_estimator(self, imu, fix) -> None:
-        """Start the estimator as the scenario starts; a companion joining an airborne flight
-        under way (its first sample later than :data:`JOINED_LATE_US` on the vehicle's clock: a
-        restarted companion, a plant started first in real time) starts at the first fix's
-        position and velocity instead of the scenario's: a vehicle in failsafe may be falling
-        fast by then, and an estimate at rest at the planned point took about a second of fixes
-        to learn so, the motors holding hover all the while."""
         f = self.flight
         if self.declination.value is not None:  # fixes held over a plant restart
             f.estimator.set_declination(self.declination.value)
-        init = self.scenario.initial
-        if init.motors != "stopped" and f.t0_us > JOINED_LATE_US:
-            attitude, _ = init.realize_for(self.args.seed)
-            f.estimator.start_at(imu.time, attitude, fix.position, fix.velocity)
-            self.report(f"joined a flight under way at vehicle time {f.t0_us * 1e-6:.2f} s: the "
-                        "estimate starts at the first fix's position and velocity")
-        else:
-            f.estimator.start_for(self.scenario, self.args.seed, imu, fix.position)
+        f.estimator.start_for(self.scenario, self.args.seed, imu, fix.position)
         f.started = True
         f.fc.reset(f.estimator.estimate())
 
