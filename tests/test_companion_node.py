@@ -535,10 +535,13 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     # for the scenario's start).  The gap is the new process's start-up, wall time (longer on a
     # slower machine): at most free fall through it, ½ g gap², then the arrest from g·gap at no
     # less than half of g upward (the default frame has 0.9 g of margin), g gap², and 3 m of
-    # rotor lag and slack.
+    # rotor lag and slack.  Before the arrest the new companion must learn that it falls: its
+    # estimate starts at rest at the scenario's point and the fixes (5 Hz) correct the velocity
+    # with a 0.25 s time constant, so for up to `learn` s it holds hover at g·gap (measured under
+    # load: 45-54 m against the 35 m without it).
     gap = float(re.search(r"t=([0-9.]+) s: failsafe off", back).group(1)) - t_fs
-    g = 9.81
-    bound = 0.5 * g * gap ** 2 + g * gap ** 2 + 3.0
+    g, learn = 9.81, 2.0
+    bound = 0.5 * g * gap ** 2 + g * gap * learn + g * gap ** 2 + 3.0
     assert 300.0 - np.min(-z) < bound, (gap, 300.0 - np.min(-z), bound)
     flying = np.nonzero(commands.max(axis=1) > 0.1)[0]
     end = t[flying[-1]]  # the second companion's disarm at its scenario's end
