@@ -25,9 +25,13 @@ from pathlib import Path
 
 from eigenquad.cli import OneLineParser
 
-# The project's shared logs: shared/logs beside the checkout, or the folder EIGENQUAD_LOGS names.
+# The real logs it reads: the folder EIGENQUAD_LOGS names, else the checkout's own copies
+# (tests/data/logs, kept in the repository so that a clone runs alone), else shared/logs beside it.
+_CHECKOUT = Path(__file__).resolve().parent.parent
 LOGS = Path(os.environ.get("EIGENQUAD_LOGS")
-            or Path(__file__).resolve().parent.parent.parent / "shared" / "logs")
+            or next((d for d in (_CHECKOUT / "tests" / "data" / "logs",
+                                 _CHECKOUT.parent / "shared" / "logs") if d.is_dir()),
+                    _CHECKOUT / "tests" / "data" / "logs"))
 TLOG = LOGS / "real_arducopter_quad_3dr_dronekit_flight_replay.tlog"
 ULOG = LOGS / "real_px4_quad_fmuv6c_battery_brownout.ulg"
 
