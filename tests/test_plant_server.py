@@ -579,8 +579,13 @@ FUZZ_DATAGRAMS = 100_000
 
 
 def test_bad_input_while_flying(tmp_path):
+    """100,000 malformed, mutated and foreign datagrams through a lockstep hover: counted, never
+    applied, the lockstep and the arming intact.  The actuator timeout is 10 s of wall time, not
+    0.5 s: this is about bad input, not the machine's speed (a test client slowed by a loaded
+    machine once left a tick unanswered for 0.5 s, and the failsafe counted it)."""
     result = tmp_path / "fuzz.npz"
-    plant = PlantProcess(tmp_path, "--scenario", "hover", "--result", str(result))
+    plant = PlantProcess(tmp_path, "--scenario", "hover", "--result", str(result),
+                         "--actuator-timeout", "10")
     rng = random.Random(3)
     try:
         plant.wait_ready()
@@ -627,7 +632,7 @@ def test_bad_input_while_flying(tmp_path):
     assert sent >= FUZZ_DATAGRAMS
     counts = summary_counts(plant.stderr)
     assert counts["bad packets"] > 1000 and counts["bad values"] > 1000
-    assert counts["failsafe events"] == 0  # every tick answered in time
+    assert counts["failsafe events"] == 0  # no tick left unanswered for 10 s
     r = np.load(result)
     assert np.isfinite(r["commands"]).all() and int(r["bad_commands"]) == 0
     assert int(r["bad_packets"]) == counts["bad packets"]
