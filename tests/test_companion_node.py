@@ -508,7 +508,9 @@ def test_companion_killed_then_failsafe_then_restarted(tmp_path, procs):
     arrested, the hover set-point held again)."""
     src = (ROOT / "eigenquad_core" / "scenarios" / "hover.toml").read_text()
     high = tmp_path / "high.toml"  # high enough to fall through a failsafe and a restart
-    high.write_text(src.replace("-10.0", "-300.0").replace("duration = 10.0", "duration = 20.0"))
+    # 30 s: the second companion may take over after a fall of 50 m on a loaded machine, and the
+    # last 2 s must still find it settled (with 20 s it was still braking 0.37 m/s there once).
+    high.write_text(src.replace("-10.0", "-300.0").replace("duration = 10.0", "duration = 30.0"))
     port = free_port()
     result = tmp_path / "r.npz"
     plant = procs(*plant_args(port, str(high), result, "--realtime"))
