@@ -695,15 +695,24 @@ class UdpRelay:
         forwarded, re-framed with its own sequence number and ids (a new CRC)."""
         self._flag_reset = True
 
-    def _reset_flagged(self, data: bytes) -> bytes:
-        parser = link.make_mav(255, 0)
-        msg = parser.parse_char(data)
-        msg.fields_updated |= link.RESET_FIELD
+    @staticmethod
+    def _reframed(data: bytes, change) -> tuple[bytes, object]:
+        """A HIL_SENSOR frame decoded, changed by ``change(msg)`` and framed again with its own
+        sequence number and ids (a new CRC); the changed frame and the message."""
+        msg = link.make_mav(255, 0).parse_char(data)
+        change(msg)
         out = link.make_mav(msg.get_srcSystem(), msg.get_srcComponent())
         out.seq = msg.get_seq()
+        return msg.pack(out), msg
+
+    def _reset_flagged(self, data: bytes) -> bytes:
+        def flag(msg):
+            msg.fields_updated |= link.RESET_FIELD
+
+        data, msg = self._reframed(data, flag)
         self.reset_flagged_us = msg.time_usec
         self._flag_reset = False
-        return msg.pack(out)
+        return data
 
     def send_bad_sensors(self, n: int) -> None:
         """After each of the next ``n`` HIL_SENSOR forwarded, send the companion a copy from the
@@ -712,13 +721,11 @@ class UdpRelay:
         self.bad_left = n
 
     def _bad_copy(self, data: bytes) -> bytes:
-        parser = link.make_mav(255, 0)
-        msg = parser.parse_char(data)
-        msg.time_usec += 1
-        msg.xgyro = math.nan
-        out = link.make_mav(msg.get_srcSystem(), msg.get_srcComponent())
-        out.seq = msg.get_seq()
-        return msg.pack(out)
+        def spoil(msg):
+            msg.time_usec += 1
+            msg.xgyro = math.nan
+
+        return self._reframed(data, spoil)[0]
 
     def _pump(self, sock) -> None:
         while not self._stop.is_set():
